@@ -1,0 +1,211 @@
+//! # tetrad-bases
+//!
+//! Sparse 3D representations for tetrad's collaborative filter. A *basis* ([`Basis`]) is planned
+//! for one volume shape into a [`VolumeTransform`]: an in-place linear analysis / synthesis of a
+//! `[depth, rows, cols]` f32 volume plus the exact noise gain of every coefficient (the standard
+//! deviation a coefficient has when the input is unit white noise). The filter thresholds
+//! coefficient `i` at `α·σ·gain[i]`; a gain of 0 marks coefficients that are never thresholded
+//! (the final approximation band).
+//!
+//! Implementations:
+//! - [`SeparableWavelet`]: separable, periodised, multi-level 3D DWT with Mallat packing; any of
+//!   [`Wavelet::Haar`], [`Wavelet::Bior15`] (G-BM3D's default), [`Wavelet::Bior44`] (CDF 9/7) on
+//!   the spatial axes and another wavelet along depth. Coefficients equal PyWavelets'
+//!   `wavedecn(..., mode="periodization")` (checked against stored fixtures).
+//! - [`TileDct`]: orthonormal 2D DCT-II on each N×N tile ⊗ Haar along depth.
+//!
+//! New bases (PCA, learned transforms) plug in by implementing [`Basis`] and
+//! [`VolumeTransform`]; the filter only sees the traits.
+//!
+//! ```
+//! use tetrad_bases::{Basis, BasisKind, VolumeShape};
+//! let basis = BasisKind::Bior15.build(8, 3, 3);
+//! let shape = VolumeShape { depth: 16, rows: 48, cols: 48 };
+//! let plan = basis.plan(shape).unwrap();
+//! let mut v: Vec<f32> = (0..shape.len()).map(|i| (i % 7) as f32).collect();
+//! let orig = v.clone();
+//! let mut scratch = Vec::new();
+//! plan.forward(&mut v, &mut scratch).unwrap();
+//! plan.inverse(&mut v, &mut scratch).unwrap();
+//! assert!(v.iter().zip(&orig).all(|(a, b)| (a - b).abs() < 1e-4));
+//! ```
+#![warn(missing_docs)]
+
+use std::fmt::Debug;
+use std::str::FromStr;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+mod dct;
+mod separable;
+pub mod wavelet;
+
+pub use dct::TileDct;
+pub use separable::{SeparablePlan, SeparableWavelet};
+pub use wavelet::{AxisGains, FilterBank, Wavelet, axis_gains, wavedec_1d, waverec_1d};
+
+/// Shape of a group volume: `depth` slices of `rows × cols`, stored row-major `[depth][row][col]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct VolumeShape {
+    /// Number of slices (the group size K).
+    pub depth: usize,
+    /// Rows per slice.
+    pub rows: usize,
+    /// Columns per slice.
+    pub cols: usize,
+}
+
+impl VolumeShape {
+    /// Number of voxels.
+    pub fn len(&self) -> usize {
+        self.depth * self.rows * self.cols
+    }
+    /// Whether the volume has no voxel.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// `[depth, rows, cols]`.
+    pub fn dims(&self) -> [usize; 3] {
+        [self.depth, self.rows, self.cols]
+    }
+}
+
+impl std::fmt::Display for VolumeShape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}x{}x{}", self.depth, self.rows, self.cols)
+    }
+}
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+pub enum BasisError {
+    /// The basis cannot be planned for this volume shape.
+    #[error("basis {basis} cannot transform a {shape} volume: {reason}")]
+    Shape {
+        /// Basis name.
+        basis: String,
+        /// Requested shape.
+        shape: VolumeShape,
+        /// Why.
+        reason: String,
+    },
+    /// A buffer passed to a transform has the wrong length.
+    #[error("buffer of {got} values given to a transform planned for {expected} ({shape})")]
+    BufferLength {
+        /// Values expected.
+        expected: usize,
+        /// Values given.
+        got: usize,
+        /// Planned shape.
+        shape: VolumeShape,
+    },
+    /// An unknown basis name.
+    #[error("unknown basis '{0}': expected one of bior1.5, bior4.4, haar, dct")]
+    UnknownBasis(String),
+}
+
+/// A linear transform of one volume shape. Object safe; every method takes `&self`, so one plan is
+/// shared by all threads (each brings its own scratch).
+pub trait VolumeTransform: Send + Sync + Debug {
+    /// The shape this transform was planned for.
+    fn shape(&self) -> VolumeShape;
+    /// Human-readable name, e.g. `bior1.5x3-haarx3`.
+    fn name(&self) -> &str;
+    /// In-place analysis; `data.len()` must equal `shape().len()` (not checked).
+    fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>);
+    /// In-place synthesis, the exact inverse of [`VolumeTransform::forward_unchecked`].
+    fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>);
+    /// Noise standard deviation of each coefficient for unit white noise in the input, in
+    /// coefficient order; 0 for coefficients that must never be thresholded.
+    fn noise_gains(&self) -> &[f32];
+
+    /// Checked in-place analysis.
+    fn forward(&self, data: &mut [f32], scratch: &mut Vec<f32>) -> Result<(), BasisError> {
+        self.check_len(data.len())?;
+        self.forward_unchecked(data, scratch);
+        Ok(())
+    }
+    /// Checked in-place synthesis.
+    fn inverse(&self, data: &mut [f32], scratch: &mut Vec<f32>) -> Result<(), BasisError> {
+        self.check_len(data.len())?;
+        self.inverse_unchecked(data, scratch);
+        Ok(())
+    }
+    /// Error unless `len` is the planned volume size.
+    fn check_len(&self, len: usize) -> Result<(), BasisError> {
+        let shape = self.shape();
+        if len != shape.len() {
+            return Err(BasisError::BufferLength {
+                expected: shape.len(),
+                got: len,
+                shape,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A basis: something that can be planned for a volume shape.
+pub trait Basis: Send + Sync + Debug {
+    /// Name including its parameters.
+    fn name(&self) -> String;
+    /// Frame rows and columns must be multiples of this (the filter pads frames to it).
+    fn spatial_multiple(&self) -> usize;
+    /// Plan the transform for `shape`.
+    fn plan(&self, shape: VolumeShape) -> Result<Arc<dyn VolumeTransform>, BasisError>;
+}
+
+/// The built-in bases, as named in configs and on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+pub enum BasisKind {
+    /// bior1.5 on rows and columns × Haar along depth (G-BM3D's and the paper's default).
+    #[default]
+    #[serde(rename = "bior1.5")]
+    Bior15,
+    /// bior4.4 (CDF 9/7) on rows and columns × Haar along depth.
+    #[serde(rename = "bior4.4")]
+    Bior44,
+    /// Haar on all three axes (orthonormal).
+    #[serde(rename = "haar")]
+    Haar,
+    /// 2D DCT on each N×N tile × Haar along depth (orthonormal).
+    #[serde(rename = "dct")]
+    Dct,
+}
+
+impl BasisKind {
+    /// Config / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BasisKind::Bior15 => "bior1.5",
+            BasisKind::Bior44 => "bior4.4",
+            BasisKind::Haar => "haar",
+            BasisKind::Dct => "dct",
+        }
+    }
+
+    /// Build the basis for block size `block`, `levels` spatial levels (wavelets) and
+    /// `depth_levels` Haar levels along depth.
+    pub fn build(self, block: usize, levels: usize, depth_levels: usize) -> Arc<dyn Basis> {
+        match self {
+            BasisKind::Bior15 => Arc::new(SeparableWavelet::new(Wavelet::Bior15, levels, depth_levels)),
+            BasisKind::Bior44 => Arc::new(SeparableWavelet::new(Wavelet::Bior44, levels, depth_levels)),
+            BasisKind::Haar => Arc::new(SeparableWavelet::new(Wavelet::Haar, levels, depth_levels)),
+            BasisKind::Dct => Arc::new(TileDct { block, depth_levels }),
+        }
+    }
+}
+
+impl FromStr for BasisKind {
+    type Err = BasisError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "bior1.5" => Ok(BasisKind::Bior15),
+            "bior4.4" => Ok(BasisKind::Bior44),
+            "haar" => Ok(BasisKind::Haar),
+            "dct" => Ok(BasisKind::Dct),
+            other => Err(BasisError::UnknownBasis(other.to_string())),
+        }
+    }
+}

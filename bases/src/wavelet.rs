@@ -1,0 +1,373 @@
+//! Two-channel filter banks and the periodised 1D transform applied along one axis of a volume.
+//!
+//! Conventions follow PyWavelets' `mode="periodization"`, so coefficients can be compared with
+//! `pywt.dwt` / `pywt.wavedecn` directly:
+//! analysis `c[o] = Σ_k f[k] · x[(F/2 + 2o − k) mod n]`, synthesis is the scatter
+//! `x[(2o + k − F/2 + 1) mod n] += g[k] · c[o]` with the reconstruction filters `g`.
+//! All filters of one wavelet are zero-padded to the same length `F` (as PyWavelets does).
+
+use serde::{Deserialize, Serialize};
+
+/// A wavelet family member with its four filters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Wavelet {
+    /// Haar (db1): orthonormal, 2 taps.
+    #[serde(rename = "haar")]
+    Haar,
+    /// Biorthogonal 1.5 (PyWavelets `bior1.5`): Haar high-pass, 10-tap analysis low-pass.
+    #[serde(rename = "bior1.5")]
+    Bior15,
+    /// Biorthogonal 4.4 (PyWavelets `bior4.4`, the CDF 9/7 pair of JPEG 2000).
+    #[serde(rename = "bior4.4")]
+    Bior44,
+}
+
+const H: f64 = std::f64::consts::FRAC_1_SQRT_2;
+// bior1.5 analysis low-pass is √2/256 · [3, −3, −22, 22, 128, 128, 22, −22, −3, 3].
+const B15_A: f64 = 0.016_572_815_184_059_706;
+const B15_B: f64 = 0.121_533_978_016_437_85;
+// CDF 9/7 (bior4.4) taps.
+const C97_L: [f64; 5] = [
+    0.852_698_679_008_893_8,
+    0.377_402_855_612_830_66,
+    -0.110_624_404_418_437_18,
+    -0.023_849_465_019_556_843,
+    0.037_828_455_507_264_04,
+];
+const C97_H: [f64; 4] = [
+    0.788_485_616_405_582_9,
+    0.418_092_273_221_617_24,
+    -0.040_689_417_609_164_06,
+    -0.064_538_882_628_697_06,
+];
+
+/// The four filters of a wavelet: analysis (dec) and synthesis (rec), low and high pass.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FilterBank {
+    /// Analysis low-pass.
+    pub dec_lo: Vec<f64>,
+    /// Analysis high-pass.
+    pub dec_hi: Vec<f64>,
+    /// Synthesis low-pass.
+    pub rec_lo: Vec<f64>,
+    /// Synthesis high-pass.
+    pub rec_hi: Vec<f64>,
+}
+
+impl Wavelet {
+    /// The PyWavelets name of the wavelet.
+    pub fn name(self) -> &'static str {
+        match self {
+            Wavelet::Haar => "haar",
+            Wavelet::Bior15 => "bior1.5",
+            Wavelet::Bior44 => "bior4.4",
+        }
+    }
+
+    /// Whether analysis and synthesis are transposes of each other (orthonormal transform).
+    pub fn is_orthonormal(self) -> bool {
+        matches!(self, Wavelet::Haar)
+    }
+
+    /// The filter bank, identical to PyWavelets' `Wavelet(name).filter_bank`.
+    pub fn filter_bank(self) -> FilterBank {
+        match self {
+            Wavelet::Haar => FilterBank {
+                dec_lo: vec![H, H],
+                dec_hi: vec![-H, H],
+                rec_lo: vec![H, H],
+                rec_hi: vec![H, -H],
+            },
+            Wavelet::Bior15 => FilterBank {
+                dec_lo: vec![
+                    B15_A, -B15_A, -B15_B, B15_B, H, H, B15_B, -B15_B, -B15_A, B15_A,
+                ],
+                dec_hi: vec![0.0, 0.0, 0.0, 0.0, -H, H, 0.0, 0.0, 0.0, 0.0],
+                rec_lo: vec![0.0, 0.0, 0.0, 0.0, H, H, 0.0, 0.0, 0.0, 0.0],
+                rec_hi: vec![
+                    B15_A, B15_A, -B15_B, -B15_B, H, -H, B15_B, B15_B, -B15_A, -B15_A,
+                ],
+            },
+            Wavelet::Bior44 => {
+                let [l0, l1, l2, l3, l4] = C97_L;
+                let [h0, h1, h2, h3] = C97_H;
+                FilterBank {
+                    dec_lo: vec![0.0, l4, l3, l2, l1, l0, l1, l2, l3, l4],
+                    dec_hi: vec![0.0, h3, -h2, h1, -h0, h1, -h2, h3, 0.0, 0.0],
+                    rec_lo: vec![0.0, h3, h2, h1, h0, h1, h2, h3, 0.0, 0.0],
+                    rec_hi: vec![0.0, -l4, l3, -l2, l1, -l0, l1, -l2, l3, -l4],
+                }
+            }
+        }
+    }
+}
+
+/// A filter reduced to its non-zero taps, in f32, ready for the hot loops.
+#[derive(Clone, Debug)]
+pub(crate) struct Taps {
+    /// (tap index k, coefficient)
+    pub taps: Vec<(usize, f32)>,
+}
+
+impl Taps {
+    fn new(f: &[f64]) -> Self {
+        Taps {
+            taps: f
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c != 0.0)
+                .map(|(k, c)| (k, *c as f32))
+                .collect(),
+        }
+    }
+}
+
+/// A filter bank prepared for the periodised transform along one axis.
+#[derive(Clone, Debug)]
+pub(crate) struct AxisFilters {
+    pub len: usize,
+    pub dec_lo: Taps,
+    pub dec_hi: Taps,
+    pub rec_lo: Taps,
+    pub rec_hi: Taps,
+}
+
+impl AxisFilters {
+    pub fn new(w: Wavelet) -> Self {
+        let fb = w.filter_bank();
+        AxisFilters {
+            len: fb.dec_lo.len(),
+            dec_lo: Taps::new(&fb.dec_lo),
+            dec_hi: Taps::new(&fb.dec_hi),
+            rec_lo: Taps::new(&fb.rec_lo),
+            rec_hi: Taps::new(&fb.rec_hi),
+        }
+    }
+}
+
+/// Index of the input sample read by tap `k` for output `o` (analysis).
+#[inline]
+fn src_index(half: isize, o: usize, k: usize, n: usize) -> usize {
+    (half + 2 * o as isize - k as isize).rem_euclid(n as isize) as usize
+}
+
+/// Index of the output sample written by tap `k` of coefficient `o` (synthesis).
+#[inline]
+fn dst_index(half: isize, o: usize, k: usize, n: usize) -> usize {
+    (2 * o as isize + k as isize - half + 1).rem_euclid(n as isize) as usize
+}
+
+/// Geometry of a set of lines: `n` samples per line, sample `i` of line group `g` is a contiguous
+/// run of `width` values starting at `base + g * group_stride + i * stride`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Lines {
+    pub n: usize,
+    pub stride: usize,
+    pub width: usize,
+    pub groups: usize,
+    pub group_stride: usize,
+}
+
+/// One analysis level along an axis whose samples are contiguous rows of `width` values
+/// (vectorises over the row). `scratch` must hold `n * width` values.
+pub(crate) fn analyze_rows(f: &AxisFilters, data: &mut [f32], l: Lines, scratch: &mut [f32]) {
+    let (n, w) = (l.n, l.width);
+    let half = (f.len / 2) as isize;
+    let m = n / 2;
+    for g in 0..l.groups {
+        let base = g * l.group_stride;
+        for o in 0..m {
+            let (lo, hi) = scratch.split_at_mut(m * w);
+            let out_lo = &mut lo[o * w..(o + 1) * w];
+            let out_hi = &mut hi[o * w..(o + 1) * w];
+            out_lo.fill(0.0);
+            out_hi.fill(0.0);
+            for &(k, c) in &f.dec_lo.taps {
+                let s = base + src_index(half, o, k, n) * l.stride;
+                axpy(out_lo, c, &data[s..s + w]);
+            }
+            for &(k, c) in &f.dec_hi.taps {
+                let s = base + src_index(half, o, k, n) * l.stride;
+                axpy(out_hi, c, &data[s..s + w]);
+            }
+        }
+        for i in 0..n {
+            let d = base + i * l.stride;
+            data[d..d + w].copy_from_slice(&scratch[i * w..(i + 1) * w]);
+        }
+    }
+}
+
+/// Inverse of [`analyze_rows`].
+pub(crate) fn synthesize_rows(f: &AxisFilters, data: &mut [f32], l: Lines, scratch: &mut [f32]) {
+    let (n, w) = (l.n, l.width);
+    let half = (f.len / 2) as isize;
+    let m = n / 2;
+    for g in 0..l.groups {
+        let base = g * l.group_stride;
+        scratch[..n * w].fill(0.0);
+        for o in 0..m {
+            let sa = base + o * l.stride;
+            let sd = base + (m + o) * l.stride;
+            for &(k, c) in &f.rec_lo.taps {
+                let d = dst_index(half, o, k, n) * w;
+                axpy(&mut scratch[d..d + w], c, &data[sa..sa + w]);
+            }
+            for &(k, c) in &f.rec_hi.taps {
+                let d = dst_index(half, o, k, n) * w;
+                axpy(&mut scratch[d..d + w], c, &data[sd..sd + w]);
+            }
+        }
+        for i in 0..n {
+            let d = base + i * l.stride;
+            data[d..d + w].copy_from_slice(&scratch[i * w..(i + 1) * w]);
+        }
+    }
+}
+
+/// One analysis level along contiguous lines (the last axis): `lines` lines of `n` samples, line
+/// `j` starting at `j * line_stride`. `scratch` must hold `n` values.
+pub(crate) fn analyze_contiguous(
+    f: &AxisFilters,
+    data: &mut [f32],
+    n: usize,
+    lines: usize,
+    line_stride: usize,
+    scratch: &mut [f32],
+) {
+    let half = (f.len / 2) as isize;
+    let m = n / 2;
+    for j in 0..lines {
+        let line = &mut data[j * line_stride..j * line_stride + n];
+        for o in 0..m {
+            let mut lo = 0.0f32;
+            for &(k, c) in &f.dec_lo.taps {
+                lo += c * line[src_index(half, o, k, n)];
+            }
+            let mut hi = 0.0f32;
+            for &(k, c) in &f.dec_hi.taps {
+                hi += c * line[src_index(half, o, k, n)];
+            }
+            scratch[o] = lo;
+            scratch[m + o] = hi;
+        }
+        line.copy_from_slice(&scratch[..n]);
+    }
+}
+
+/// Inverse of [`analyze_contiguous`].
+pub(crate) fn synthesize_contiguous(
+    f: &AxisFilters,
+    data: &mut [f32],
+    n: usize,
+    lines: usize,
+    line_stride: usize,
+    scratch: &mut [f32],
+) {
+    let half = (f.len / 2) as isize;
+    let m = n / 2;
+    for j in 0..lines {
+        let line = &mut data[j * line_stride..j * line_stride + n];
+        let out = &mut scratch[..n];
+        out.fill(0.0);
+        for o in 0..m {
+            let a = line[o];
+            let d = line[m + o];
+            for &(k, c) in &f.rec_lo.taps {
+                out[dst_index(half, o, k, n)] += c * a;
+            }
+            for &(k, c) in &f.rec_hi.taps {
+                out[dst_index(half, o, k, n)] += c * d;
+            }
+        }
+        line.copy_from_slice(out);
+    }
+}
+
+#[inline]
+fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+/// Multi-level 1D periodised DWT of a signal (f64 reference path, used for noise gains and
+/// tests). Output is packed `[cA_L, cD_L, cD_{L−1}, …, cD_1]` like `np.concatenate(pywt.wavedec)`.
+pub fn wavedec_1d(w: Wavelet, x: &[f64], levels: usize) -> Vec<f64> {
+    let fb = w.filter_bank();
+    let half = (fb.dec_lo.len() / 2) as isize;
+    let mut out = x.to_vec();
+    let mut n = x.len();
+    for _ in 0..levels {
+        let m = n / 2;
+        let src = out[..n].to_vec();
+        for o in 0..m {
+            let (mut lo, mut hi) = (0.0, 0.0);
+            for k in 0..fb.dec_lo.len() {
+                let s = src[src_index(half, o, k, n)];
+                lo += fb.dec_lo[k] * s;
+                hi += fb.dec_hi[k] * s;
+            }
+            out[o] = lo;
+            out[m + o] = hi;
+        }
+        n = m;
+    }
+    out
+}
+
+/// Inverse of [`wavedec_1d`].
+pub fn waverec_1d(w: Wavelet, c: &[f64], levels: usize) -> Vec<f64> {
+    let fb = w.filter_bank();
+    let half = (fb.dec_lo.len() / 2) as isize;
+    let mut out = c.to_vec();
+    let mut n = c.len() >> levels;
+    for _ in 0..levels {
+        let m = n;
+        n *= 2;
+        let mut x = vec![0.0; n];
+        for o in 0..m {
+            for k in 0..fb.rec_lo.len() {
+                let d = dst_index(half, o, k, n);
+                x[d] += fb.rec_lo[k] * out[o] + fb.rec_hi[k] * out[m + o];
+            }
+        }
+        out[..n].copy_from_slice(&x);
+    }
+    out
+}
+
+/// Exact noise gains of a periodised multi-level 1D transform of length `n`: for each level
+/// `l = 0..=levels`, the ℓ2 norm of the level-`l` approximation atoms (`approx[0] = 1`), and for
+/// `l = 1..=levels` the norm of the level-`l` detail atoms (`detail[0]` unused, 0). For unit white
+/// noise these are the standard deviations of the coefficients.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AxisGains {
+    /// Approximation-atom norms per level.
+    pub approx: Vec<f64>,
+    /// Detail-atom norms per level.
+    pub detail: Vec<f64>,
+}
+
+/// Compute [`AxisGains`] by transforming every unit impulse (exact for the periodised
+/// transform; all atoms of one band have the same norm by shift invariance, the mean is taken).
+pub fn axis_gains(w: Wavelet, n: usize, levels: usize) -> AxisGains {
+    let mut approx = vec![1.0; levels + 1];
+    let mut detail = vec![0.0; levels + 1];
+    for l in 1..=levels {
+        let mut row_sq = vec![0.0; n];
+        let mut e = vec![0.0; n];
+        for m in 0..n {
+            e.fill(0.0);
+            e[m] = 1.0;
+            let c = wavedec_1d(w, &e, l);
+            for (r, v) in row_sq.iter_mut().zip(&c) {
+                *r += v * v;
+            }
+        }
+        let na = n >> l;
+        approx[l] = (row_sq[..na].iter().sum::<f64>() / na as f64).sqrt();
+        detail[l] = (row_sq[na..2 * na].iter().sum::<f64>() / na as f64).sqrt();
+    }
+    AxisGains { approx, detail }
+}

@@ -1,0 +1,161 @@
+//! The filter's parameters: one serde struct with the paper's defaults, loadable from TOML.
+
+use serde::{Deserialize, Serialize};
+use tetrad_bases::BasisKind;
+use tetrad_noise::EstimatorKind;
+
+use crate::DenoiseError;
+
+/// How block matching computes the inner products ⟨reference, candidate⟩.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MatchingMethod {
+    /// Pick the faster of the two for the block and window size (see [`crate::matching`]).
+    #[default]
+    Auto,
+    /// Direct sliding inner products (fastest for small blocks and windows).
+    Direct,
+    /// One FFT cross-correlation per reference block over its search window.
+    Fft,
+}
+
+/// All parameters of the collaborative filter (paper §2.1, details from G-BM3D).
+///
+/// Defaults: 8×8 reference tiles, 32×32 search window, K = 16, bior1.5 × Haar with 3 levels on
+/// every axis, α = 1.75, cycle spinning on, clip to ≥ 0 on, translations 0, N/4, N/2, sine
+/// window, σ from the paper's multilayer estimator.
+///
+/// **What α multiplies.** A transform coefficient `c` is set to zero when
+/// `|c| < α · σ̂ · g`, where `σ̂` is the estimated per-pixel noise standard deviation of the frame
+/// (e-) and `g` is the exact noise gain of the coefficient's subband (its standard deviation for
+/// unit white noise; 1 for orthonormal bases, 1.00–1.15 for bior1.5). So α is the threshold in
+/// units of the coefficient's own noise σ. G-BM3D's level-dependent factors (3.3, 3.0, 2.7) are
+/// not applied.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DenoiseConfig {
+    /// Reference block (tile) size N.
+    pub block: usize,
+    /// Search window M_loc: candidate offsets −M/2 … M/2−1 around each tile (clamped to the frame).
+    pub search_window: usize,
+    /// Blocks per group K (the reference first), the depth of the volume.
+    pub group_size: usize,
+    /// Sparse basis of the 3D transform.
+    pub basis: BasisKind,
+    /// Wavelet levels along rows and columns.
+    pub levels: usize,
+    /// Haar levels along the group depth.
+    pub depth_levels: usize,
+    /// Threshold factor α (see the struct docs).
+    pub alpha: f64,
+    /// Second pass on the volume circularly shifted by (1, 1, 1), averaged with the first.
+    pub cycle_spin: bool,
+    /// Clip the filtered volume to ≥ 0 before aggregation (G-BM3D does).
+    pub clip_negative: bool,
+    /// Frame translations as fractions of N (0, N/4, N/2 by default), each a full pass of block
+    /// matching, filtering and aggregation; their numerators and weights are summed.
+    pub translations: Vec<f64>,
+    /// ε of the aggregation weight 1/(TV₃D + ε), in units of σ̂ (ε = tv_epsilon·σ̂, at least 1e-6).
+    pub tv_epsilon: f64,
+    /// Weight the aggregated blocks with the separable sine window (G-BM3D); uniform otherwise.
+    pub sine_window: bool,
+    /// Block-matching method.
+    pub matching: MatchingMethod,
+    /// Noise estimator used when `sigma` is not given.
+    pub estimator: EstimatorKind,
+    /// Fixed noise σ (e-), bypassing the estimator.
+    pub sigma: Option<f64>,
+}
+
+impl Default for DenoiseConfig {
+    fn default() -> Self {
+        DenoiseConfig {
+            block: 8,
+            search_window: 32,
+            group_size: 16,
+            basis: BasisKind::Bior15,
+            levels: 3,
+            depth_levels: 3,
+            alpha: 1.75,
+            cycle_spin: true,
+            clip_negative: true,
+            translations: vec![0.0, 0.25, 0.5],
+            tv_epsilon: 1.0,
+            sine_window: true,
+            matching: MatchingMethod::Auto,
+            estimator: EstimatorKind::Paper,
+            sigma: None,
+        }
+    }
+}
+
+impl DenoiseConfig {
+    /// Parse a TOML document; unknown keys are errors naming the key.
+    pub fn from_toml_str(text: &str) -> Result<Self, DenoiseError> {
+        let cfg: DenoiseConfig =
+            toml::from_str(text).map_err(|e| DenoiseError::Config(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Serialise to TOML.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Check every parameter; the error names the offending key.
+    pub fn validate(&self) -> Result<(), DenoiseError> {
+        let bad = |key: &str, why: String| Err(DenoiseError::Parameter { key: key.into(), reason: why });
+        if self.block == 0 || self.block > 256 {
+            return bad("block", format!("must be in 1..=256, got {}", self.block));
+        }
+        if self.search_window == 0 {
+            return bad("search_window", "must be ≥ 1".into());
+        }
+        if self.group_size == 0 || self.group_size > 1024 {
+            return bad("group_size", format!("must be in 1..=1024, got {}", self.group_size));
+        }
+        if self.levels > 8 {
+            return bad("levels", format!("must be ≤ 8, got {}", self.levels));
+        }
+        if self.depth_levels > 10 || self.group_size % (1usize << self.depth_levels) != 0 {
+            return bad(
+                "depth_levels",
+                format!(
+                    "group_size {} must be a multiple of 2^depth_levels = 2^{}",
+                    self.group_size, self.depth_levels
+                ),
+            );
+        }
+        if !self.alpha.is_finite() || self.alpha < 0.0 {
+            return bad("alpha", format!("must be finite and ≥ 0, got {}", self.alpha));
+        }
+        if self.translations.is_empty() {
+            return bad("translations", "needs at least one translation (use [0.0])".into());
+        }
+        if let Some(t) = self.translations.iter().find(|t| !t.is_finite() || **t < 0.0) {
+            return bad("translations", format!("fractions of the block must be finite and ≥ 0, got {t}"));
+        }
+        if !self.tv_epsilon.is_finite() || self.tv_epsilon < 0.0 {
+            return bad("tv_epsilon", format!("must be finite and ≥ 0, got {}", self.tv_epsilon));
+        }
+        if let Some(s) = self.sigma
+            && (!s.is_finite() || s < 0.0)
+        {
+            return bad("sigma", format!("must be finite and ≥ 0, got {s}"));
+        }
+        Ok(())
+    }
+
+    /// Translations in pixels (rounded fractions of the block size), duplicates removed in order.
+    pub fn translation_pixels(&self) -> Vec<usize> {
+        let mut out: Vec<usize> = Vec::new();
+        for t in &self.translations {
+            let p = (t * self.block as f64).round() as usize;
+            if !out.contains(&p) {
+                out.push(p);
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,47 @@
+use tetrad_bases::BasisError;
+use tetrad_noise::NoiseError;
+
+/// Errors of the denoiser.
+#[derive(Debug, thiserror::Error)]
+pub enum DenoiseError {
+    /// A pixel is NaN or infinite.
+    #[error("pixel (row {row}, col {col}) is not finite ({value})")]
+    NonFinite {
+        /// Row of the pixel.
+        row: usize,
+        /// Column of the pixel.
+        col: usize,
+        /// Its value.
+        value: f32,
+    },
+    /// The frame is smaller than one block.
+    #[error("frame of {rows}x{cols} pixels is smaller than one {block}x{block} block")]
+    FrameTooSmall {
+        /// Frame rows.
+        rows: usize,
+        /// Frame columns.
+        cols: usize,
+        /// Block size.
+        block: usize,
+    },
+    /// A configuration value is out of range.
+    #[error("config key '{key}': {reason}")]
+    Parameter {
+        /// The key.
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The configuration text could not be parsed (unknown key, wrong type, …).
+    #[error("config: {0}")]
+    Config(String),
+    /// The noise model returned a non-uniform σ map (per-pixel maps are not supported yet).
+    #[error("noise model '{0}' returned a per-pixel σ map; this filter thresholds with one σ per frame")]
+    NonUniformNoise(String),
+    /// From the basis.
+    #[error(transparent)]
+    Basis(#[from] BasisError),
+    /// From the noise estimator.
+    #[error(transparent)]
+    Noise(#[from] NoiseError),
+}

@@ -1,0 +1,492 @@
+//! The collaborative filter: block matching → frame-sized group volume → one 3D transform →
+//! hard threshold → inverse (with cycle spinning) → inverse-TV weighted aggregation, repeated
+//! over frame translations.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use ndarray::{Array2, ArrayView2};
+use tetrad_bases::{Basis, VolumeShape, VolumeTransform};
+use tetrad_noise::NoiseModel;
+
+use crate::config::DenoiseConfig;
+use crate::matching::{Matcher, Matches};
+use crate::DenoiseError;
+
+/// A denoised frame and the σ̂ it was filtered with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Denoised {
+    /// The filtered frame, same shape as the input.
+    pub frame: Array2<f32>,
+    /// Noise σ̂ used (e-), before multiplication by α.
+    pub sigma: f32,
+}
+
+/// Everything that depends only on the (padded) frame size.
+#[derive(Debug)]
+struct FramePlan {
+    rows: usize,
+    cols: usize,
+    transform: Arc<dyn VolumeTransform>,
+    matcher: Matcher,
+}
+
+/// The paper's full-frame denoiser. Build once, call per frame; `&self` methods, safe to share
+/// between threads. Translations run in parallel on the current rayon pool; results do not depend
+/// on the number of threads.
+#[derive(Debug)]
+pub struct Denoiser {
+    config: DenoiseConfig,
+    basis: Arc<dyn Basis>,
+    noise: Arc<dyn NoiseModel>,
+    window: Vec<f32>,
+    plans: Mutex<HashMap<(usize, usize), Arc<FramePlan>>>,
+}
+
+impl Denoiser {
+    /// Build from a config: the basis and noise estimator named in it.
+    pub fn new(config: DenoiseConfig) -> Result<Self, DenoiseError> {
+        let basis = config
+            .basis
+            .build(config.block, config.levels, config.depth_levels);
+        let noise: Arc<dyn NoiseModel> = match config.sigma {
+            Some(s) => Arc::new(tetrad_noise::FixedSigma { sigma: s as f32 }),
+            None => Arc::from(config.estimator.build()),
+        };
+        Self::with_parts(config, basis, noise)
+    }
+
+    /// Build with any basis and noise model (the plug points).
+    pub fn with_parts(
+        config: DenoiseConfig,
+        basis: Arc<dyn Basis>,
+        noise: Arc<dyn NoiseModel>,
+    ) -> Result<Self, DenoiseError> {
+        config.validate()?;
+        let n = config.block;
+        let t: Vec<f64> = (0..n)
+            .map(|i| if n == 1 { 0.5 } else { 0.1 + 0.8 * i as f64 / (n - 1) as f64 })
+            .collect();
+        let window = (0..n * n)
+            .map(|i| {
+                if config.sine_window {
+                    ((std::f64::consts::PI * t[i / n]).sin() * (std::f64::consts::PI * t[i % n]).sin())
+                        as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Ok(Denoiser {
+            config,
+            basis,
+            noise,
+            window,
+            plans: Mutex::new(HashMap::new()),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &DenoiseConfig {
+        &self.config
+    }
+
+    /// The noise model.
+    pub fn noise_model(&self) -> &dyn NoiseModel {
+        self.noise.as_ref()
+    }
+
+    /// Estimate σ̂ of a frame with the configured noise model.
+    pub fn estimate_sigma(&self, frame: ArrayView2<'_, f32>) -> Result<f32, DenoiseError> {
+        check_frame(frame, self.config.block)?;
+        let est = self.noise.estimate(frame)?;
+        est.uniform_sigma()
+            .ok_or_else(|| DenoiseError::NonUniformNoise(self.noise.name().to_string()))
+    }
+
+    /// Denoise one frame with σ̂ from the noise model and the configured α.
+    pub fn denoise(&self, frame: ArrayView2<'_, f32>) -> Result<Denoised, DenoiseError> {
+        let sigma = self.estimate_sigma(frame)?;
+        let mut out = self.denoise_alphas(frame, sigma, &[self.config.alpha])?;
+        Ok(Denoised {
+            frame: out.pop().unwrap_or_default(),
+            sigma,
+        })
+    }
+
+    /// Denoise one frame with a given σ̂ and the configured α.
+    pub fn denoise_with_sigma(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        sigma: f32,
+    ) -> Result<Array2<f32>, DenoiseError> {
+        let mut out = self.denoise_alphas(frame, sigma, &[self.config.alpha])?;
+        Ok(out.pop().unwrap_or_default())
+    }
+
+    /// Denoise one frame at several α values at once. Block matching and the forward transforms
+    /// are shared (they do not depend on α), so each extra α costs one threshold, one inverse
+    /// transform and one aggregation. Returns one frame per α, in order.
+    pub fn denoise_alphas(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        sigma: f32,
+        alphas: &[f64],
+    ) -> Result<Vec<Array2<f32>>, DenoiseError> {
+        let (h0, w0) = check_frame(frame, self.config.block)?;
+        if !sigma.is_finite() || sigma < 0.0 {
+            return Err(DenoiseError::Parameter {
+                key: "sigma".into(),
+                reason: format!("must be finite and ≥ 0, got {sigma}"),
+            });
+        }
+        if let Some(a) = alphas.iter().find(|a| !a.is_finite() || **a < 0.0) {
+            return Err(DenoiseError::Parameter {
+                key: "alpha".into(),
+                reason: format!("must be finite and ≥ 0, got {a}"),
+            });
+        }
+        let plan = self.plan_for(h0, w0)?;
+        let (h, w) = (plan.rows, plan.cols);
+        let padded = pad_reflect(frame, h, w);
+        let shifts = self.config.translation_pixels();
+
+        let per_shift: Vec<Vec<(Vec<f32>, Vec<f32>)>> = {
+            use rayon::prelude::*;
+            shifts
+                .par_iter()
+                .map(|&t| self.one_translation(&plan, &padded, t, sigma, alphas))
+                .collect()
+        };
+
+        let mut outs = Vec::with_capacity(alphas.len());
+        for ai in 0..alphas.len() {
+            let mut num = vec![0f32; h * w];
+            let mut wgt = vec![0f32; h * w];
+            for res in &per_shift {
+                let (n, g) = &res[ai];
+                for i in 0..h * w {
+                    num[i] += n[i];
+                    wgt[i] += g[i];
+                }
+            }
+            let out = Array2::from_shape_fn((h0, w0), |(y, x)| num[y * w + x] / wgt[y * w + x]);
+            outs.push(out);
+        }
+        Ok(outs)
+    }
+
+    /// Block matching of a frame as the filter does it (padded, no translation).
+    pub fn match_blocks(&self, frame: ArrayView2<'_, f32>) -> Result<Matches, DenoiseError> {
+        let (h0, w0) = check_frame(frame, self.config.block)?;
+        let plan = self.plan_for(h0, w0)?;
+        let padded = pad_reflect(frame, plan.rows, plan.cols);
+        Ok(plan.matcher.match_frame(&padded))
+    }
+
+    fn plan_for(&self, h0: usize, w0: usize) -> Result<Arc<FramePlan>, DenoiseError> {
+        let m = lcm(self.config.block, self.basis.spatial_multiple().max(1));
+        let (h, w) = (h0.div_ceil(m) * m, w0.div_ceil(m) * m);
+        let mut plans = self.plans.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = plans.get(&(h, w)) {
+            return Ok(p.clone());
+        }
+        let shape = VolumeShape {
+            depth: self.config.group_size,
+            rows: h,
+            cols: w,
+        };
+        let transform = self.basis.plan(shape)?;
+        let matcher = Matcher::new(
+            h,
+            w,
+            self.config.block,
+            self.config.group_size,
+            self.config.search_window,
+            self.config.matching,
+        );
+        let p = Arc::new(FramePlan {
+            rows: h,
+            cols: w,
+            transform,
+            matcher,
+        });
+        plans.insert((h, w), p.clone());
+        Ok(p)
+    }
+
+    /// One translation: returns (numerator, weight) images in padded-frame coordinates, per α.
+    fn one_translation(
+        &self,
+        plan: &FramePlan,
+        padded: &[f32],
+        t: usize,
+        sigma: f32,
+        alphas: &[f64],
+    ) -> Vec<(Vec<f32>, Vec<f32>)> {
+        let (h, w) = (plan.rows, plan.cols);
+        let n = self.config.block;
+        let k = self.config.group_size;
+        // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
+        let mut g = vec![0f32; h * w];
+        for y in 0..h {
+            for x in 0..w {
+                g[y * w + x] = padded[((y + t) % h) * w + (x + t) % w];
+            }
+        }
+        let matches = plan.matcher.match_frame(&g);
+        let shape = plan.transform.shape();
+        let vol = assemble(&g, h, w, n, &matches);
+
+        let spins: Vec<bool> = if self.config.cycle_spin { vec![false, true] } else { vec![false] };
+        let filtered: Vec<Vec<Vec<f32>>> = {
+            use rayon::prelude::*;
+            spins
+                .par_iter()
+                .map(|&spin| {
+                    let mut v = if spin { roll3(&vol, shape, 1) } else { vol.clone() };
+                    let mut scratch = Vec::new();
+                    plan.transform.forward_unchecked(&mut v, &mut scratch);
+                    alphas
+                        .iter()
+                        .map(|&a| {
+                            let mut c = v.clone();
+                            threshold(&mut c, plan.transform.noise_gains(), (a as f32) * sigma);
+                            plan.transform.inverse_unchecked(&mut c, &mut scratch);
+                            if spin { roll3(&c, shape, -1) } else { c }
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+        let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
+        (0..alphas.len())
+            .map(|ai| {
+                let mut est = filtered[0][ai].clone();
+                if filtered.len() > 1 {
+                    let s = 1.0 / filtered.len() as f32;
+                    for (i, e) in est.iter_mut().enumerate() {
+                        let mut acc = 0f32;
+                        for f in &filtered {
+                            acc += f[ai][i];
+                        }
+                        *e = acc * s;
+                    }
+                }
+                if self.config.clip_negative {
+                    for e in est.iter_mut() {
+                        *e = e.max(0.0);
+                    }
+                }
+                let (num, wgt) = aggregate(&est, h, w, n, k, &matches, &self.window, eps);
+                // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
+                let mut pn = vec![0f32; h * w];
+                let mut pw = vec![0f32; h * w];
+                for y in 0..h {
+                    for x in 0..w {
+                        let d = ((y + t) % h) * w + (x + t) % w;
+                        pn[d] = num[y * w + x];
+                        pw[d] = wgt[y * w + x];
+                    }
+                }
+                (pn, pw)
+            })
+            .collect()
+    }
+}
+
+/// Validate a frame: at least one block, all pixels finite. Returns (rows, cols).
+pub(crate) fn check_frame(frame: ArrayView2<'_, f32>, block: usize) -> Result<(usize, usize), DenoiseError> {
+    let (h, w) = frame.dim();
+    if h < block || w < block {
+        return Err(DenoiseError::FrameTooSmall {
+            rows: h,
+            cols: w,
+            block,
+        });
+    }
+    for ((row, col), &value) in frame.indexed_iter() {
+        if !value.is_finite() {
+            return Err(DenoiseError::NonFinite { row, col, value });
+        }
+    }
+    Ok((h, w))
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+fn lcm(a: usize, b: usize) -> usize {
+    a / gcd(a, b) * b
+}
+
+/// Half-sample symmetric index into `0..n`.
+fn reflect(i: usize, n: usize) -> usize {
+    let m = i % (2 * n);
+    if m < n { m } else { 2 * n - 1 - m }
+}
+
+/// Pad to `h × w` by mirror reflection at the bottom and right edges.
+fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
+    let (h0, w0) = frame.dim();
+    let mut out = vec![0f32; h * w];
+    for y in 0..h {
+        let sy = reflect(y, h0);
+        for x in 0..w {
+            out[y * w + x] = frame[[sy, reflect(x, w0)]];
+        }
+    }
+    out
+}
+
+/// The frame-sized volume: slice k holds, at each tile's position, the k-th block matched to it.
+fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches) -> Vec<f32> {
+    let k = m.k;
+    let mut vol = vec![0f32; k * h * w];
+    let (_, tx) = m.tiles;
+    for (t, group) in m.positions.chunks(k).enumerate() {
+        let (py, px) = ((t / tx) * n, (t % tx) * n);
+        for (z, &(my, mx)) in group.iter().enumerate() {
+            let (my, mx) = (my as usize, mx as usize);
+            for a in 0..n {
+                let dst = &mut vol[(z * h + py + a) * w + px..(z * h + py + a) * w + px + n];
+                let sy = (my + a) % h;
+                if mx + n <= w {
+                    dst.copy_from_slice(&g[sy * w + mx..sy * w + mx + n]);
+                } else {
+                    for (b, d) in dst.iter_mut().enumerate() {
+                        *d = g[sy * w + (mx + b) % w];
+                    }
+                }
+            }
+        }
+    }
+    vol
+}
+
+/// Circular shift by `s` along all three axes.
+fn roll3(v: &[f32], shape: VolumeShape, s: isize) -> Vec<f32> {
+    let [d, h, w] = shape.dims();
+    let mut out = vec![0f32; v.len()];
+    let sh = |i: usize, n: usize| ((i as isize + s).rem_euclid(n as isize)) as usize;
+    for z in 0..d {
+        let zd = sh(z, d);
+        for y in 0..h {
+            let yd = sh(y, h);
+            let src = &v[(z * h + y) * w..(z * h + y + 1) * w];
+            let dst = &mut out[(zd * h + yd) * w..(zd * h + yd + 1) * w];
+            let xs = sh(0, w);
+            dst[xs..].copy_from_slice(&src[..w - xs]);
+            dst[..xs].copy_from_slice(&src[w - xs..]);
+        }
+    }
+    out
+}
+
+/// Hard threshold: zero every coefficient with |c| < thr·gain (gain 0: kept).
+fn threshold(c: &mut [f32], gains: &[f32], thr: f32) {
+    for (v, g) in c.iter_mut().zip(gains) {
+        if v.abs() < thr * g {
+            *v = 0.0;
+        }
+    }
+}
+
+/// 3D total variation of a filtered group: ¼Σ|Δ³ₓ| + ¼Σ|Δ³ᵧ| + Σ|Δ_z|.
+fn tv3d(group: &[f32], n: usize, k: usize) -> f32 {
+    let mut tx = 0f32;
+    let mut ty = 0f32;
+    let mut tz = 0f32;
+    for z in 0..k {
+        let s = &group[z * n * n..(z + 1) * n * n];
+        for a in 0..n {
+            for b in 0..n.saturating_sub(3) {
+                let r = &s[a * n + b..];
+                tx += (r[3] - 3.0 * r[2] + 3.0 * r[1] - r[0]).abs();
+                let c = |i: usize| s[(b + i) * n + a];
+                ty += (c(3) - 3.0 * c(2) + 3.0 * c(1) - c(0)).abs();
+            }
+        }
+        if z + 1 < k {
+            let s2 = &group[(z + 1) * n * n..(z + 2) * n * n];
+            for (p, q) in s.iter().zip(s2) {
+                tz += (q - p).abs();
+            }
+        }
+    }
+    0.25 * tx + 0.25 * ty + tz
+}
+
+/// Inverse-TV weighted aggregation of every group at its matched positions.
+#[allow(clippy::too_many_arguments)]
+fn aggregate(
+    est: &[f32],
+    h: usize,
+    w: usize,
+    n: usize,
+    k: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut num = vec![0f32; h * w];
+    let mut wgt = vec![0f32; h * w];
+    let (_, tx) = m.tiles;
+    let mut group = vec![0f32; k * n * n];
+    for (t, pos) in m.positions.chunks(k).enumerate() {
+        let (py, px) = ((t / tx) * n, (t % tx) * n);
+        for z in 0..k {
+            for a in 0..n {
+                let src = &est[(z * h + py + a) * w + px..(z * h + py + a) * w + px + n];
+                group[(z * n + a) * n..(z * n + a + 1) * n].copy_from_slice(src);
+            }
+        }
+        let wt = 1.0 / (tv3d(&group, n, k) + eps);
+        for (z, &(my, mx)) in pos.iter().enumerate() {
+            let (my, mx) = (my as usize, mx as usize);
+            for a in 0..n {
+                let y = (my + a) % h;
+                for b in 0..n {
+                    let x = (mx + b) % w;
+                    let ww = wt * window[a * n + b];
+                    num[y * w + x] += ww * group[(z * n + a) * n + b];
+                    wgt[y * w + x] += ww;
+                }
+            }
+        }
+    }
+    (num, wgt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tv_of_constant_and_ramp_is_zero_in_plane() {
+        let n = 8;
+        let k = 4;
+        let g = vec![3.0f32; k * n * n];
+        assert_eq!(tv3d(&g, n, k), 0.0);
+        // quadratic ramp has zero third difference
+        let q: Vec<f32> = (0..k * n * n).map(|i| ((i % n) as f32).powi(2)).collect();
+        assert_eq!(tv3d(&q, n, k), 0.0);
+        // a step along depth costs its size times the slice area
+        let mut s = vec![0f32; k * n * n];
+        for v in &mut s[n * n..] {
+            *v = 1.0;
+        }
+        assert!((tv3d(&s, n, k) - (n * n) as f32).abs() < 1e-4);
+    }
+
+    #[test]
+    fn roll_is_invertible() {
+        let shape = VolumeShape { depth: 4, rows: 8, cols: 16 };
+        let v: Vec<f32> = (0..shape.len()).map(|i| i as f32).collect();
+        let r = roll3(&v, shape, 1);
+        assert_ne!(r, v);
+        assert_eq!(roll3(&r, shape, -1), v);
+        assert_eq!(r[(1 * 8 + 1) * 16 + 1], v[0]);
+    }
+}

@@ -1,0 +1,46 @@
+//! # tetrad-denoise
+//!
+//! The full-frame collaborative filter of Schwartz et al., "Full frame denoising for pyramid
+//! wavefront sensors" (§2.1), with the details of its reference [6] (G-BM3D, Sanders & Larkin):
+//!
+//! 1. **Block matching** ([`matching`]): the frame (all four pupils as one image, periodic
+//!    boundaries) is tiled by non-overlapping N×N reference blocks; for each, the K − 1 nearest
+//!    blocks in an M_loc × M_loc window (squared Euclidean distance from a norm map and
+//!    inner products, direct or by FFT) join it, the reference first.
+//! 2. **Volume**: a frame-sized volume of depth K; slice 0 is the frame, slice k holds the k-th
+//!    match of every tile at that tile's position.
+//! 3. **One 3D transform** of the whole volume through the [`tetrad_bases::Basis`] plug point
+//!    (default bior1.5 × Haar, 3 levels), hard threshold at α·σ̂·(subband noise gain), the
+//!    approximation band untouched, inverse transform.
+//! 4. **Cycle spinning**: a second pass on the volume shifted by (1, 1, 1), un-shifted and
+//!    averaged; then clip to ≥ 0 (switchable).
+//! 5. **Aggregation**: each group's blocks are added back at their matched positions with weight
+//!    1/(TV₃D(group) + ε) times a separable sine window.
+//! 6. **Translations** 0, N/4, N/2 of the frame (in parallel); numerators and weights are summed
+//!    over translations, then divided.
+//!
+//! Frames of any size ≥ one block are accepted: they are padded by mirror reflection (bottom,
+//! right) to a multiple of lcm(N, 2^levels) and cropped back.
+//!
+//! ```
+//! use ndarray::Array2;
+//! use tetrad_denoise::{DenoiseConfig, Denoiser};
+//!
+//! let frame = Array2::from_shape_fn((48, 48), |(r, c)| ((r * 7 + c * 3) % 5) as f32);
+//! let denoiser = Denoiser::new(DenoiseConfig::default()).unwrap();
+//! let out = denoiser.denoise(frame.view()).unwrap();
+//! assert_eq!(out.frame.dim(), (48, 48));
+//! assert!(out.frame.iter().all(|v| v.is_finite()));
+//! ```
+#![warn(missing_docs)]
+
+mod config;
+mod error;
+mod filter;
+pub mod matching;
+
+pub use config::{DenoiseConfig, MatchingMethod};
+pub use error::DenoiseError;
+pub use filter::{Denoised, Denoiser};
+pub use tetrad_bases::BasisKind;
+pub use tetrad_noise::EstimatorKind;

@@ -1,0 +1,399 @@
+//! Block matching on a periodic frame.
+//!
+//! Distances are `‖r‖² + ‖c‖² − 2⟨r, c⟩` with a norm map of all N×N blocks (periodic wrap) and
+//! the inner products over the search window computed either directly (sliding inner products,
+//! vectorised over the window's columns) or by one FFT cross-correlation per reference block.
+//!
+//! Both paths return *identical* matches: the FFT path (in f64) only shortlists the candidates
+//! whose distance is within a safe tolerance of the K-th smallest, then recomputes their
+//! distances with exactly the arithmetic of the direct path and selects among them. Ties are
+//! broken by candidate position (row-major index), so integer-valued frames with many equal
+//! blocks (dark background) match deterministically.
+//!
+//! [`MatchingMethod::Auto`] picks the path from a cost model measured on this code: the direct
+//! path costs N²·M² multiply-adds per tile (vectorised), the FFT path three 2D FFTs of size
+//! (M+N−1)²; direct wins for the paper's 8×8 blocks and 32×32 window (see `tetrad bench matching`).
+
+use std::sync::Arc;
+
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
+
+use crate::config::MatchingMethod;
+
+/// Matches of one frame: for each reference tile (row-major over the tile grid) `k` block
+/// positions `(row, col)` of top-left corners, the reference first.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Matches {
+    /// Blocks per group.
+    pub k: usize,
+    /// Tile grid rows × cols.
+    pub tiles: (usize, usize),
+    /// `tiles.0 * tiles.1 * k` positions.
+    pub positions: Vec<(u32, u32)>,
+}
+
+impl Matches {
+    /// The `k` positions matched to tile `t`.
+    pub fn group(&self, t: usize) -> &[(u32, u32)] {
+        &self.positions[t * self.k..(t + 1) * self.k]
+    }
+}
+
+/// A block matcher planned for one frame size.
+#[derive(Clone)]
+pub struct Matcher {
+    rows: usize,
+    cols: usize,
+    block: usize,
+    k: usize,
+    /// Effective window (rows, cols), clamped to the frame.
+    win: (usize, usize),
+    method: MatchingMethod,
+    fft: Option<FftPlan>,
+}
+
+impl std::fmt::Debug for Matcher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Matcher")
+            .field("rows", &self.rows)
+            .field("cols", &self.cols)
+            .field("block", &self.block)
+            .field("k", &self.k)
+            .field("win", &self.win)
+            .field("method", &self.method)
+            .finish()
+    }
+}
+
+#[derive(Clone)]
+struct FftPlan {
+    py: usize,
+    px: usize,
+    fwd_r: Arc<dyn Fft<f64>>,
+    inv_r: Arc<dyn Fft<f64>>,
+    fwd_c: Arc<dyn Fft<f64>>,
+    inv_c: Arc<dyn Fft<f64>>,
+}
+
+/// Estimated cost (arbitrary units, measured ratio) of the direct and FFT paths for one tile.
+pub fn path_costs(block: usize, win: (usize, usize)) -> (f64, f64) {
+    let direct = (block * block * win.0 * win.1) as f64;
+    let py = (win.0 + block - 1) as f64;
+    let px = (win.1 + block - 1) as f64;
+    // three complex f64 2D FFTs ≈ 3 · 5 · P² log2(P²) flops, each ≈ 8× a vectorised f32 madd
+    let fft = 3.0 * 5.0 * py * px * (py * px).log2() * 8.0 / 5.0;
+    (direct, fft)
+}
+
+impl Matcher {
+    /// Plan matching of `block`×`block` blocks on a `rows`×`cols` periodic frame, keeping `k`
+    /// per group within a `window`×`window` search window.
+    pub fn new(
+        rows: usize,
+        cols: usize,
+        block: usize,
+        k: usize,
+        window: usize,
+        method: MatchingMethod,
+    ) -> Self {
+        let win = (window.min(rows).max(1), window.min(cols).max(1));
+        let method = match method {
+            MatchingMethod::Auto => {
+                let (d, f) = path_costs(block, win);
+                if f < d {
+                    MatchingMethod::Fft
+                } else {
+                    MatchingMethod::Direct
+                }
+            }
+            m => m,
+        };
+        let fft = (method == MatchingMethod::Fft).then(|| {
+            let py = win.0 + block - 1;
+            let px = win.1 + block - 1;
+            let mut p = FftPlanner::<f64>::new();
+            FftPlan {
+                py,
+                px,
+                fwd_r: p.plan_fft_forward(px),
+                inv_r: p.plan_fft_inverse(px),
+                fwd_c: p.plan_fft_forward(py),
+                inv_c: p.plan_fft_inverse(py),
+            }
+        });
+        Matcher {
+            rows,
+            cols,
+            block,
+            k,
+            win,
+            method,
+            fft,
+        }
+    }
+
+    /// The path actually used ([`MatchingMethod::Direct`] or [`MatchingMethod::Fft`]).
+    pub fn method(&self) -> MatchingMethod {
+        self.method
+    }
+
+    /// Squared norms of all N×N blocks (top-left at every pixel, periodic), row-major.
+    pub fn norm_map(&self, frame: &[f32]) -> Vec<f32> {
+        let (h, w, n) = (self.rows, self.cols, self.block);
+        let mut hs = vec![0f32; h * w];
+        for y in 0..h {
+            let row = &frame[y * w..(y + 1) * w];
+            for x in 0..w {
+                let mut s = 0f32;
+                for b in 0..n {
+                    let v = row[(x + b) % w];
+                    s += v * v;
+                }
+                hs[y * w + x] = s;
+            }
+        }
+        let mut out = vec![0f32; h * w];
+        for y in 0..h {
+            let o = &mut out[y * w..(y + 1) * w];
+            for a in 0..n {
+                let src = &hs[((y + a) % h) * w..((y + a) % h + 1) * w];
+                for (oi, si) in o.iter_mut().zip(src) {
+                    *oi += si;
+                }
+            }
+        }
+        out
+    }
+
+    /// Periodic extension of the frame so that every tile's window is a plain sub-array:
+    /// `ext[u][v] = frame[(u − My/2) mod H][(v − Mx/2) mod W]`.
+    fn extend(&self, frame: &[f32]) -> (Vec<f32>, usize) {
+        let (h, w) = (self.rows, self.cols);
+        let eh = h + self.win.0 + self.block;
+        let ew = w + self.win.1 + self.block;
+        let (oy, ox) = (self.win.0 / 2, self.win.1 / 2);
+        let mut ext = vec![0f32; eh * ew];
+        for u in 0..eh {
+            let sy = (u + h * 4 - oy % h) % h;
+            for v in 0..ew {
+                let sx = (v + w * 4 - ox % w) % w;
+                ext[u * ew + v] = frame[sy * w + sx];
+            }
+        }
+        (ext, ew)
+    }
+
+    /// Match every non-overlapping tile of `frame` (row-major `rows × cols`, periodic).
+    pub fn match_frame(&self, frame: &[f32]) -> Matches {
+        let (h, w, n, k) = (self.rows, self.cols, self.block, self.k);
+        let norms = self.norm_map(frame);
+        let (ext, ew) = self.extend(frame);
+        let (ty, tx) = (h / n, w / n);
+        let (my, mx) = self.win;
+        let mut positions = Vec::with_capacity(ty * tx * k);
+        let mut ip = vec![0f32; my * mx];
+        let mut cand: Vec<(f32, u32)> = Vec::with_capacity(my * mx);
+        let mut reference = vec![0f32; n * n];
+        let mut fft_buf = FftBuffers::default();
+        for tyi in 0..ty {
+            for txi in 0..tx {
+                let (py, px) = (tyi * n, txi * n);
+                for a in 0..n {
+                    reference[a * n..(a + 1) * n]
+                        .copy_from_slice(&frame[(py + a) * w + px..(py + a) * w + px + n]);
+                }
+                let nr = norms[py * w + px];
+                let cand_pos = |i: usize, j: usize| -> (usize, usize) {
+                    ((py + h * 4 + i - my / 2) % h, (px + w * 4 + j - mx / 2) % w)
+                };
+                cand.clear();
+                match &self.fft {
+                    None => {
+                        direct_inner_products(&reference, n, &ext, ew, py, px, my, mx, &mut ip);
+                        for i in 0..my {
+                            for j in 0..mx {
+                                if i == my / 2 && j == mx / 2 {
+                                    continue;
+                                }
+                                let (cy, cx) = cand_pos(i, j);
+                                let d = nr + norms[cy * w + cx] - 2.0 * ip[i * mx + j];
+                                cand.push((d, (cy * w + cx) as u32));
+                            }
+                        }
+                    }
+                    Some(plan) => {
+                        let approx = fft_buf.correlate(plan, &reference, n, &ext, ew, py, px, my, mx);
+                        // approximate distances, then the K-th smallest, then exact refinement
+                        let mut approx_d: Vec<(f64, usize, usize)> = Vec::with_capacity(my * mx);
+                        let mut nmax = 0f32;
+                        for i in 0..my {
+                            for j in 0..mx {
+                                if i == my / 2 && j == mx / 2 {
+                                    continue;
+                                }
+                                let (cy, cx) = cand_pos(i, j);
+                                let nc = norms[cy * w + cx];
+                                nmax = nmax.max(nc);
+                                let d = nr as f64 + nc as f64 - 2.0 * approx[i * mx + j];
+                                approx_d.push((d, i, j));
+                            }
+                        }
+                        let keep = (k - 1).min(approx_d.len());
+                        if keep > 0 {
+                            let mut ds: Vec<f64> = approx_d.iter().map(|c| c.0).collect();
+                            ds.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
+                            let tol = 1e-4 * (nr as f64 + nmax as f64) + 1e-30;
+                            let limit = ds[keep - 1] + tol;
+                            for &(d, i, j) in &approx_d {
+                                if d <= limit {
+                                    let (cy, cx) = cand_pos(i, j);
+                                    let dot = direct_dot(&reference, n, &ext, ew, py + i, px + j);
+                                    let de = nr + norms[cy * w + cx] - 2.0 * dot;
+                                    cand.push((de, (cy * w + cx) as u32));
+                                }
+                            }
+                        }
+                    }
+                }
+                positions.push((py as u32, px as u32));
+                let keep = (k - 1).min(cand.len());
+                let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+                if keep > 0 {
+                    if keep < cand.len() {
+                        cand.select_nth_unstable_by(keep - 1, order);
+                    }
+                    cand[..keep].sort_unstable_by(order);
+                }
+                for c in &cand[..keep] {
+                    positions.push(((c.1 as usize / w) as u32, (c.1 as usize % w) as u32));
+                }
+                // fewer candidates than K − 1 (tiny frames): pad with the reference
+                for _ in keep..k - 1 {
+                    positions.push((py as u32, px as u32));
+                }
+            }
+        }
+        Matches {
+            k,
+            tiles: (ty, tx),
+            positions,
+        }
+    }
+}
+
+/// `ip[i][j] = Σ_a Σ_b r[a][b] · ext[py+i+a][px+j+b]`, accumulated in the order a, b.
+#[allow(clippy::too_many_arguments)]
+fn direct_inner_products(
+    r: &[f32],
+    n: usize,
+    ext: &[f32],
+    ew: usize,
+    py: usize,
+    px: usize,
+    my: usize,
+    mx: usize,
+    ip: &mut [f32],
+) {
+    for i in 0..my {
+        let out = &mut ip[i * mx..(i + 1) * mx];
+        out.fill(0.0);
+        for a in 0..n {
+            let row = &ext[(py + i + a) * ew + px..];
+            for b in 0..n {
+                let c = r[a * n + b];
+                for (o, e) in out.iter_mut().zip(&row[b..b + mx]) {
+                    *o += c * e;
+                }
+            }
+        }
+    }
+}
+
+/// One inner product with exactly the arithmetic of [`direct_inner_products`].
+fn direct_dot(r: &[f32], n: usize, ext: &[f32], ew: usize, y: usize, x: usize) -> f32 {
+    let mut s = 0f32;
+    for a in 0..n {
+        for b in 0..n {
+            s += r[a * n + b] * ext[(y + a) * ew + x + b];
+        }
+    }
+    s
+}
+
+#[derive(Default)]
+struct FftBuffers {
+    win: Vec<Complex<f64>>,
+    refb: Vec<Complex<f64>>,
+    col: Vec<Complex<f64>>,
+    out: Vec<f64>,
+}
+
+impl FftBuffers {
+    /// Cross-correlation of the reference with its window by 2D FFTs (f64).
+    #[allow(clippy::too_many_arguments)]
+    fn correlate(
+        &mut self,
+        plan: &FftPlan,
+        r: &[f32],
+        n: usize,
+        ext: &[f32],
+        ew: usize,
+        py: usize,
+        px: usize,
+        my: usize,
+        mx: usize,
+    ) -> &[f64] {
+        let (ph, pw) = (plan.py, plan.px);
+        self.win.clear();
+        self.win.resize(ph * pw, Complex::new(0.0, 0.0));
+        self.refb.clear();
+        self.refb.resize(ph * pw, Complex::new(0.0, 0.0));
+        for u in 0..ph {
+            for v in 0..pw {
+                self.win[u * pw + v].re = ext[(py + u) * ew + px + v] as f64;
+            }
+        }
+        for a in 0..n {
+            for b in 0..n {
+                self.refb[a * pw + b].re = r[a * n + b] as f64;
+            }
+        }
+        self.fft2(plan, true, true);
+        self.fft2(plan, false, true);
+        for (wv, rv) in self.win.iter_mut().zip(&self.refb) {
+            *wv *= rv.conj();
+        }
+        self.fft2(plan, true, false);
+        let scale = 1.0 / (ph * pw) as f64;
+        self.out.clear();
+        self.out.resize(my * mx, 0.0);
+        for i in 0..my {
+            for j in 0..mx {
+                self.out[i * mx + j] = self.win[i * pw + j].re * scale;
+            }
+        }
+        &self.out
+    }
+
+    fn fft2(&mut self, plan: &FftPlan, window: bool, forward: bool) {
+        let (ph, pw) = (plan.py, plan.px);
+        let buf = if window { &mut self.win } else { &mut self.refb };
+        let (row_fft, col_fft) = if forward {
+            (&plan.fwd_r, &plan.fwd_c)
+        } else {
+            (&plan.inv_r, &plan.inv_c)
+        };
+        row_fft.process(buf);
+        self.col.resize(ph, Complex::new(0.0, 0.0));
+        for v in 0..pw {
+            for u in 0..ph {
+                self.col[u] = buf[u * pw + v];
+            }
+            col_fft.process(&mut self.col);
+            for u in 0..ph {
+                buf[u * pw + v] = self.col[u];
+            }
+        }
+    }
+}

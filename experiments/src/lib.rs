@@ -1,0 +1,8 @@
+//! # tetrad-experiments
+//!
+//! The `tetrad` command line and the pieces it is made of: `.npy` input/output ([`npy`]), the
+//! OOPAO reference frames and the modal scores of a denoiser ([`reference`]).
+#![warn(missing_docs)]
+
+pub mod npy;
+pub mod reference;

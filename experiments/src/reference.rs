@@ -1,0 +1,284 @@
+//! The OOPAO reference frames of the paper's VLT system (a compact copy in `data/oopao-vlt/`,
+//! made by `data/oopao-vlt/make_fixtures.py` from `shared/reference/oopao-vlt/`) and the modal
+//! scores of a denoiser on them.
+//!
+//! **Modal error ratio** (lower is better, 1 = no gain): with `R = pinv(IM[:, :n])` and
+//! `m = R s`, `Σ‖m(denoised) − m(noiseless)‖² / Σ‖m(noisy) − m(noiseless)‖²` over all frames.
+//! **Modal gain**: `Σ m_den·m_0 / Σ m_0·m_0` (1 = unbiased; a denoiser with gain g turns the loop
+//! gain 0.4 into about 0.4·g). The noiseless slopes are OOPAO's own; the noisy and denoised
+//! slopes are computed by [`tetrad_sim::SlopeGeometry`] (checked against OOPAO's noisy slopes in
+//! the tests).
+
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array2, Array3, ArrayView2};
+use rayon::prelude::*;
+use serde::Serialize;
+use tetrad_denoise::Denoiser;
+use tetrad_sim::SlopeGeometry;
+
+use crate::npy::{read_2d, read_any_f64};
+
+/// The repository's copy of the reference data.
+pub fn default_data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/oopao-vlt")
+}
+
+/// Errors loading or scoring reference data.
+#[derive(Debug, thiserror::Error)]
+pub enum ReferenceError {
+    /// A file could not be read.
+    #[error(transparent)]
+    Npy(#[from] crate::npy::NpyError),
+    /// Inconsistent data.
+    #[error("reference data: {0}")]
+    Data(String),
+    /// Slope geometry problem.
+    #[error(transparent)]
+    Slopes(#[from] tetrad_sim::SlopeError),
+    /// Denoiser failure on a frame.
+    #[error("frame {frame}: {source}")]
+    Denoise {
+        /// Frame index.
+        frame: usize,
+        /// Cause.
+        source: tetrad_denoise::DenoiseError,
+    },
+}
+
+/// Projection of slopes on the first `n` KL modes: `m = pinv(IM[:, :n]) s`, computed as the
+/// least-squares solution through the Cholesky factor of `IMᵀIM` (IM has full column rank).
+#[derive(Clone, Debug)]
+pub struct ModalProjector {
+    n: usize,
+    imt: Array2<f64>,
+    chol: Vec<f64>,
+}
+
+impl ModalProjector {
+    /// From an interaction matrix `[n_slopes, ≥ n]`, using its first `n` columns.
+    pub fn new(im: ArrayView2<'_, f64>, n: usize) -> Result<Self, ReferenceError> {
+        if n == 0 || n > im.ncols() {
+            return Err(ReferenceError::Data(format!(
+                "{n} modes requested from an interaction matrix with {} columns",
+                im.ncols()
+            )));
+        }
+        let imt = im.slice(ndarray::s![.., ..n]).t().to_owned();
+        let g = imt.dot(&imt.t());
+        // Cholesky G = L Lᵀ, L stored row-major lower
+        let mut l = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                let mut s = g[[i, j]];
+                for k in 0..j {
+                    s -= l[i * n + k] * l[j * n + k];
+                }
+                if i == j {
+                    if s <= 0.0 {
+                        return Err(ReferenceError::Data(format!(
+                            "interaction matrix columns are not independent (pivot {i})"
+                        )));
+                    }
+                    l[i * n + i] = s.sqrt();
+                } else {
+                    l[i * n + j] = s / l[j * n + j];
+                }
+            }
+        }
+        Ok(ModalProjector { n, imt, chol: l })
+    }
+
+    /// Number of modes.
+    pub fn n_modes(&self) -> usize {
+        self.n
+    }
+
+    /// Modal coefficients of a slope vector.
+    pub fn project(&self, s: &[f64]) -> Vec<f64> {
+        let n = self.n;
+        let b = self.imt.dot(&ndarray::ArrayView1::from(s));
+        let mut y = b.to_vec();
+        for i in 0..n {
+            let mut v = y[i];
+            for k in 0..i {
+                v -= self.chol[i * n + k] * y[k];
+            }
+            y[i] = v / self.chol[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut v = y[i];
+            for k in i + 1..n {
+                v -= self.chol[k * n + i] * y[k];
+            }
+            y[i] = v / self.chol[i * n + i];
+        }
+        y
+    }
+}
+
+/// The geometry and interaction matrix shared by all magnitudes.
+#[derive(Clone, Debug)]
+pub struct OopaoReference {
+    /// Slope geometry (valid pixels, reference slopes).
+    pub geometry: SlopeGeometry,
+    /// Interaction matrix, first 125 KL modes, `[632, 125]`.
+    pub im: Array2<f64>,
+    dir: PathBuf,
+}
+
+/// Frames of one magnitude.
+#[derive(Clone, Debug)]
+pub struct MagnitudeSet {
+    /// Guide-star magnitude.
+    pub mag: u32,
+    /// KL modes the loop controlled (the modal metric uses these).
+    pub n_modes: usize,
+    /// Noisy frames `[200, 48, 48]`.
+    pub noisy: Array3<f32>,
+    /// OOPAO's noiseless slopes `[200, 632]`.
+    pub noiseless_slopes: Array2<f64>,
+    /// Noiseless flux summed over the valid pixels, per frame.
+    pub noiseless_valid_flux: Vec<f64>,
+    /// OOPAO's noisy slopes of the first 20 frames `[20, 632]` (cross-check of our slopes).
+    pub noisy_slopes_first20: Array2<f64>,
+}
+
+impl OopaoReference {
+    /// Load from a folder laid out like `data/oopao-vlt/`.
+    pub fn load(dir: &Path) -> Result<Self, ReferenceError> {
+        let mask = read_2d(&dir.join("valid_pixel_mask_48x48.npy"), Some((48, 48)))?.mapv(|v| v != 0.0);
+        let reference = read_2d(&dir.join("reference_slopes_2D.npy"), Some((40, 20)))?.mapv(|v| v as f32);
+        let geometry = SlopeGeometry::vlt_48(mask.view(), reference.view())?;
+        let im = read_2d(&dir.join("interaction_matrix_KL125.npy"), None)?;
+        if im.nrows() != geometry.reference.len() {
+            return Err(ReferenceError::Data(format!(
+                "interaction matrix has {} rows for {} slopes",
+                im.nrows(),
+                geometry.reference.len()
+            )));
+        }
+        Ok(OopaoReference {
+            geometry,
+            im,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// Load the frames of magnitude 14 (125 modes) or 16 (20 modes).
+    pub fn magnitude(&self, mag: u32) -> Result<MagnitudeSet, ReferenceError> {
+        let n_modes = match mag {
+            14 => 125,
+            16 => 20,
+            _ => return Err(ReferenceError::Data(format!("no reference frames at magnitude {mag} (have 14, 16)"))),
+        };
+        let (shape, v) = read_any_f64(&self.dir.join(format!("frames_mag{mag}_noisy_i8.npy")))?;
+        if shape.len() != 3 || shape[1] != 48 || shape[2] != 48 {
+            return Err(ReferenceError::Data(format!("noisy frames have shape {shape:?}")));
+        }
+        let noisy = Array3::from_shape_vec((shape[0], 48, 48), v.into_iter().map(|x| x as f32).collect())
+            .map_err(|e| ReferenceError::Data(e.to_string()))?;
+        let noiseless_slopes = read_2d(&self.dir.join(format!("slopes_mag{mag}_noiseless.npy")), Some((shape[0], 632)))?;
+        let noisy_slopes_first20 = read_2d(&self.dir.join(format!("slopes_mag{mag}_noisy_first20.npy")), Some((20, 632)))?;
+        let (_, flux) = read_any_f64(&self.dir.join(format!("valid_flux_noiseless_mag{mag}.npy")))?;
+        if flux.len() != shape[0] {
+            return Err(ReferenceError::Data("flux file length differs from the frame count".into()));
+        }
+        Ok(MagnitudeSet {
+            mag,
+            n_modes,
+            noisy,
+            noiseless_slopes,
+            noiseless_valid_flux: flux,
+            noisy_slopes_first20,
+        })
+    }
+}
+
+/// Scores of one denoiser setting on one magnitude.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Score {
+    /// Guide-star magnitude.
+    pub mag: u32,
+    /// KL modes in the metric.
+    pub n_modes: usize,
+    /// Threshold factor α.
+    pub alpha: f64,
+    /// Modal error ratio (denoised vs noisy; lower is better).
+    pub modal_error_ratio: f64,
+    /// Modal gain of the denoised slopes on the noiseless ones (1 = unbiased).
+    pub modal_gain: f64,
+    /// Modal gain of the noisy slopes (reference for the above).
+    pub modal_gain_noisy: f64,
+    /// Mean over frames of (denoised − noiseless) flux summed over the valid pixels (e-).
+    pub flux_change_mean: f64,
+    /// Mean noiseless valid flux (e-), for scale.
+    pub noiseless_flux_mean: f64,
+    /// Mean σ̂ over frames (e-).
+    pub sigma_mean: f64,
+    /// Frames scored.
+    pub frames: usize,
+}
+
+/// Denoise every frame of `set` at each α (σ̂ per frame from the denoiser's noise model) and score.
+pub fn score_denoiser(
+    reference: &OopaoReference,
+    set: &MagnitudeSet,
+    denoiser: &Denoiser,
+    alphas: &[f64],
+) -> Result<Vec<Score>, ReferenceError> {
+    let proj = ModalProjector::new(reference.im.view(), set.n_modes)?;
+    let geo = &reference.geometry;
+    let nf = set.noisy.dim().0;
+    type PerFrame = (f64, Vec<f64>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>);
+    let per_frame: Vec<PerFrame> = (0..nf)
+        .into_par_iter()
+        .map(|i| -> Result<PerFrame, ReferenceError> {
+            let frame = set.noisy.index_axis(ndarray::Axis(0), i);
+            let sigma = denoiser
+                .estimate_sigma(frame)
+                .map_err(|source| ReferenceError::Denoise { frame: i, source })?;
+            let outs = denoiser
+                .denoise_alphas(frame, sigma, alphas)
+                .map_err(|source| ReferenceError::Denoise { frame: i, source })?;
+            let m0 = proj.project(set.noiseless_slopes.row(i).as_slice().unwrap_or(&set.noiseless_slopes.row(i).to_vec()));
+            let mn = proj.project(&geo.slopes(frame)?);
+            let mut md = Vec::with_capacity(alphas.len());
+            let mut flux = Vec::with_capacity(alphas.len());
+            for o in &outs {
+                md.push(proj.project(&geo.slopes(o.view())?));
+                flux.push(geo.valid_flux(o.view()));
+            }
+            Ok((sigma as f64, m0, md, mn, flux))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut scores = Vec::with_capacity(alphas.len());
+    for (ai, &alpha) in alphas.iter().enumerate() {
+        let (mut e_den, mut e_noisy, mut dot_den, mut dot_noisy, mut norm0, mut dflux, mut sig) =
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for (i, (sigma, m0, md, mn, flux)) in per_frame.iter().enumerate() {
+            for j in 0..m0.len() {
+                e_den += (md[ai][j] - m0[j]).powi(2);
+                e_noisy += (mn[j] - m0[j]).powi(2);
+                dot_den += md[ai][j] * m0[j];
+                dot_noisy += mn[j] * m0[j];
+                norm0 += m0[j] * m0[j];
+            }
+            dflux += flux[ai] - set.noiseless_valid_flux[i];
+            sig += sigma;
+        }
+        scores.push(Score {
+            mag: set.mag,
+            n_modes: set.n_modes,
+            alpha,
+            modal_error_ratio: e_den / e_noisy,
+            modal_gain: dot_den / norm0,
+            modal_gain_noisy: dot_noisy / norm0,
+            flux_change_mean: dflux / nf as f64,
+            noiseless_flux_mean: set.noiseless_valid_flux.iter().sum::<f64>() / nf as f64,
+            sigma_mean: sig / nf as f64,
+            frames: nf,
+        });
+    }
+    Ok(scores)
+}
