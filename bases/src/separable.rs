@@ -4,8 +4,7 @@
 use std::sync::Arc;
 
 use crate::wavelet::{
-    AxisFilters, AxisGains, Lines, Wavelet, analyze_contiguous, analyze_rows, axis_gains,
-    synthesize_contiguous, synthesize_rows,
+    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lifting_lines, synthesize_rows,
 };
 use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
 
@@ -106,8 +105,8 @@ impl SeparablePlan {
     }
 
     fn scratch_len(&self) -> usize {
-        let [d, r, c] = self.shape.dims();
-        d.max(r) * c + c
+        // transpose buffer + row scratch, each at most the whole volume
+        2 * self.shape.len()
     }
 }
 
@@ -239,13 +238,44 @@ impl SeparablePlan {
                         synthesize_rows(f, data, lines, scratch)
                     }
                 }
-                _ => {
+                _ if f.lifting.is_some() => {
+                    let c = f.lifting.unwrap_or((0.0, 0.0));
                     for z in 0..dz {
-                        let slab = &mut data[z * plane..];
-                        if forward {
-                            analyze_contiguous(f, slab, dx, dy, cc, scratch)
-                        } else {
-                            synthesize_contiguous(f, slab, dx, dy, cc, scratch)
+                        lifting_lines(c, &mut data[z * plane..], dx, dy, cc, scratch, forward);
+                    }
+                }
+                _ => {
+                    // The last axis is contiguous: transpose the sub-box to [x][z][y] so that
+                    // the transform runs as row operations over dz·dy contiguous values.
+                    let width = dz * dy;
+                    let (t, rest) = scratch.split_at_mut(dx * width);
+                    for z in 0..dz {
+                        let slab = &data[z * plane..];
+                        for x in 0..dx {
+                            let dst = &mut t[x * width + z * dy..x * width + z * dy + dy];
+                            for (y, v) in dst.iter_mut().enumerate() {
+                                *v = slab[y * cc + x];
+                            }
+                        }
+                    }
+                    let lines = Lines {
+                        n: dx,
+                        stride: width,
+                        width,
+                        groups: 1,
+                        group_stride: 0,
+                    };
+                    if forward {
+                        analyze_rows(f, t, lines, rest)
+                    } else {
+                        synthesize_rows(f, t, lines, rest)
+                    }
+                    for z in 0..dz {
+                        for y in 0..dy {
+                            let dst = &mut data[z * plane + y * cc..z * plane + y * cc + dx];
+                            for (x, v) in dst.iter_mut().enumerate() {
+                                *v = t[x * width + z * dy + y];
+                            }
                         }
                     }
                 }

@@ -126,6 +126,11 @@ impl Taps {
 #[derive(Clone, Debug)]
 pub(crate) struct AxisFilters {
     pub len: usize,
+    /// Lifting form `(c1, c2)` when the wavelet is Haar plus a low-pass update from the Haar
+    /// details: `cA[o] = s[o] + c1 (d[o+1] − d[o−1]) + c2 (d[o−2] − d[o+2])` with
+    /// `s = (x[2o] + x[2o+1])/√2`, `d = cD = (x[2o] − x[2o+1])/√2` (indices mod n/2). Exactly
+    /// the periodised filter bank of Haar (0, 0) and bior1.5 (11/64, 3/128), at half the cost.
+    pub lifting: Option<(f32, f32)>,
     pub dec_lo: Taps,
     pub dec_hi: Taps,
     pub rec_lo: Taps,
@@ -135,8 +140,14 @@ pub(crate) struct AxisFilters {
 impl AxisFilters {
     pub fn new(w: Wavelet) -> Self {
         let fb = w.filter_bank();
+        let lifting = match w {
+            Wavelet::Haar => Some((0.0, 0.0)),
+            Wavelet::Bior15 => Some((11.0 / 64.0, 3.0 / 128.0)),
+            Wavelet::Bior44 => None,
+        };
         AxisFilters {
             len: fb.dec_lo.len(),
+            lifting,
             dec_lo: Taps::new(&fb.dec_lo),
             dec_hi: Taps::new(&fb.dec_hi),
             rec_lo: Taps::new(&fb.rec_lo),
@@ -171,6 +182,9 @@ pub(crate) struct Lines {
 /// One analysis level along an axis whose samples are contiguous rows of `width` values
 /// (vectorises over the row). `scratch` must hold `n * width` values.
 pub(crate) fn analyze_rows(f: &AxisFilters, data: &mut [f32], l: Lines, scratch: &mut [f32]) {
+    if let Some(c) = f.lifting {
+        return lifting_rows(c, data, l, scratch, true);
+    }
     let (n, w) = (l.n, l.width);
     let half = (f.len / 2) as isize;
     let m = n / 2;
@@ -200,6 +214,9 @@ pub(crate) fn analyze_rows(f: &AxisFilters, data: &mut [f32], l: Lines, scratch:
 
 /// Inverse of [`analyze_rows`].
 pub(crate) fn synthesize_rows(f: &AxisFilters, data: &mut [f32], l: Lines, scratch: &mut [f32]) {
+    if let Some(c) = f.lifting {
+        return lifting_rows(c, data, l, scratch, false);
+    }
     let (n, w) = (l.n, l.width);
     let half = (f.len / 2) as isize;
     let m = n / 2;
@@ -225,62 +242,122 @@ pub(crate) fn synthesize_rows(f: &AxisFilters, data: &mut [f32], l: Lines, scrat
     }
 }
 
-/// One analysis level along contiguous lines (the last axis): `lines` lines of `n` samples, line
-/// `j` starting at `j * line_stride`. `scratch` must hold `n` values.
-pub(crate) fn analyze_contiguous(
-    f: &AxisFilters,
+/// Lifting implementation of one level (see [`AxisFilters::lifting`]); `scratch` holds `n·width`.
+fn lifting_rows(
+    (c1, c2): (f32, f32),
     data: &mut [f32],
-    n: usize,
-    lines: usize,
-    line_stride: usize,
+    l: Lines,
     scratch: &mut [f32],
+    forward: bool,
 ) {
-    let half = (f.len / 2) as isize;
+    let (n, w) = (l.n, l.width);
     let m = n / 2;
-    for j in 0..lines {
-        let line = &mut data[j * line_stride..j * line_stride + n];
-        for o in 0..m {
-            let mut lo = 0.0f32;
-            for &(k, c) in &f.dec_lo.taps {
-                lo += c * line[src_index(half, o, k, n)];
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let lifted = c1 != 0.0 || c2 != 0.0;
+    for g in 0..l.groups {
+        let base = g * l.group_stride;
+        let (lo, hi) = scratch[..n * w].split_at_mut(m * w);
+        if forward {
+            for o in 0..m {
+                let e = base + 2 * o * l.stride;
+                let od = base + (2 * o + 1) * l.stride;
+                let (sl, dl) = (&mut lo[o * w..(o + 1) * w], &mut hi[o * w..(o + 1) * w]);
+                for i in 0..w {
+                    let (a, b) = (data[e + i], data[od + i]);
+                    sl[i] = h * (a + b);
+                    dl[i] = h * (a - b);
+                }
             }
-            let mut hi = 0.0f32;
-            for &(k, c) in &f.dec_hi.taps {
-                hi += c * line[src_index(half, o, k, n)];
+            if lifted {
+                for o in 0..m {
+                    let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
+                    let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
+                    let sl = &mut lo[o * w..(o + 1) * w];
+                    for i in 0..w {
+                        sl[i] += c1 * (hi[p1 * w + i] - hi[m1 * w + i]) + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
+                    }
+                }
             }
-            scratch[o] = lo;
-            scratch[m + o] = hi;
+            for i in 0..n {
+                let d = base + i * l.stride;
+                data[d..d + w].copy_from_slice(&scratch[i * w..(i + 1) * w]);
+            }
+        } else {
+            for o in 0..m {
+                let sa = base + o * l.stride;
+                let sd = base + (m + o) * l.stride;
+                lo[o * w..(o + 1) * w].copy_from_slice(&data[sa..sa + w]);
+                hi[o * w..(o + 1) * w].copy_from_slice(&data[sd..sd + w]);
+            }
+            if lifted {
+                for o in 0..m {
+                    let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
+                    let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
+                    let sl = &mut lo[o * w..(o + 1) * w];
+                    for i in 0..w {
+                        sl[i] -= c1 * (hi[p1 * w + i] - hi[m1 * w + i]) + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
+                    }
+                }
+            }
+            for o in 0..m {
+                let e = base + 2 * o * l.stride;
+                let od = base + (2 * o + 1) * l.stride;
+                for i in 0..w {
+                    let (s, d) = (lo[o * w + i], hi[o * w + i]);
+                    data[e + i] = h * (s + d);
+                    data[od + i] = h * (s - d);
+                }
+            }
         }
-        line.copy_from_slice(&scratch[..n]);
     }
 }
 
-/// Inverse of [`analyze_contiguous`].
-pub(crate) fn synthesize_contiguous(
-    f: &AxisFilters,
+/// Lifting level (see [`AxisFilters::lifting`]) along contiguous lines: `lines` lines of `n`
+/// samples, line `j` at `j * line_stride`. `scratch` holds `n` values.
+pub(crate) fn lifting_lines(
+    (c1, c2): (f32, f32),
     data: &mut [f32],
     n: usize,
     lines: usize,
     line_stride: usize,
     scratch: &mut [f32],
+    forward: bool,
 ) {
-    let half = (f.len / 2) as isize;
     let m = n / 2;
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    // lo: m values; hx: the m details with two periodic guard values on each side
+    let (lo, hx) = scratch[..2 * m + 4].split_at_mut(m);
+    let guard = |hx: &mut [f32]| {
+        hx[0] = hx[2 + (2 * m - 2) % m];
+        hx[1] = hx[2 + (m - 1) % m];
+        hx[m + 2] = hx[2];
+        hx[m + 3] = hx[2 + 1 % m];
+    };
     for j in 0..lines {
         let line = &mut data[j * line_stride..j * line_stride + n];
-        let out = &mut scratch[..n];
-        out.fill(0.0);
-        for o in 0..m {
-            let a = line[o];
-            let d = line[m + o];
-            for &(k, c) in &f.rec_lo.taps {
-                out[dst_index(half, o, k, n)] += c * a;
+        if forward {
+            for o in 0..m {
+                let (a, b) = (line[2 * o], line[2 * o + 1]);
+                lo[o] = h * (a + b);
+                hx[o + 2] = h * (a - b);
             }
-            for &(k, c) in &f.rec_hi.taps {
-                out[dst_index(half, o, k, n)] += c * d;
+            guard(hx);
+            for o in 0..m {
+                line[o] = lo[o] + (c1 * (hx[o + 3] - hx[o + 1]) + c2 * (hx[o] - hx[o + 4]));
+            }
+            line[m..].copy_from_slice(&hx[2..m + 2]);
+        } else {
+            hx[2..m + 2].copy_from_slice(&line[m..]);
+            guard(hx);
+            for o in 0..m {
+                lo[o] = line[o] - (c1 * (hx[o + 3] - hx[o + 1]) + c2 * (hx[o] - hx[o + 4]));
+            }
+            for o in 0..m {
+                let (s, d) = (lo[o], hx[o + 2]);
+                line[2 * o] = h * (s + d);
+                line[2 * o + 1] = h * (s - d);
             }
         }
-        line.copy_from_slice(out);
     }
 }
 

@@ -41,6 +41,8 @@ pub struct Denoiser {
     noise: Arc<dyn NoiseModel>,
     window: Vec<f32>,
     plans: Mutex<HashMap<(usize, usize), Arc<FramePlan>>>,
+    /// Reused volume-sized buffers (their contents are always overwritten before use).
+    buffers: Mutex<Vec<Vec<f32>>>,
 }
 
 impl Denoiser {
@@ -83,7 +85,28 @@ impl Denoiser {
             noise,
             window,
             plans: Mutex::new(HashMap::new()),
+            buffers: Mutex::new(Vec::new()),
         })
+    }
+
+    /// A buffer of `len` values with arbitrary contents, from the pool.
+    fn take(&self, len: usize) -> Vec<f32> {
+        let mut b = self
+            .buffers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default();
+        b.resize(len, 0.0);
+        b
+    }
+
+    /// Return a buffer to the pool.
+    fn give(&self, b: Vec<f32>) {
+        let mut pool = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
+        if pool.len() < 64 {
+            pool.push(b);
+        }
     }
 
     /// The configuration.
@@ -236,41 +259,64 @@ impl Denoiser {
         }
         let matches = plan.matcher.match_frame(&g);
         let shape = plan.transform.shape();
-        let vol = assemble(&g, h, w, n, &matches);
+        let mut vol = self.take(shape.len());
+        assemble(&g, h, w, n, &matches, &mut vol);
 
         let spins: Vec<bool> = if self.config.cycle_spin { vec![false, true] } else { vec![false] };
+        let len = shape.len();
         let filtered: Vec<Vec<Vec<f32>>> = {
             use rayon::prelude::*;
             spins
                 .par_iter()
                 .map(|&spin| {
-                    let mut v = if spin { roll3(&vol, shape, 1) } else { vol.clone() };
-                    let mut scratch = Vec::new();
+                    let mut v = self.take(len);
+                    if spin {
+                        roll3_into(&vol, &mut v, shape, 1);
+                    } else {
+                        v.copy_from_slice(&vol);
+                    }
+                    let mut scratch = self.take(0);
                     plan.transform.forward_unchecked(&mut v, &mut scratch);
-                    alphas
-                        .iter()
-                        .map(|&a| {
-                            let mut c = v.clone();
-                            threshold(&mut c, plan.transform.noise_gains(), (a as f32) * sigma);
-                            plan.transform.inverse_unchecked(&mut c, &mut scratch);
-                            if spin { roll3(&c, shape, -1) } else { c }
-                        })
-                        .collect()
+                    let mut out = Vec::with_capacity(alphas.len());
+                    for (ai, &a) in alphas.iter().enumerate() {
+                        let last = ai + 1 == alphas.len();
+                        let mut c = if last {
+                            std::mem::take(&mut v)
+                        } else {
+                            let mut c = self.take(len);
+                            c.copy_from_slice(&v);
+                            c
+                        };
+                        threshold(&mut c, plan.transform.noise_gains(), (a as f32) * sigma);
+                        plan.transform.inverse_unchecked(&mut c, &mut scratch);
+                        if spin {
+                            let mut r = self.take(len);
+                            roll3_into(&c, &mut r, shape, -1);
+                            self.give(c);
+                            c = r;
+                        }
+                        out.push(c);
+                    }
+                    self.give(scratch);
+                    out
                 })
                 .collect()
         };
+        self.give(vol);
         let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
-        (0..alphas.len())
+        let result = (0..alphas.len())
             .map(|ai| {
-                let mut est = filtered[0][ai].clone();
+                let mut est = self.take(len);
+                est.copy_from_slice(&filtered[0][ai]);
                 if filtered.len() > 1 {
                     let s = 1.0 / filtered.len() as f32;
-                    for (i, e) in est.iter_mut().enumerate() {
-                        let mut acc = 0f32;
-                        for f in &filtered {
-                            acc += f[ai][i];
+                    for f in &filtered[1..] {
+                        for (e, v) in est.iter_mut().zip(&f[ai]) {
+                            *e += v;
                         }
-                        *e = acc * s;
+                    }
+                    for e in est.iter_mut() {
+                        *e *= s;
                     }
                 }
                 if self.config.clip_negative {
@@ -279,6 +325,7 @@ impl Denoiser {
                     }
                 }
                 let (num, wgt) = aggregate(&est, h, w, n, k, &matches, &self.window, eps);
+                self.give(est);
                 // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
                 let mut pn = vec![0f32; h * w];
                 let mut pw = vec![0f32; h * w];
@@ -291,7 +338,11 @@ impl Denoiser {
                 }
                 (pn, pw)
             })
-            .collect()
+            .collect();
+        for f in filtered.into_iter().flatten() {
+            self.give(f);
+        }
+        result
     }
 }
 
@@ -341,9 +392,8 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
 }
 
 /// The frame-sized volume: slice k holds, at each tile's position, the k-th block matched to it.
-fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches) -> Vec<f32> {
+fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches, vol: &mut [f32]) {
     let k = m.k;
-    let mut vol = vec![0f32; k * h * w];
     let (_, tx) = m.tiles;
     for (t, group) in m.positions.chunks(k).enumerate() {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
@@ -362,26 +412,23 @@ fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches) -> Vec<f32> {
             }
         }
     }
-    vol
 }
 
-/// Circular shift by `s` along all three axes.
-fn roll3(v: &[f32], shape: VolumeShape, s: isize) -> Vec<f32> {
+/// Circular shift by `s` along all three axes, into `out` (same length as `v`).
+fn roll3_into(v: &[f32], out: &mut [f32], shape: VolumeShape, s: isize) {
     let [d, h, w] = shape.dims();
-    let mut out = vec![0f32; v.len()];
     let sh = |i: usize, n: usize| ((i as isize + s).rem_euclid(n as isize)) as usize;
+    let xs = sh(0, w);
     for z in 0..d {
         let zd = sh(z, d);
         for y in 0..h {
             let yd = sh(y, h);
             let src = &v[(z * h + y) * w..(z * h + y + 1) * w];
             let dst = &mut out[(zd * h + yd) * w..(zd * h + yd + 1) * w];
-            let xs = sh(0, w);
             dst[xs..].copy_from_slice(&src[..w - xs]);
             dst[..xs].copy_from_slice(&src[w - xs..]);
         }
     }
-    out
 }
 
 /// Hard threshold: zero every coefficient with |c| < thr·gain (gain 0: kept).
@@ -434,6 +481,7 @@ fn aggregate(
     let mut wgt = vec![0f32; h * w];
     let (_, tx) = m.tiles;
     let mut group = vec![0f32; k * n * n];
+    let mut ww = vec![0f32; n * n];
     for (t, pos) in m.positions.chunks(k).enumerate() {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
         for z in 0..k {
@@ -443,15 +491,30 @@ fn aggregate(
             }
         }
         let wt = 1.0 / (tv3d(&group, n, k) + eps);
+        for (o, &wv) in ww.iter_mut().zip(window) {
+            *o = wt * wv;
+        }
         for (z, &(my, mx)) in pos.iter().enumerate() {
             let (my, mx) = (my as usize, mx as usize);
             for a in 0..n {
                 let y = (my + a) % h;
-                for b in 0..n {
-                    let x = (mx + b) % w;
-                    let ww = wt * window[a * n + b];
-                    num[y * w + x] += ww * group[(z * n + a) * n + b];
-                    wgt[y * w + x] += ww;
+                let win = &ww[a * n..(a + 1) * n];
+                let blk = &group[(z * n + a) * n..(z * n + a + 1) * n];
+                if mx + n <= w {
+                    let nrow = &mut num[y * w + mx..y * w + mx + n];
+                    for ((o, &wv), &v) in nrow.iter_mut().zip(win).zip(blk) {
+                        *o += wv * v;
+                    }
+                    let wrow = &mut wgt[y * w + mx..y * w + mx + n];
+                    for (o, &wv) in wrow.iter_mut().zip(win) {
+                        *o += wv;
+                    }
+                } else {
+                    for b in 0..n {
+                        let x = (mx + b) % w;
+                        num[y * w + x] += win[b] * blk[b];
+                        wgt[y * w + x] += win[b];
+                    }
                 }
             }
         }
@@ -484,9 +547,12 @@ mod tests {
     fn roll_is_invertible() {
         let shape = VolumeShape { depth: 4, rows: 8, cols: 16 };
         let v: Vec<f32> = (0..shape.len()).map(|i| i as f32).collect();
-        let r = roll3(&v, shape, 1);
+        let mut r = vec![0f32; v.len()];
+        roll3_into(&v, &mut r, shape, 1);
         assert_ne!(r, v);
-        assert_eq!(roll3(&r, shape, -1), v);
+        let mut back = vec![0f32; v.len()];
+        roll3_into(&r, &mut back, shape, -1);
+        assert_eq!(back, v);
         assert_eq!(r[(1 * 8 + 1) * 16 + 1], v[0]);
     }
 }

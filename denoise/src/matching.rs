@@ -193,9 +193,15 @@ impl Matcher {
         let (my, mx) = self.win;
         let mut positions = Vec::with_capacity(ty * tx * k);
         let mut ip = vec![0f32; my * mx];
-        let mut cand: Vec<(f32, u32)> = Vec::with_capacity(my * mx);
         let mut reference = vec![0f32; n * n];
         let mut fft_buf = FftBuffers::default();
+        let mut top = TopK::new(k - 1);
+        let mut approx_d: Vec<(f64, usize, usize)> = Vec::with_capacity(my * mx);
+        let mut ds: Vec<f64> = Vec::with_capacity(my * mx);
+        // candidate rows / cols of each window offset, wrapped once per tile
+        let wrap = |start: usize, len: usize, m: usize| -> Vec<usize> {
+            (0..len).map(|i| (start + m * 4 + i - len / 2) % m).collect()
+        };
         for tyi in 0..ty {
             for txi in 0..tx {
                 let (py, px) = (tyi * n, txi * n);
@@ -204,35 +210,36 @@ impl Matcher {
                         .copy_from_slice(&frame[(py + a) * w + px..(py + a) * w + px + n]);
                 }
                 let nr = norms[py * w + px];
-                let cand_pos = |i: usize, j: usize| -> (usize, usize) {
-                    ((py + h * 4 + i - my / 2) % h, (px + w * 4 + j - mx / 2) % w)
-                };
-                cand.clear();
+                let rows_i = wrap(py, my, h);
+                let cols_j = wrap(px, mx, w);
+                let centre = (my / 2, mx / 2);
+                top.clear();
                 match &self.fft {
                     None => {
                         direct_inner_products(&reference, n, &ext, ew, py, px, my, mx, &mut ip);
-                        for i in 0..my {
-                            for j in 0..mx {
-                                if i == my / 2 && j == mx / 2 {
+                        for (i, &cy) in rows_i.iter().enumerate() {
+                            let nrow = &norms[cy * w..(cy + 1) * w];
+                            let iprow = &ip[i * mx..(i + 1) * mx];
+                            for (j, &cx) in cols_j.iter().enumerate() {
+                                let d = nr + nrow[cx] - 2.0 * iprow[j];
+                                // cheap rejection before building the key (ties go through)
+                                if d > top.worst || (i, j) == centre {
                                     continue;
                                 }
-                                let (cy, cx) = cand_pos(i, j);
-                                let d = nr + norms[cy * w + cx] - 2.0 * ip[i * mx + j];
-                                cand.push((d, (cy * w + cx) as u32));
+                                top.push(key(d, (cy * w + cx) as u32), d);
                             }
                         }
                     }
                     Some(plan) => {
                         let approx = fft_buf.correlate(plan, &reference, n, &ext, ew, py, px, my, mx);
                         // approximate distances, then the K-th smallest, then exact refinement
-                        let mut approx_d: Vec<(f64, usize, usize)> = Vec::with_capacity(my * mx);
+                        approx_d.clear();
                         let mut nmax = 0f32;
-                        for i in 0..my {
-                            for j in 0..mx {
-                                if i == my / 2 && j == mx / 2 {
+                        for (i, &cy) in rows_i.iter().enumerate() {
+                            for (j, &cx) in cols_j.iter().enumerate() {
+                                if (i, j) == centre {
                                     continue;
                                 }
-                                let (cy, cx) = cand_pos(i, j);
                                 let nc = norms[cy * w + cx];
                                 nmax = nmax.max(nc);
                                 let d = nr as f64 + nc as f64 - 2.0 * approx[i * mx + j];
@@ -241,35 +248,31 @@ impl Matcher {
                         }
                         let keep = (k - 1).min(approx_d.len());
                         if keep > 0 {
-                            let mut ds: Vec<f64> = approx_d.iter().map(|c| c.0).collect();
+                            ds.clear();
+                            ds.extend(approx_d.iter().map(|c| c.0));
                             ds.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
+                            // FFT (f64) error is far below this; the f32 direct distances differ
+                            // from the true ones by < 1e-5·(‖r‖² + ‖c‖²)
                             let tol = 1e-4 * (nr as f64 + nmax as f64) + 1e-30;
                             let limit = ds[keep - 1] + tol;
                             for &(d, i, j) in &approx_d {
                                 if d <= limit {
-                                    let (cy, cx) = cand_pos(i, j);
+                                    let (cy, cx) = (rows_i[i], cols_j[j]);
                                     let dot = direct_dot(&reference, n, &ext, ew, py + i, px + j);
                                     let de = nr + norms[cy * w + cx] - 2.0 * dot;
-                                    cand.push((de, (cy * w + cx) as u32));
+                                    top.push(key(de, (cy * w + cx) as u32), de);
                                 }
                             }
                         }
                     }
                 }
                 positions.push((py as u32, px as u32));
-                let keep = (k - 1).min(cand.len());
-                let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-                if keep > 0 {
-                    if keep < cand.len() {
-                        cand.select_nth_unstable_by(keep - 1, order);
-                    }
-                    cand[..keep].sort_unstable_by(order);
-                }
-                for c in &cand[..keep] {
-                    positions.push(((c.1 as usize / w) as u32, (c.1 as usize % w) as u32));
+                for &kk in &top.keys {
+                    let pos = (kk & 0xffff_ffff) as usize;
+                    positions.push(((pos / w) as u32, (pos % w) as u32));
                 }
                 // fewer candidates than K − 1 (tiny frames): pad with the reference
-                for _ in keep..k - 1 {
+                for _ in top.keys.len()..k - 1 {
                     positions.push((py as u32, px as u32));
                 }
             }
@@ -282,7 +285,8 @@ impl Matcher {
     }
 }
 
-/// `ip[i][j] = Σ_a Σ_b r[a][b] · ext[py+i+a][px+j+b]`, accumulated in the order a, b.
+/// `ip[i][j] = Σ_a Σ_b r[a][b] · ext[py+i+a][px+j+b]`, accumulated from 0 in the order a, b
+/// (register-blocked over 8 columns; the per-element order is that of [`direct_dot`]).
 #[allow(clippy::too_many_arguments)]
 fn direct_inner_products(
     r: &[f32],
@@ -296,18 +300,99 @@ fn direct_inner_products(
     ip: &mut [f32],
 ) {
     for i in 0..my {
-        let out = &mut ip[i * mx..(i + 1) * mx];
-        out.fill(0.0);
-        for a in 0..n {
-            let row = &ext[(py + i + a) * ew + px..];
-            for b in 0..n {
-                let c = r[a * n + b];
-                for (o, e) in out.iter_mut().zip(&row[b..b + mx]) {
-                    *o += c * e;
-                }
+        let mut j0 = 0;
+        while j0 + 32 <= mx {
+            dot_block::<32>(r, n, ext, ew, py + i, px + j0, &mut ip[i * mx + j0..]);
+            j0 += 32;
+        }
+        while j0 + 8 <= mx {
+            dot_block::<8>(r, n, ext, ew, py + i, px + j0, &mut ip[i * mx + j0..]);
+            j0 += 8;
+        }
+        for j in j0..mx {
+            ip[i * mx + j] = direct_dot(r, n, ext, ew, py + i, px + j);
+        }
+    }
+}
+
+/// `L` consecutive inner products held in registers (independent accumulation chains).
+#[inline(always)]
+fn dot_block<const L: usize>(
+    r: &[f32],
+    n: usize,
+    ext: &[f32],
+    ew: usize,
+    y: usize,
+    x: usize,
+    out: &mut [f32],
+) {
+    let mut acc = [0f32; L];
+    for a in 0..n {
+        let row = &ext[(y + a) * ew + x..];
+        for b in 0..n {
+            let c = r[a * n + b];
+            let e: &[f32; L] = row[b..b + L].try_into().expect("L values");
+            for l in 0..L {
+                acc[l] += c * e[l];
             }
         }
     }
+    out[..L].copy_from_slice(&acc);
+}
+
+/// The `k` smallest keys seen, ascending (keys are unique: they embed the candidate position).
+struct TopK {
+    cap: usize,
+    keys: Vec<u64>,
+    dists: Vec<f32>,
+    /// Distance of the worst kept key once full (+∞ before): larger distances cannot enter.
+    worst: f32,
+}
+
+impl TopK {
+    fn new(cap: usize) -> Self {
+        TopK {
+            cap,
+            keys: Vec::with_capacity(cap + 1),
+            dists: Vec::with_capacity(cap + 1),
+            worst: if cap == 0 { f32::NEG_INFINITY } else { f32::INFINITY },
+        }
+    }
+
+    fn clear(&mut self) {
+        self.keys.clear();
+        self.dists.clear();
+        self.worst = if self.cap == 0 { f32::NEG_INFINITY } else { f32::INFINITY };
+    }
+
+    #[inline]
+    fn push(&mut self, key: u64, d: f32) {
+        if self.cap == 0 {
+            return;
+        }
+        if self.keys.len() == self.cap {
+            match self.keys.last() {
+                Some(&worst) if key < worst => {}
+                _ => return,
+            }
+            self.keys.pop();
+            self.dists.pop();
+        }
+        let at = self.keys.partition_point(|&k| k < key);
+        self.keys.insert(at, key);
+        self.dists.insert(at, d);
+        if self.keys.len() == self.cap {
+            self.worst = self.dists[self.cap - 1];
+        }
+    }
+}
+
+/// Sort key of (distance, position): the f32 total order mapped to u32, then the position.
+#[inline]
+fn key(d: f32, pos: u32) -> u64 {
+    let b = d.to_bits();
+    let ord = if b & 0x8000_0000 != 0 { !b } else { b | 0x8000_0000 };
+    ((ord as u64) << 32) | pos as u64
 }
 
 /// One inner product with exactly the arithmetic of [`direct_inner_products`].

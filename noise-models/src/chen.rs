@@ -20,8 +20,11 @@
 //!
 //! It is computed here from the mean-subtracted frame (`R_{f−μ}/n = R_f/n − μ²` exactly under
 //! periodicity, but without the cancellation). Only the `p(2p−1)` lags with `u ≥ 0` are
-//! evaluated (`R(−u,−v) = R(u,v)`), each a sum of contiguous-row dot products in `f64`, so the
-//! cost is `O(p² · n)` with no per-patch work and no allocation in the inner loops. This uses
+//! evaluated (`R(−u,−v) = R(u,v)`), as contiguous-row products accumulated in `f64`, so the
+//! cost is `O(p² · n)` with no per-patch work and no allocation in the inner loops. The same
+//! symmetry makes `C` centrosymmetric, so its spectrum is obtained exactly from two
+//! half-size symmetric eigenproblems (see `patch_spectrum` in the source), solved with
+//! [`crate::linalg`]. Periodic patches use
 //! every pixel equally (a 48×48 frame is small), and makes the result independent of where
 //! a patch grid would start. The wrap-around creates patches that straddle opposite edges;
 //! for pyramid-WFS frames, whose borders are dark background, that adds no structure, but on
@@ -29,15 +32,19 @@
 //! then discards (a small loss of the noise subspace, not a bias in the noise level).
 //!
 //! # Known behaviour at low flux
-//! The estimate is the level of the flat bottom of the patch spectrum, i.e. the *pixel-averaged*
-//! noise variance: with signal-dependent (Poisson) noise it returns roughly
-//! `√(mean over pixels of (RON² + signal))`, not the read noise of the dark background and not
-//! the noise inside the pupils. With few photons per pixel (< ~1 e-) the discrete, skewed
-//! Poisson counts are still handled (only second moments enter), but the finite-sample
-//! spread of the noise eigenvalues (Marchenko–Pastur, width `~2√(d/n)`) is comparable to the
-//! pupil structure, and Chen's mean-equals-median rule trims the upper part of that spread:
-//! on small frames (`d/n` not small, e.g. 64/2304 for 48×48 with `p = 8`) expect an
-//! underestimate of a few per cent for pure white noise.
+//! Only second moments enter, so the estimate is the level of the flat bottom of the patch
+//! spectrum, i.e. the *pixel-averaged* noise variance. With signal-dependent (Poisson) noise
+//! that is `√(RON² + mean photon count)`, neither the read noise of the dark background nor the
+//! noise inside the pupils. The discreteness of low photon counts does no harm: on flat 48×48
+//! Poisson frames of λ = 0.2 e- it gives 0.443 for σ = 0.447 (mean of 20 frames). On the
+//! 48×48 four-pupil test frame (RON 1 e-, 55% of pixels in pupils) it follows the
+//! pixel-averaged σ within ~5% up to ~2 e-/px (flux 0.5: 1.11 for 1.13; flux 2: 1.48 for
+//! 1.45). At higher flux the sharp pupil edges spread signal over many patch eigenvalues that
+//! the mean-equals-median rule cannot separate from noise, and σ rises above the pixel
+//! average (flux 10: 2.96 for 2.55; flux 30: 5.95, above even the in-pupil 5.57).
+//! With `d/n` not small (64/2304 for 48×48 and `p = 8`) the Marchenko–Pastur spread of the
+//! noise eigenvalues is skewed and the rule trims its upper side: expect a −2% bias on pure
+//! white noise (−1% on 128×128). The numbers come from `tests/survey.rs`.
 
 use ndarray::ArrayView2;
 
@@ -80,85 +87,123 @@ pub(crate) fn check_patch(patch: usize) -> Result<(), NoiseError> {
 /// Chen's estimator on an already validated `f64` plane.
 pub(crate) fn chen_sigma_plane(plane: &Plane, patch: usize) -> Result<f64, NoiseError> {
     require_size(plane.rows, plane.cols, patch)?;
-    let mut cov = patch_covariance(plane, patch);
-    let eig = symmetric_eigenvalues_in_place(&mut cov, patch * patch)?;
+    let eig = patch_spectrum(&Lags::of(plane, patch))?;
     Ok(chen_rule(&eig).max(0.0).sqrt())
 }
 
-/// The `p² × p²` periodic patch covariance (row-major), see the module docs.
-fn patch_covariance(plane: &Plane, p: usize) -> Vec<f64> {
-    let (rows, cols) = (plane.rows, plane.cols);
-    let n = rows * cols;
-    let mean = plane.data.iter().sum::<f64>() / n as f64;
+/// `R(u, v)/n` of the mean-subtracted frame for `u ∈ [0, p)`, `v ∈ [−(p−1), p−1]`.
+struct Lags {
+    p: usize,
+    /// Row stride of `table` (`2p − 1` rounded up to whole `LAG_BLOCK`s).
+    stride: usize,
+    /// `table[u * stride + v + p − 1] = R(u, v) / n`; entries past `2p − 1` are padding.
+    table: Vec<f64>,
+}
 
-    // Centred frame, each row extended periodically by p−1 columns on the left and enough on
-    // the right that every column shift v ∈ [−(p−1), p−1] (rounded up to whole blocks of
-    // `LAG_BLOCK` shifts) is a contiguous slice.
-    let halo = p - 1;
-    let nv = 2 * p - 1;
-    let nv_padded = nv.div_ceil(LAG_BLOCK) * LAG_BLOCK;
-    let width = cols + nv_padded - 1;
-    let mut centred = Vec::with_capacity(n);
-    centred.extend(plane.data.iter().map(|v| v - mean));
-    let mut ext = vec![0.0; rows * width];
-    for r in 0..rows {
-        let src = &centred[r * cols..(r + 1) * cols];
-        let dst = &mut ext[r * width..(r + 1) * width];
-        for (k, slot) in dst.iter_mut().enumerate() {
-            // (k − halo) mod cols, with k + cols − halo ≥ 0 because cols ≥ p > halo.
-            *slot = src[(k + cols - halo) % cols];
-        }
-    }
+impl Lags {
+    fn of(plane: &Plane, p: usize) -> Self {
+        let (rows, cols) = (plane.rows, plane.cols);
+        let n = rows * cols;
+        let mean = plane.data.iter().sum::<f64>() / n as f64;
 
-    // lag[u][v + halo] = R(u, v) / n for u ∈ [0, p), v ∈ [−halo, halo] (columns beyond nv
-    // are padding). For a fixed row pair, `LAG_BLOCK` neighbouring shifts are accumulated
-    // together so that each a[c] is loaded once and the accumulators stay in registers.
-    let mut lag = vec![0.0; p * nv_padded];
-    for u in 0..p {
-        let acc_row = &mut lag[u * nv_padded..(u + 1) * nv_padded];
+        // Centred frame, each row extended periodically by p−1 columns on the left and enough
+        // on the right that every column shift v ∈ [−(p−1), p−1] (rounded up to whole blocks
+        // of `LAG_BLOCK` shifts) is a contiguous slice.
+        let halo = p - 1;
+        let stride = (2 * p - 1).div_ceil(LAG_BLOCK) * LAG_BLOCK;
+        let width = cols + stride - 1;
+        let mut centred = Vec::with_capacity(n);
+        centred.extend(plane.data.iter().map(|v| v - mean));
+        let mut ext = vec![0.0; rows * width];
         for r in 0..rows {
-            let a = &centred[r * cols..(r + 1) * cols];
-            let r2 = (r + u) % rows;
-            let b = &ext[r2 * width..(r2 + 1) * width];
-            for (block, out) in acc_row.chunks_exact_mut(LAG_BLOCK).enumerate() {
-                let b = &b[block * LAG_BLOCK..];
-                let mut acc = [0.0f64; LAG_BLOCK];
-                for (c, &ac) in a.iter().enumerate() {
-                    let window = &b[c..c + LAG_BLOCK];
-                    for (slot, &bv) in acc.iter_mut().zip(window) {
-                        *slot += ac * bv;
+            let src = &centred[r * cols..(r + 1) * cols];
+            let dst = &mut ext[r * width..(r + 1) * width];
+            for (k, slot) in dst.iter_mut().enumerate() {
+                // (k − halo) mod cols, with k + cols − halo ≥ 0 because cols ≥ p > halo.
+                *slot = src[(k + cols - halo) % cols];
+            }
+        }
+
+        // For a fixed row pair, `LAG_BLOCK` neighbouring shifts are accumulated together so
+        // that each a[c] is loaded once and the accumulators stay in registers.
+        let mut table = vec![0.0; p * stride];
+        for u in 0..p {
+            let acc_row = &mut table[u * stride..(u + 1) * stride];
+            for r in 0..rows {
+                let a = &centred[r * cols..(r + 1) * cols];
+                let r2 = (r + u) % rows;
+                let b = &ext[r2 * width..(r2 + 1) * width];
+                for (block, out) in acc_row.chunks_exact_mut(LAG_BLOCK).enumerate() {
+                    let b = &b[block * LAG_BLOCK..];
+                    let mut acc = [0.0f64; LAG_BLOCK];
+                    for (c, &ac) in a.iter().enumerate() {
+                        let window = &b[c..c + LAG_BLOCK];
+                        for (slot, &bv) in acc.iter_mut().zip(window) {
+                            *slot += ac * bv;
+                        }
+                    }
+                    for (o, v) in out.iter_mut().zip(acc) {
+                        *o += v;
                     }
                 }
-                for (o, v) in out.iter_mut().zip(acc) {
-                    *o += v;
-                }
             }
         }
+        let inv_n = 1.0 / n as f64;
+        table.iter_mut().for_each(|v| *v *= inv_n);
+        Self { p, stride, table }
     }
-    let inv_n = 1.0 / n as f64;
-    lag.iter_mut().for_each(|v| *v *= inv_n);
 
-    // C[(a,b),(c,e)] = R(c−a, e−b)/n; negative row lags use R(−u,−v) = R(u,v).
-    let d = p * p;
-    let mut cov = vec![0.0; d * d];
-    for a in 0..p {
-        for b in 0..p {
-            let i = a * p + b;
-            let row = &mut cov[i * d..(i + 1) * d];
-            for c in 0..p {
-                for e in 0..p {
-                    // Shifted by `halo` to stay unsigned: u = c − a, v = e − b.
-                    let value = if c >= a {
-                        lag[(c - a) * nv_padded + (e + halo - b)]
-                    } else {
-                        lag[(a - c) * nv_padded + (b + halo - e)]
-                    };
-                    row[c * p + e] = value;
-                }
-            }
+    /// Covariance entry `C[i][j]` between patch offsets `i = a·p + b` and `j = c·p + e`:
+    /// `R(c−a, e−b)/n`, using `R(−u,−v) = R(u,v)` for negative row lags.
+    #[inline]
+    fn cov(&self, i: usize, j: usize) -> f64 {
+        let p = self.p;
+        let (a, b) = (i / p, i % p);
+        let (c, e) = (j / p, j % p);
+        let halo = p - 1;
+        if c >= a {
+            self.table[(c - a) * self.stride + (e + halo - b)]
+        } else {
+            self.table[(a - c) * self.stride + (b + halo - e)]
         }
     }
-    cov
+}
+
+/// All `p²` eigenvalues of the periodic patch covariance, ascending.
+///
+/// The covariance is centrosymmetric: with `i' = p² − 1 − i` (the patch offset `(a, b)`
+/// reflected to `(p−1−a, p−1−b)`), `C[i'][j'] = C[i][j]` because `R(−u,−v) = R(u,v)`. In the
+/// orthonormal basis of symmetric `(e_i + e_{i'})/√2` and antisymmetric `(e_i − e_{i'})/√2`
+/// vectors it splits exactly into two blocks, `S[i][j] = C[i][j] + C[i][j']` and
+/// `A[i][j] = C[i][j] − C[i][j']` (for odd `p²` the centre offset joins `S` with the coupling
+/// `√2·C[i][centre]`). Two half-size eigenproblems cost a quarter of the Householder work and
+/// half of the QR work of the full one.
+fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
+    let d = lags.p * lags.p;
+    let h = d / 2;
+    let centre = d % 2 == 1;
+    let hs = h + usize::from(centre);
+    let mut sym = vec![0.0; hs * hs];
+    let mut anti = vec![0.0; h * h];
+    // Only the lower triangles are read by the eigenvalue routine.
+    for i in 0..h {
+        for j in 0..=i {
+            let direct = lags.cov(i, j);
+            let mirrored = lags.cov(i, d - 1 - j);
+            sym[i * hs + j] = direct + mirrored;
+            anti[i * h + j] = direct - mirrored;
+        }
+    }
+    if centre {
+        for j in 0..h {
+            sym[h * hs + j] = std::f64::consts::SQRT_2 * lags.cov(h, j);
+        }
+        sym[h * hs + h] = lags.cov(h, h);
+    }
+    let mut eig = symmetric_eigenvalues_in_place(&mut sym, hs)?;
+    eig.extend(symmetric_eigenvalues_in_place(&mut anti, h)?);
+    eig.sort_unstable_by(f64::total_cmp);
+    Ok(eig)
 }
 
 /// Chen et al.'s selection rule on eigenvalues sorted ascending: the mean of the `m` smallest
@@ -212,26 +257,49 @@ mod tests {
                 }
             }
         }
-        for i in 0..d {
-            mean[i] /= n as f64;
-        }
+        mean.iter_mut().for_each(|m| *m /= n as f64);
         (0..d * d)
             .map(|k| second[k] / n as f64 - mean[k / d] * mean[k % d])
             .collect()
     }
 
+    fn full_covariance(lags: &Lags) -> Vec<f64> {
+        let d = lags.p * lags.p;
+        (0..d * d).map(|k| lags.cov(k / d, k % d)).collect()
+    }
+
+    fn test_frame(rows: usize, cols: usize) -> Array2<f32> {
+        Array2::from_shape_fn((rows, cols), |(r, c)| {
+            ((r * 7 + c * 3) % 5) as f32 + 0.1 * (r * c) as f32 - 2.0 + ((r * r + 3 * c) % 7) as f32
+        })
+    }
+
     #[test]
     fn block_toeplitz_matches_brute_force() {
-        let (rows, cols) = (9, 11);
-        let f = Array2::from_shape_fn((rows, cols), |(r, c)| {
-            ((r * 7 + c * 3) % 5) as f32 + 0.1 * (r * c) as f32 - 2.0
-        });
+        let f = test_frame(9, 11);
         let plane = Plane::from_frame(f.view()).unwrap();
         for p in [1, 2, 3, 5, 9] {
-            let fast = patch_covariance(&plane, p);
+            let fast = full_covariance(&Lags::of(&plane, p));
             let slow = brute_covariance(&f, p);
             for (x, y) in fast.iter().zip(&slow) {
                 assert!((x - y).abs() < 1e-9, "p={p}: {x} vs {y}");
+            }
+        }
+    }
+
+    #[test]
+    fn centrosymmetric_split_keeps_the_spectrum() {
+        let f = test_frame(13, 12);
+        let plane = Plane::from_frame(f.view()).unwrap();
+        for p in [1, 2, 3, 4, 5, 8] {
+            let lags = Lags::of(&plane, p);
+            let split = patch_spectrum(&lags).unwrap();
+            let full =
+                crate::linalg::symmetric_eigenvalues(&full_covariance(&lags), p * p).unwrap();
+            assert_eq!(split.len(), full.len());
+            let scale = full.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            for (x, y) in split.iter().zip(&full) {
+                assert!((x - y).abs() < 1e-11 * scale, "p={p}: {x} vs {y}");
             }
         }
     }
@@ -246,5 +314,3 @@ mod tests {
         assert!((tau - 1.0).abs() < 1e-12, "{tau}");
     }
 }
-#[allow(missing_docs)]
-pub fn tmp_cov(frame: ArrayView2<'_, f32>, p: usize) -> Vec<f64> { patch_covariance(&Plane::from_frame(frame).unwrap(), p) }

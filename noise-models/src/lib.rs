@@ -279,10 +279,16 @@ mod tests {
             assert_eq!(kind.build().name(), kind.name());
             assert_eq!(kind.to_string(), kind.name());
         }
-        assert_eq!(" Paper ".parse::<EstimatorKind>().unwrap(), EstimatorKind::Paper);
+        assert_eq!(
+            " Paper ".parse::<EstimatorKind>().unwrap(),
+            EstimatorKind::Paper
+        );
         let err = "wavelet".parse::<EstimatorKind>().unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("wavelet") && msg.contains("paper, chen, mad"), "{msg}");
+        assert!(
+            msg.contains("wavelet") && msg.contains("paper, chen, mad"),
+            "{msg}"
+        );
         assert_eq!(EstimatorKind::default(), EstimatorKind::Paper);
     }
 
@@ -304,7 +310,10 @@ mod tests {
         assert!(FixedSigma::new(f32::NAN).is_err());
         assert!(FixedSigma::new(f32::INFINITY).is_err());
         let frame = Array2::<f32>::zeros((4, 5));
-        let e = FixedSigma::new(1.25).unwrap().estimate(frame.view()).unwrap();
+        let e = FixedSigma::new(1.25)
+            .unwrap()
+            .estimate(frame.view())
+            .unwrap();
         assert_eq!(e.uniform_sigma(), Some(1.25));
         assert_eq!(e.sigma_map.dim(), (4, 5));
         let bad = FixedSigma { sigma: -0.5 };

@@ -4,18 +4,19 @@
 //!
 //! 1. [`tridiagonalize`]: Householder reflections `H = I − β v vᵀ` reduce the matrix to a
 //!    similar symmetric tridiagonal one, column by column.
-//! 2. [`tridiagonal_eigenvalues`]: implicit symmetric QR steps with the Wilkinson shift, done as
-//!    a chase of a single bulge with Givens rotations, with deflation of negligible
-//!    off-diagonal entries.
+//! 2. [`tridiagonal_eigenvalues`]: implicit QL steps with the Wilkinson shift in their
+//!    root-free (Pal–Walker–Kahan) form, which works on the squared off-diagonal and needs no
+//!    square root per rotation, with deflation of negligible off-diagonal entries.
 //!
-//! The cost is about `4n³/3` flops for the reduction plus `O(n²)` for the QR stage, which for
-//! the 64×64 patch covariances of the Chen estimator is a few tens of microseconds. Everything
-//! is sequential and in a fixed order, so results are bit-for-bit reproducible.
+//! The cost is about `4n³/3` flops for the reduction (only the lower triangle is updated)
+//! plus `O(n²)` for the QL stage; for the two 32×32 blocks of an 8×8-patch Chen covariance this
+//! is about 50 µs. Everything is sequential and in a fixed order, so results are bit-for-bit
+//! reproducible.
 
 use crate::error::NoiseError;
 
-/// Implicit QR steps allowed per eigenvalue before [`NoiseError::NoConvergence`] is returned.
-/// Wilkinson-shifted QR needs two or three per eigenvalue in practice.
+/// Implicit QL steps allowed per eigenvalue before [`NoiseError::NoConvergence`] is returned.
+/// Wilkinson-shifted QL needs about two per eigenvalue in practice.
 const STEPS_PER_EIGENVALUE: usize = 30;
 
 /// All eigenvalues of the symmetric `n × n` matrix stored row-major in `matrix`, in ascending
@@ -26,7 +27,7 @@ const STEPS_PER_EIGENVALUE: usize = 30;
 ///
 /// # Errors
 /// [`NoiseError::InvalidParameter`] when `matrix.len() != n * n` or an entry is not finite,
-/// [`NoiseError::NoConvergence`] if the QR iteration stalls (not observed on finite input).
+/// [`NoiseError::NoConvergence`] if the QL iteration stalls (not observed on finite input).
 pub fn symmetric_eigenvalues(matrix: &[f64], n: usize) -> Result<Vec<f64>, NoiseError> {
     let mut work = matrix.to_vec();
     symmetric_eigenvalues_in_place(&mut work, n)
@@ -37,7 +38,10 @@ pub fn symmetric_eigenvalues(matrix: &[f64], n: usize) -> Result<Vec<f64>, Noise
 ///
 /// # Errors
 /// As [`symmetric_eigenvalues`].
-pub fn symmetric_eigenvalues_in_place(matrix: &mut [f64], n: usize) -> Result<Vec<f64>, NoiseError> {
+pub fn symmetric_eigenvalues_in_place(
+    matrix: &mut [f64],
+    n: usize,
+) -> Result<Vec<f64>, NoiseError> {
     check_square(matrix, n)?;
     let (mut diag, mut off) = tridiagonalize(matrix, n)?;
     tridiagonal_eigenvalues(&mut diag, &mut off)?;
@@ -45,7 +49,7 @@ pub fn symmetric_eigenvalues_in_place(matrix: &mut [f64], n: usize) -> Result<Ve
 }
 
 fn check_square(matrix: &[f64], n: usize) -> Result<(), NoiseError> {
-    if matrix.len() != n.checked_mul(n).unwrap_or(usize::MAX) {
+    if Some(matrix.len()) != n.checked_mul(n) {
         return Err(NoiseError::InvalidParameter {
             name: "matrix",
             reason: format!("has {} entries, expected {n}x{n}", matrix.len()),
@@ -77,7 +81,7 @@ pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64
     let mut off = vec![0.0; n - 1];
     let mut v = vec![0.0; n];
     let mut w = vec![0.0; n];
-    for k in 0..n.saturating_sub(2) {
+    for (k, off_k) in off.iter_mut().enumerate().take(n.saturating_sub(2)) {
         let m = n - k - 1;
         let base = (k + 1) * n + (k + 1);
         // x = column k below the diagonal.
@@ -89,7 +93,7 @@ pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64
         let tail: f64 = v[1..].iter().map(|t| t * t).sum();
         if tail == 0.0 {
             // Already zero below the subdiagonal: nothing to annihilate.
-            off[k] = x0;
+            *off_k = x0;
             continue;
         }
         let norm = (x0 * x0 + tail).sqrt();
@@ -98,7 +102,7 @@ pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64
         v[0] = x0 - alpha;
         let vtv = tail + v[0] * v[0];
         if !vtv.is_normal() {
-            off[k] = x0;
+            *off_k = x0;
             continue;
         }
         let beta = 2.0 / vtv;
@@ -130,7 +134,7 @@ pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64
                 *bij -= vi * wj + wi * vj;
             }
         }
-        off[k] = alpha;
+        *off_k = alpha;
     }
     if n >= 2 {
         off[n - 2] = matrix[(n - 1) * n + (n - 2)];
@@ -158,88 +162,117 @@ pub fn tridiagonal_eigenvalues(diag: &mut [f64], off: &mut [f64]) -> Result<(), 
             reason: format!("has {} entries, expected {}", off.len(), n - 1),
         });
     }
-    if diag.iter().chain(off[..n - 1].iter()).any(|v| !v.is_finite()) {
+    if diag
+        .iter()
+        .chain(off[..n - 1].iter())
+        .any(|v| !v.is_finite())
+    {
         return Err(NoiseError::InvalidParameter {
             name: "tridiagonal",
             reason: "entries must be finite".to_owned(),
         });
     }
+    // Work on squared off-diagonals (the signs do not affect the spectrum), after scaling by
+    // a power of two so that squaring can neither overflow nor underflow.
+    let largest = diag
+        .iter()
+        .chain(off[..n - 1].iter())
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    if largest == 0.0 {
+        off.iter_mut().for_each(|e| *e = 0.0);
+        return Ok(());
+    }
+    let exponent = (largest.log2().round() as i32).clamp(-1000, 1000);
+    let scale = if (-100..=100).contains(&exponent) {
+        1.0
+    } else {
+        2f64.powi(-exponent)
+    };
+    diag.iter_mut().for_each(|d| *d *= scale);
+    for e in off[..n - 1].iter_mut() {
+        let scaled = *e * scale;
+        *e = scaled * scaled;
+    }
+    let result = root_free_ql(diag, &mut off[..n - 1]);
+    if scale != 1.0 {
+        diag.iter_mut().for_each(|d| *d /= scale);
+    }
+    off.iter_mut().for_each(|e| *e = 0.0);
+    result?;
+    diag.sort_unstable_by(f64::total_cmp);
+    Ok(())
+}
+
+/// Root-free implicit QL iteration (the Pal–Walker–Kahan form) on the diagonal `d` and the
+/// *squared* off-diagonal `e2`; leaves the eigenvalues, unsorted, in `d`.
+///
+/// Each sweep is one implicit QL step with a Wilkinson shift taken from the leading 2×2 block
+/// of the unreduced block `[l, m]`, chased from the bottom up. Instead of the rotations'
+/// cosine and sine it carries their squares `c`, `s` and `p = γ²/c`, with `γ` the running
+/// shifted diagonal, so a rotation costs two divisions and no square root.
+fn root_free_ql(d: &mut [f64], e2: &mut [f64]) -> Result<(), NoiseError> {
+    let n = d.len();
     let budget = STEPS_PER_EIGENVALUE * n;
     let mut steps = 0usize;
-    let mut hi = n - 1;
-    while hi > 0 {
-        if negligible(diag, off, hi - 1) {
-            off[hi - 1] = 0.0;
-            hi -= 1;
+    let eps2 = f64::EPSILON * f64::EPSILON;
+    let negligible = |d: &[f64], e2: &[f64], k: usize| {
+        let scale = d[k].abs() + d[k + 1].abs();
+        e2[k] <= eps2 * scale * scale
+    };
+    let mut l = 0;
+    while l + 1 < n {
+        // m: end of the unreduced block starting at l.
+        let mut m = l;
+        while m + 1 < n && !negligible(d, e2, m) {
+            m += 1;
+        }
+        if m == l {
+            e2[l] = 0.0;
+            l += 1;
             continue;
         }
-        // Largest unreduced block [lo, hi] ending at hi.
-        let mut lo = hi - 1;
-        while lo > 0 && !negligible(diag, off, lo - 1) {
-            lo -= 1;
-        }
-        if lo > 0 {
-            off[lo - 1] = 0.0;
+        if m + 1 < n {
+            e2[m] = 0.0;
         }
         if steps == budget {
             return Err(NoiseError::NoConvergence { iterations: steps });
         }
         steps += 1;
-        qr_step(diag, off, lo, hi);
+
+        // Wilkinson shift: eigenvalue of [[d_l, e_l], [e_l, d_{l+1}]] closer to d_l.
+        let e_l = e2[l].sqrt();
+        let g = (d[l + 1] - d[l]) / (2.0 * e_l);
+        let root = norm2(g, 1.0);
+        let shift = d[l] - e_l / (if g >= 0.0 { g + root } else { g - root });
+
+        let mut c = 1.0;
+        let mut s = 0.0;
+        let mut gamma = d[m] - shift;
+        let mut p = gamma * gamma;
+        for i in (l..m).rev() {
+            let bb = e2[i];
+            let r = p + bb;
+            if i + 1 != m {
+                e2[i + 1] = s * r;
+            }
+            let old_c = c;
+            let inv_r = 1.0 / r;
+            c = p * inv_r;
+            s = bb * inv_r;
+            let old_gamma = gamma;
+            let alpha = d[i];
+            gamma = c * (alpha - shift) - s * old_gamma;
+            d[i + 1] = old_gamma + (alpha - gamma);
+            p = if c != 0.0 {
+                gamma * gamma / c
+            } else {
+                old_c * bb
+            };
+        }
+        e2[l] = s * p;
+        d[l] = shift + gamma;
     }
-    off.iter_mut().for_each(|e| *e = 0.0);
-    diag.sort_unstable_by(f64::total_cmp);
     Ok(())
-}
-
-/// Whether `off[k]` is negligible next to its two diagonal neighbours.
-#[inline]
-fn negligible(diag: &[f64], off: &[f64], k: usize) -> bool {
-    off[k].abs() <= f64::EPSILON * (diag[k].abs() + diag[k + 1].abs())
-}
-
-/// One implicit symmetric QR step with Wilkinson shift on the unreduced block `[lo, hi]`.
-///
-/// The shift is the eigenvalue of the trailing 2×2 block closer to `diag[hi]`. A Givens
-/// rotation in plane `(lo, lo+1)` built from the first column of `T − μI` creates a bulge at
-/// `(lo+2, lo)`, which the following rotations chase off the bottom of the block.
-fn qr_step(diag: &mut [f64], off: &mut [f64], lo: usize, hi: usize) {
-    let half_gap = 0.5 * (diag[hi - 1] - diag[hi]);
-    let coupling = off[hi - 1];
-    let root = norm2(half_gap, coupling);
-    let denom = if half_gap >= 0.0 { half_gap + root } else { half_gap - root };
-    let shift = diag[hi] - coupling * (coupling / denom);
-
-    let mut x = diag[lo] - shift;
-    let mut z = off[lo];
-    for k in lo..hi {
-        // Rotation Q = [c s; −s c] with Q·(x, z)ᵀ = (r, 0)ᵀ.
-        let r = norm2(x, z);
-        let (c, s) = if r == 0.0 {
-            (1.0, 0.0)
-        } else {
-            let inv = 1.0 / r;
-            (x * inv, z * inv)
-        };
-        if k > lo {
-            // Eliminates the bulge at (k+1, k−1).
-            off[k - 1] = r;
-        }
-        let a = diag[k];
-        let b = off[k];
-        let d = diag[k + 1];
-        let cs = c * s;
-        let (cc, ss) = (c * c, s * s);
-        diag[k] = cc * a + 2.0 * cs * b + ss * d;
-        diag[k + 1] = ss * a - 2.0 * cs * b + cc * d;
-        off[k] = cs * (d - a) + (cc - ss) * b;
-        if k + 1 < hi {
-            let f = off[k + 1];
-            z = s * f; // new bulge at (k+2, k)
-            off[k + 1] = c * f;
-            x = off[k];
-        }
-    }
 }
 
 /// `√(x² + z²)`: a plain square root when the sum of squares is safely in range, `hypot`
@@ -254,9 +287,9 @@ fn norm2(x: f64, z: f64) -> f64 {
     }
 }
 
-/// Dot product with a fixed summation order (also used by the Chen estimator).
+/// Dot product with a fixed summation order.
 #[inline]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+fn dot(a: &[f64], b: &[f64]) -> f64 {
     // Four independent partial sums: lets the compiler keep several multiply-adds in flight
     // while the summation order stays fixed (deterministic).
     let mut acc = [0.0f64; 4];
@@ -274,7 +307,6 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     }
     (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -337,14 +369,21 @@ mod tests {
             let s2: f64 = eig.iter().map(|l| l * l).sum();
             let s3: f64 = eig.iter().map(|l| l * l * l).sum();
             assert!((s1 - trace).abs() < 1e-10 * n as f64, "trace n={n}");
-            assert!((s2 - frob2).abs() < 1e-10 * frob2.max(1.0), "frobenius n={n}");
-            assert!((s3 - cube_trace).abs() < 1e-9 * frob2.max(1.0), "trace(A^3) n={n}");
+            assert!(
+                (s2 - frob2).abs() < 1e-10 * frob2.max(1.0),
+                "frobenius n={n}"
+            );
+            assert!(
+                (s3 - cube_trace).abs() < 1e-9 * frob2.max(1.0),
+                "trace(A^3) n={n}"
+            );
         }
     }
 
     #[test]
     fn diagonal_and_degenerate_matrices() {
-        let eig = symmetric_eigenvalues(&[3.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 2.0], 3).unwrap();
+        let eig =
+            symmetric_eigenvalues(&[3.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 2.0], 3).unwrap();
         assert_eq!(eig, vec![-1.0, 2.0, 3.0]);
         let eig = symmetric_eigenvalues(&[0.0; 16], 4).unwrap();
         assert_eq!(eig, vec![0.0; 4]);
@@ -353,6 +392,111 @@ mod tests {
         assert!((eig[4] - 5.0).abs() < 1e-12);
         assert!(eig[..4].iter().all(|l| l.abs() < 1e-12));
         assert!(symmetric_eigenvalues(&[], 0).unwrap().is_empty());
+    }
+
+    /// Random orthogonal similarity `Q D Qᵀ` of a diagonal matrix, Q a product of reflections.
+    fn rotated_diagonal(values: &[f64], seed: u64) -> Vec<f64> {
+        let n = values.len();
+        let mut rng = Pcg64Mcg::seed_from_u64(seed);
+        let mut a = vec![0.0; n * n];
+        for (i, v) in values.iter().enumerate() {
+            a[i * n + i] = *v;
+        }
+        for _ in 0..3 {
+            let u: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let uu: f64 = u.iter().map(|x| x * x).sum();
+            // H = I − 2 u uᵀ / uᵀu;  A ← H A H.
+            let h: Vec<f64> = (0..n * n)
+                .map(|k| f64::from(u8::from(k / n == k % n)) - 2.0 * u[k / n] * u[k % n] / uu)
+                .collect();
+            let mut ha = vec![0.0; n * n];
+            for i in 0..n {
+                for k in 0..n {
+                    for j in 0..n {
+                        ha[i * n + j] += h[i * n + k] * a[k * n + j];
+                    }
+                }
+            }
+            a.fill(0.0);
+            for i in 0..n {
+                for k in 0..n {
+                    for j in 0..n {
+                        a[i * n + j] += ha[i * n + k] * h[k * n + j];
+                    }
+                }
+            }
+        }
+        a
+    }
+
+    #[test]
+    fn known_spectra_after_random_rotation() {
+        let spectra: Vec<Vec<f64>> = vec![
+            // Widely spread magnitudes.
+            (0..20).map(|k| 10f64.powi(k - 10)).collect(),
+            // A tight cluster plus outliers, like a noise floor under signal eigenvalues.
+            (0..32)
+                .map(|k| {
+                    if k < 28 {
+                        1.0 + 1e-9 * k as f64
+                    } else {
+                        50.0 * k as f64
+                    }
+                })
+                .collect(),
+            // Repeated eigenvalues and negatives.
+            vec![-3.0, -3.0, 0.0, 0.0, 0.0, 2.0, 2.0, 7.5],
+        ];
+        for (s, spectrum) in spectra.iter().enumerate() {
+            let a = rotated_diagonal(spectrum, 40 + s as u64);
+            let eig = symmetric_eigenvalues(&a, spectrum.len()).unwrap();
+            let mut want = spectrum.clone();
+            want.sort_by(f64::total_cmp);
+            let norm = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (got, want) in eig.iter().zip(&want) {
+                assert!(
+                    (got - want).abs() < 1e-12 * norm,
+                    "spectrum {s}: {got} vs {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn only_the_lower_triangle_is_read() {
+        let n = 6;
+        let mut a = toeplitz_2_minus1(n);
+        let clean = symmetric_eigenvalues(&a, n).unwrap();
+        for i in 0..n {
+            for j in i + 1..n {
+                a[i * n + j] = 1e3 * (i + 2 * j) as f64;
+            }
+        }
+        assert_eq!(symmetric_eigenvalues(&a, n).unwrap(), clean);
+    }
+
+    #[test]
+    fn extreme_scales_do_not_overflow() {
+        for scale in [1e-300, 1e-200, 1e200, 1e300] {
+            let n = 10;
+            let mut diag = vec![2.0 * scale; n];
+            let mut off = vec![-scale; n - 1];
+            tridiagonal_eigenvalues(&mut diag, &mut off).unwrap();
+            for (k, got) in diag.iter().enumerate() {
+                let want = scale
+                    * (2.0
+                        - 2.0 * ((k + 1) as f64 * std::f64::consts::PI / (n as f64 + 1.0)).cos());
+                assert!(
+                    (got - want).abs() <= 1e-12 * 4.0 * scale,
+                    "scale {scale}: {got} vs {want}"
+                );
+            }
+            assert!(off.iter().all(|&e| e == 0.0));
+        }
+        assert!(tridiagonal_eigenvalues(&mut [1.0, 2.0], &mut []).is_err());
+        let mut one = [4.0];
+        tridiagonal_eigenvalues(&mut one, &mut []).unwrap();
+        assert_eq!(one, [4.0]);
     }
 
     #[test]

@@ -8,6 +8,15 @@
 //! Because it is a median, the estimate follows the noise of the *majority* of the 2×2
 //! blocks: on a pyramid-WFS frame where about half the pixels are dark background it sits
 //! close to the read noise and well below the in-pupil photon noise.
+//!
+//! # Integer-valued frames
+//! On pure photon counts (integers, no read noise) `|HH|` only takes multiples of 0.5, so the
+//! estimate is quantised in steps of `0.5/0.6745 ≈ 0.74` e-: flat Poisson λ = 10 gives
+//! 2.965 (σ = 3.162) on almost every frame, and below ~1 e-/px, where most 2×2 blocks are
+//! all zero, it jumps between 0 and 0.74 from frame to frame (λ = 0.2, σ = 0.45: mean 0.19
+//! over 20 frames). With read noise of ≳ 0.5 e- the
+//! coefficients are continuous and this does not arise; prefer the Chen or multilayer
+//! estimators for noiseless-readout photon counts.
 
 use ndarray::ArrayView2;
 

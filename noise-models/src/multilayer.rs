@@ -26,6 +26,13 @@
 //! threshold**; it has no derivation as such. For white noise `m_j ≈ σ` on every layer (the
 //! ratio is ≈ 1 and every layer is kept); image structure leaks into the detail bands of the
 //! coarser layers, `m_j` grows, the ratio drops and those layers are cut off.
+//!
+//! # Observed behaviour
+//! On white noise it is within 2% (bias) of the truth, with a spread of 3% on 48×48 and 1.5%
+//! on 128×128. On the 48×48 four-pupil test frame the 24×24 second layer usually passes the
+//! ratio test while its PCA level already contains some pupil-edge structure, so the result is
+//! 5–10% above Chen's single-layer value (flux 5 e-: 2.16 vs 2.05); at high flux (30 e-) the
+//! fallback to `p_1` is taken and it equals Chen's. See `tests/survey.rs`.
 
 use ndarray::ArrayView2;
 use serde::{Deserialize, Serialize};
@@ -118,7 +125,10 @@ pub fn multilayer_sigma(
     }
 
     let layers_kept = kept_layers(&mad_per_layer);
-    let mean_sq = pca_per_layer[..layers_kept].iter().map(|p| p * p).sum::<f64>()
+    let mean_sq = pca_per_layer[..layers_kept]
+        .iter()
+        .map(|p| p * p)
+        .sum::<f64>()
         / layers_kept as f64;
     let mut sigma = mean_sq.sqrt();
     let mut fell_back_to_pca = false;
@@ -172,9 +182,21 @@ mod tests {
     #[test]
     fn params_validation() {
         assert!(MultilayerParams::default().validate().is_ok());
-        let bad = MultilayerParams { levels: 0, patch: 8 };
-        assert!(matches!(bad.validate(), Err(NoiseError::InvalidParameter { name: "levels", .. })));
-        let bad = MultilayerParams { levels: 3, patch: 0 };
-        assert!(matches!(bad.validate(), Err(NoiseError::InvalidParameter { name: "patch", .. })));
+        let bad = MultilayerParams {
+            levels: 0,
+            patch: 8,
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(NoiseError::InvalidParameter { name: "levels", .. })
+        ));
+        let bad = MultilayerParams {
+            levels: 3,
+            patch: 0,
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(NoiseError::InvalidParameter { name: "patch", .. })
+        ));
     }
 }

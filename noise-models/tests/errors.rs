@@ -4,8 +4,10 @@ use ndarray::Array2;
 use tetrad_noise::*;
 
 fn every_model() -> Vec<Box<dyn NoiseModel>> {
-    let mut models: Vec<Box<dyn NoiseModel>> =
-        EstimatorKind::ALL.iter().map(EstimatorKind::build).collect();
+    let mut models: Vec<Box<dyn NoiseModel>> = EstimatorKind::ALL
+        .iter()
+        .map(EstimatorKind::build)
+        .collect();
     models.push(Box::new(FixedSigma { sigma: 1.0 }));
     models
 }
@@ -22,23 +24,42 @@ fn non_finite_pixel_is_reported_with_its_position() {
         frame[[40, 2]] = bad; // later in row-major order: not the one reported
         for model in every_model() {
             match model.estimate(frame.view()) {
-                Err(NoiseError::NonFinite { row: 17, col: 30, .. }) => {}
-                other => panic!("{}: expected NonFinite at (17, 30), got {other:?}", model.name()),
+                Err(NoiseError::NonFinite {
+                    row: 17, col: 30, ..
+                }) => {}
+                other => panic!(
+                    "{}: expected NonFinite at (17, 30), got {other:?}",
+                    model.name()
+                ),
             }
         }
         let err = chen_sigma(frame.view(), 8).unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("row 17") && msg.contains("col 30"), "{msg}");
-        assert!(matches!(mad_sigma(frame.view()), Err(NoiseError::NonFinite { row: 17, col: 30, .. })));
+        assert!(matches!(
+            mad_sigma(frame.view()),
+            Err(NoiseError::NonFinite {
+                row: 17,
+                col: 30,
+                ..
+            })
+        ));
         assert!(matches!(
             multilayer_sigma(frame.view(), &MultilayerParams::default()),
-            Err(NoiseError::NonFinite { row: 17, col: 30, .. })
+            Err(NoiseError::NonFinite {
+                row: 17,
+                col: 30,
+                ..
+            })
         ));
     }
     // A non-finite pixel in the odd last row, which the Haar band drops, is still an error.
     let mut odd = ramp(5, 5);
     odd[[4, 4]] = f32::NAN;
-    assert!(matches!(mad_sigma(odd.view()), Err(NoiseError::NonFinite { row: 4, col: 4, .. })));
+    assert!(matches!(
+        mad_sigma(odd.view()),
+        Err(NoiseError::NonFinite { row: 4, col: 4, .. })
+    ));
 }
 
 #[test]
@@ -46,7 +67,11 @@ fn frames_too_small() {
     let frame = ramp(7, 20);
     assert!(matches!(
         chen_sigma(frame.view(), 8),
-        Err(NoiseError::FrameTooSmall { rows: 7, cols: 20, min: 8 })
+        Err(NoiseError::FrameTooSmall {
+            rows: 7,
+            cols: 20,
+            min: 8
+        })
     ));
     assert!(chen_sigma(ramp(8, 8).view(), 8).is_ok());
     let msg = chen_sigma(frame.view(), 8).unwrap_err().to_string();
@@ -56,7 +81,10 @@ fn frames_too_small() {
         Err(NoiseError::FrameTooSmall { min: 4, .. })
     ));
     assert!(multilayer_sigma(ramp(4, 4).view(), &MultilayerParams::default()).is_ok());
-    assert!(matches!(mad_sigma(ramp(1, 9).view()), Err(NoiseError::FrameTooSmall { min: 2, .. })));
+    assert!(matches!(
+        mad_sigma(ramp(1, 9).view()),
+        Err(NoiseError::FrameTooSmall { min: 2, .. })
+    ));
     assert!(mad_sigma(ramp(2, 2).view()).is_ok());
     for empty in [Array2::<f32>::zeros((0, 0)), Array2::zeros((0, 48))] {
         for kind in EstimatorKind::ALL {
@@ -78,7 +106,10 @@ fn invalid_parameters() {
         ));
         assert!(ChenPca { patch }.estimate(frame.view()).is_err());
     }
-    let params = MultilayerParams { levels: 0, patch: 8 };
+    let params = MultilayerParams {
+        levels: 0,
+        patch: 8,
+    };
     assert!(matches!(
         Multilayer { params }.estimate(frame.view()),
         Err(NoiseError::InvalidParameter { name: "levels", .. })
@@ -108,7 +139,12 @@ fn all_zero_and_constant_frames_give_zero() {
     }
     // The multilayer and MAD estimators also work below the 8×8 default Chen patch.
     let tiny = Array2::<f32>::zeros((4, 5));
-    assert_eq!(multilayer_sigma(tiny.view(), &MultilayerParams::default()).unwrap().sigma, 0.0);
+    assert_eq!(
+        multilayer_sigma(tiny.view(), &MultilayerParams::default())
+            .unwrap()
+            .sigma,
+        0.0
+    );
     assert_eq!(mad_sigma(tiny.view()).unwrap(), 0.0);
 }
 
@@ -118,7 +154,11 @@ fn patch_one_is_the_standard_deviation() {
     let frame = ramp(12, 13);
     let n = frame.len() as f64;
     let mean = frame.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-    let var = frame.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
+    let var = frame
+        .iter()
+        .map(|&v| (f64::from(v) - mean).powi(2))
+        .sum::<f64>()
+        / n;
     let got = chen_sigma(frame.view(), 1).unwrap();
     assert!((got - var.sqrt()).abs() < 1e-12, "{got} vs {}", var.sqrt());
 }

@@ -24,15 +24,29 @@ fn timing_48x48() {
         for _ in 0..50 {
             black_box(model.estimate(black_box(frame.view())).unwrap());
         }
-        let reps = 2000;
-        let start = Instant::now();
-        for _ in 0..reps {
-            black_box(model.estimate(black_box(frame.view())).unwrap());
+        // Best and mean of 20 batches: the best batch is the least disturbed by other load.
+        let (reps, batches) = (100u32, 20u32);
+        let mut best = f64::MAX;
+        let mut total = 0.0;
+        for _ in 0..batches {
+            let start = Instant::now();
+            for _ in 0..reps {
+                black_box(model.estimate(black_box(frame.view())).unwrap());
+            }
+            let us = start.elapsed().as_secs_f64() * 1e6 / f64::from(reps);
+            best = best.min(us);
+            total += us;
         }
-        let us = start.elapsed().as_secs_f64() * 1e6 / f64::from(reps);
-        println!("{:>6}: {us:8.1} µs per 48x48 estimate", model.name());
+        println!(
+            "{:>6}: best {best:7.1} µs, mean {:7.1} µs per 48x48 estimate",
+            model.name(),
+            total / f64::from(batches)
+        );
     }
 }
+
+/// A labelled frame generator (seed → frame) and its true σ.
+type Case = (String, Box<dyn Fn(u64) -> ndarray::Array2<f32>>, f64);
 
 fn summary(rel: &[f64]) -> String {
     let n = rel.len() as f64;
@@ -47,7 +61,7 @@ fn summary(rel: &[f64]) -> String {
 fn accuracy_survey() {
     let seeds = 200u64;
     let kinds = EstimatorKind::ALL;
-    let mut cases: Vec<(String, Box<dyn Fn(u64) -> ndarray::Array2<f32>>, f64)> = Vec::new();
+    let mut cases: Vec<Case> = Vec::new();
     for size in [48usize, 128] {
         for sigma in [0.5, 1.0, 3.0] {
             let f = flat(size, size);
@@ -91,8 +105,58 @@ fn accuracy_survey() {
         let (frame, _) = four_pupils(5.0, 1.0, seed + 5000);
         let parts: Vec<String> = kinds
             .iter()
-            .map(|k| format!("{}={:.3}", k.name(), k.build().estimate(frame.view()).unwrap().mean_sigma()))
+            .map(|k| {
+                format!(
+                    "{}={:.3}",
+                    k.name(),
+                    k.build().estimate(frame.view()).unwrap().mean_sigma()
+                )
+            })
             .collect();
         println!("four pupils seed {seed}: {}", parts.join(" "));
+    }
+}
+
+#[test]
+#[ignore = "flux sweep on the four-pupil frame; run with --ignored --nocapture"]
+fn flux_sweep() {
+    let kinds = EstimatorKind::ALL;
+    for flux in [0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0] {
+        let mut mean = [0.0f64; 3];
+        let mut inside = 0.0;
+        let seeds = 20u64;
+        for seed in 0..seeds {
+            let (frame, fraction) = four_pupils(flux, 1.0, seed + 77);
+            inside = fraction;
+            for (k, kind) in kinds.iter().enumerate() {
+                let s = kind.build().estimate(frame.view()).unwrap().mean_sigma();
+                mean[k] += f64::from(s) / seeds as f64;
+            }
+        }
+        println!(
+            "four pupils, flux {flux:>4} e-, RON 1: pixel-averaged σ {:.3}, in-pupil σ {:.3} | paper {:.3} chen {:.3} mad {:.3}",
+            (1.0 + inside * flux).sqrt(),
+            (1.0 + flux).sqrt(),
+            mean[0],
+            mean[1],
+            mean[2]
+        );
+    }
+    for lambda in [0.2, 0.5, 1.0, 2.0] {
+        let mut mean = [0.0f64; 3];
+        for seed in 0..20u64 {
+            let frame = poisson_flat(48, 48, lambda, seed + 5);
+            for (k, kind) in kinds.iter().enumerate() {
+                let s = kind.build().estimate(frame.view()).unwrap().mean_sigma();
+                mean[k] += f64::from(s) / 20.0;
+            }
+        }
+        println!(
+            "48x48 flat Poisson λ={lambda}: σ_true {:.3} | paper {:.3} chen {:.3} mad {:.3}",
+            lambda.sqrt(),
+            mean[0],
+            mean[1],
+            mean[2]
+        );
     }
 }

@@ -23,7 +23,10 @@ use tetrad_noise::*;
 const SIGMAS: [f64; 3] = [0.5, 1.0, 3.0];
 
 fn models() -> Vec<Box<dyn NoiseModel>> {
-    EstimatorKind::ALL.iter().map(EstimatorKind::build).collect()
+    EstimatorKind::ALL
+        .iter()
+        .map(EstimatorKind::build)
+        .collect()
 }
 
 fn tolerance(size: usize) -> f64 {
@@ -36,7 +39,11 @@ fn check_all(frame: &Array2<f32>, truth: f64, tol: f64, what: &str) -> Vec<f64> 
     for model in models() {
         let estimate = model.estimate(frame.view()).unwrap();
         assert_eq!(estimate.sigma_map.dim(), frame.dim());
-        let sigma = f64::from(estimate.uniform_sigma().expect("global estimators are uniform"));
+        let sigma = f64::from(
+            estimate
+                .uniform_sigma()
+                .expect("global estimators are uniform"),
+        );
         let rel = sigma / truth - 1.0;
         assert!(
             rel.abs() <= tol,
@@ -88,7 +95,34 @@ fn poisson_noise_flat() {
             let frame = poisson_flat(size, size, lambda, 77 + size as u64 + lambda as u64);
             let what = format!("{size}x{size} Poisson λ={lambda}");
             let got = check_all(&frame, lambda.sqrt(), tolerance(size), &what);
-            println!("{what} (σ_true = {:.4}): paper/chen/mad = {got:.4?}", lambda.sqrt());
+            println!(
+                "{what} (σ_true = {:.4}): paper/chen/mad = {got:.4?}",
+                lambda.sqrt()
+            );
+        }
+    }
+}
+
+#[test]
+fn low_flux_poisson_pca_estimators() {
+    // Below 1 e-/px the PCA estimators still see the (pixel-averaged) variance; MAD does not
+    // (see the `mad` module docs), so it is only printed here.
+    for lambda in [0.2f64, 1.0] {
+        let frame = poisson_flat(48, 48, lambda, 5150 + lambda as u64);
+        let truth = lambda.sqrt();
+        let chen = chen_sigma(frame.view(), 8).unwrap();
+        let paper = multilayer_sigma(frame.view(), &MultilayerParams::default())
+            .unwrap()
+            .sigma;
+        let mad = mad_sigma(frame.view()).unwrap();
+        println!(
+            "48x48 Poisson λ={lambda} (σ_true {truth:.3}): paper {paper:.3} chen {chen:.3} mad {mad:.3}"
+        );
+        for (name, sigma) in [("chen", chen), ("paper", paper)] {
+            assert!(
+                (sigma / truth - 1.0).abs() < 0.15,
+                "{name}: {sigma} vs {truth}"
+            );
         }
     }
 }
@@ -99,7 +133,10 @@ fn four_pupil_frame_between_read_noise_and_pupil_noise() {
     let upper = (flux + ron * ron).sqrt() * 1.1;
     for seed in 0..5u64 {
         let (frame, inside) = four_pupils(flux, ron, 4242 + seed);
-        let mut line = format!("four pupils seed {seed} ({:.0}% in pupils):", 100.0 * inside);
+        let mut line = format!(
+            "four pupils seed {seed} ({:.0}% in pupils):",
+            100.0 * inside
+        );
         for model in models() {
             let sigma = model.estimate(frame.view()).unwrap().mean_sigma();
             assert!(
@@ -125,7 +162,10 @@ fn white_noise_keeps_every_layer() {
     assert!(!report.fell_back_to_pca);
     // Orthonormal Haar keeps σ on every layer.
     for (p, m) in report.pca_per_layer.iter().zip(&report.mad_per_layer) {
-        assert!((p - 1.0).abs() < 0.12 && (m - 1.0).abs() < 0.12, "{report:?}");
+        assert!(
+            (p - 1.0).abs() < 0.12 && (m - 1.0).abs() < 0.12,
+            "{report:?}"
+        );
     }
 }
 
@@ -136,7 +176,10 @@ fn structure_cuts_deep_layers() {
     let frame = add_gaussian(&blobs(48, 48), 0.5, 5);
     let report = multilayer_sigma(frame.view(), &MultilayerParams::default()).unwrap();
     assert!(report.pca_per_layer[2] > 5.0, "{report:?}");
-    assert!(report.layers_kept < 3 || report.fell_back_to_pca, "{report:?}");
+    assert!(
+        report.layers_kept < 3 || report.fell_back_to_pca,
+        "{report:?}"
+    );
     assert!((report.sigma / 0.5 - 1.0).abs() < 0.2, "{report:?}");
 }
 
