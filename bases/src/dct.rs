@@ -32,10 +32,20 @@ impl Basis for TileDct {
             shape,
             reason,
         };
-        if n == 0 || shape.rows % n != 0 || shape.cols % n != 0 || shape.rows == 0 || shape.cols == 0 {
-            return Err(err(format!("rows and cols must be positive multiples of the tile size {n}")));
+        if n == 0
+            || !shape.rows.is_multiple_of(n)
+            || !shape.cols.is_multiple_of(n)
+            || shape.rows == 0
+            || shape.cols == 0
+        {
+            return Err(err(format!(
+                "rows and cols must be positive multiples of the tile size {n}"
+            )));
         }
-        if self.depth_levels >= 32 || shape.depth == 0 || shape.depth % (1 << self.depth_levels) != 0 {
+        if self.depth_levels >= 32
+            || shape.depth == 0
+            || !shape.depth.is_multiple_of(1 << self.depth_levels)
+        {
             return Err(err(format!(
                 "depth {} is not a positive multiple of 2^{}",
                 shape.depth, self.depth_levels
@@ -44,10 +54,15 @@ impl Basis for TileDct {
         // Orthonormal DCT-II matrix: D[u][x] = s(u) cos(π (2x+1) u / 2N).
         let mut d = vec![0f32; n * n];
         for u in 0..n {
-            let s = if u == 0 { (1.0 / n as f64).sqrt() } else { (2.0 / n as f64).sqrt() };
+            let s = if u == 0 {
+                (1.0 / n as f64).sqrt()
+            } else {
+                (2.0 / n as f64).sqrt()
+            };
             for x in 0..n {
-                d[u * n + x] =
-                    (s * (std::f64::consts::PI * (2 * x + 1) as f64 * u as f64 / (2 * n) as f64).cos()) as f32;
+                d[u * n + x] = (s
+                    * (std::f64::consts::PI * (2 * x + 1) as f64 * u as f64 / (2 * n) as f64).cos())
+                    as f32;
             }
         }
         let mut gains = vec![1f32; shape.len()];
@@ -87,7 +102,13 @@ impl TileDctPlan {
     fn tiles(&self, data: &mut [f32], transpose: bool) {
         let n = self.n;
         let (rows, cols) = (self.shape.rows, self.shape.cols);
-        let m = |u: usize, x: usize| if transpose { self.d[x * n + u] } else { self.d[u * n + x] };
+        let m = |u: usize, x: usize| {
+            if transpose {
+                self.d[x * n + u]
+            } else {
+                self.d[u * n + x]
+            }
+        };
         let mut tile = vec![0f32; n * n];
         let mut tmp = vec![0f32; n * n];
         for z in 0..self.shape.depth {
@@ -95,8 +116,9 @@ impl TileDctPlan {
             for ty in (0..rows).step_by(n) {
                 for tx in (0..cols).step_by(n) {
                     for a in 0..n {
-                        tile[a * n..(a + 1) * n]
-                            .copy_from_slice(&slice[(ty + a) * cols + tx..(ty + a) * cols + tx + n]);
+                        tile[a * n..(a + 1) * n].copy_from_slice(
+                            &slice[(ty + a) * cols + tx..(ty + a) * cols + tx + n],
+                        );
                     }
                     // tmp = X Mᵀ (rows)
                     for a in 0..n {

@@ -189,10 +189,17 @@ impl BasisKind {
     /// `depth_levels` Haar levels along depth.
     pub fn build(self, block: usize, levels: usize, depth_levels: usize) -> Arc<dyn Basis> {
         match self {
-            BasisKind::Bior15 => Arc::new(SeparableWavelet::new(Wavelet::Bior15, levels, depth_levels)),
-            BasisKind::Bior44 => Arc::new(SeparableWavelet::new(Wavelet::Bior44, levels, depth_levels)),
+            BasisKind::Bior15 => {
+                Arc::new(SeparableWavelet::new(Wavelet::Bior15, levels, depth_levels))
+            }
+            BasisKind::Bior44 => {
+                Arc::new(SeparableWavelet::new(Wavelet::Bior44, levels, depth_levels))
+            }
             BasisKind::Haar => Arc::new(SeparableWavelet::new(Wavelet::Haar, levels, depth_levels)),
-            BasisKind::Dct => Arc::new(TileDct { block, depth_levels }),
+            BasisKind::Dct => Arc::new(TileDct {
+                block,
+                depth_levels,
+            }),
         }
     }
 }

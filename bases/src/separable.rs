@@ -4,7 +4,8 @@
 use std::sync::Arc;
 
 use crate::wavelet::{
-    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lifting_lines, synthesize_rows,
+    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lifting_lines,
+    synthesize_rows,
 };
 use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
 
@@ -71,7 +72,9 @@ impl SeparablePlan {
         let dims = shape.dims();
         let wav = [basis.depth, basis.spatial, basis.spatial];
         for a in 0..3 {
-            if dims[a] == 0 || levels[a] >= usize::BITS as usize || dims[a] % (1 << levels[a]) != 0
+            if dims[a] == 0
+                || levels[a] >= usize::BITS as usize
+                || !dims[a].is_multiple_of(1 << levels[a])
             {
                 return Err(BasisError::Shape {
                     basis: basis.name(),
@@ -118,7 +121,11 @@ fn index_level(i: usize, n: usize, levels: usize) -> Option<usize> {
 
 fn subband_gains(dims: [usize; 3], levels: [usize; 3], g: &[AxisGains]) -> Vec<f32> {
     let lev: Vec<Vec<Option<usize>>> = (0..3)
-        .map(|a| (0..dims[a]).map(|i| index_level(i, dims[a], levels[a])).collect())
+        .map(|a| {
+            (0..dims[a])
+                .map(|i| index_level(i, dims[a], levels[a]))
+                .collect()
+        })
         .collect();
     let mut out = Vec::with_capacity(dims.iter().product());
     for z in 0..dims[0] {

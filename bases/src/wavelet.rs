@@ -274,7 +274,8 @@ fn lifting_rows(
                     let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
                     let sl = &mut lo[o * w..(o + 1) * w];
                     for i in 0..w {
-                        sl[i] += c1 * (hi[p1 * w + i] - hi[m1 * w + i]) + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
+                        sl[i] += c1 * (hi[p1 * w + i] - hi[m1 * w + i])
+                            + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
                     }
                 }
             }
@@ -295,7 +296,8 @@ fn lifting_rows(
                     let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
                     let sl = &mut lo[o * w..(o + 1) * w];
                     for i in 0..w {
-                        sl[i] -= c1 * (hi[p1 * w + i] - hi[m1 * w + i]) + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
+                        sl[i] -= c1 * (hi[p1 * w + i] - hi[m1 * w + i])
+                            + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
                     }
                 }
             }

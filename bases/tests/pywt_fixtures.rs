@@ -13,7 +13,11 @@ fn fixtures() -> Value {
 }
 
 fn vecf(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 fn wavelet(name: &str) -> Wavelet {
@@ -27,7 +31,10 @@ fn wavelet(name: &str) -> Wavelet {
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -55,8 +62,16 @@ fn single_level_dwt_matches_pywavelets() {
         let x = vecf(&case["x"]);
         let c = wavedec_1d(w, &x, 1);
         let n = x.len() / 2;
-        assert!(max_abs_diff(&c[..n], &vecf(&case["approx"])) < 1e-12, "{w:?} n={}", x.len());
-        assert!(max_abs_diff(&c[n..], &vecf(&case["detail"])) < 1e-12, "{w:?} n={}", x.len());
+        assert!(
+            max_abs_diff(&c[..n], &vecf(&case["approx"])) < 1e-12,
+            "{w:?} n={}",
+            x.len()
+        );
+        assert!(
+            max_abs_diff(&c[n..], &vecf(&case["detail"])) < 1e-12,
+            "{w:?} n={}",
+            x.len()
+        );
         let back = waverec_1d(w, &c, 1);
         // the stored CDF 9/7 taps are exact to ~1e-12 only (PyWavelets itself reconstructs to 1.6e-12)
         assert!(max_abs_diff(&back, &x) < 1e-10, "{w:?} reconstruction");
@@ -82,9 +97,20 @@ fn volume_transform_matches_pywavelets_wavedecn() {
     for case in fx["wavedec3"].as_array().unwrap() {
         let w = wavelet(case["wavelet"].as_str().unwrap());
         let levels = case["levels"].as_u64().unwrap() as usize;
-        let dims: Vec<usize> = case["shape"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
-        let shape = VolumeShape { depth: dims[0], rows: dims[1], cols: dims[2] };
-        let plan = SeparableWavelet::new(w, levels, levels).plan(shape).unwrap();
+        let dims: Vec<usize> = case["shape"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as usize)
+            .collect();
+        let shape = VolumeShape {
+            depth: dims[0],
+            rows: dims[1],
+            cols: dims[2],
+        };
+        let plan = SeparableWavelet::new(w, levels, levels)
+            .plan(shape)
+            .unwrap();
         let x = vecf(&case["x"]);
         let mut v: Vec<f32> = x.iter().map(|&a| a as f32).collect();
         let mut scratch = Vec::new();
@@ -100,25 +126,43 @@ fn volume_transform_matches_pywavelets_wavedecn() {
 }
 
 fn lcg(seed: &mut u64) -> f32 {
-    *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     ((*seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
 }
 
 #[test]
 fn perfect_reconstruction_all_bases_and_odd_multiples() {
     let mut seed = 7;
-    for kind in [BasisKind::Bior15, BasisKind::Bior44, BasisKind::Haar, BasisKind::Dct] {
+    for kind in [
+        BasisKind::Bior15,
+        BasisKind::Bior44,
+        BasisKind::Haar,
+        BasisKind::Dct,
+    ] {
         for (rows, cols) in [(48, 48), (40, 56), (8, 8), (24, 64)] {
             let basis = kind.build(8, 3, 3);
-            let shape = VolumeShape { depth: 16, rows, cols };
+            let shape = VolumeShape {
+                depth: 16,
+                rows,
+                cols,
+            };
             let plan = basis.plan(shape).unwrap();
             let x: Vec<f32> = (0..shape.len()).map(|_| 10.0 * lcg(&mut seed)).collect();
             let mut v = x.clone();
             let mut s = Vec::new();
             plan.forward(&mut v, &mut s).unwrap();
-            assert!(v.iter().zip(&x).any(|(a, b)| (a - b).abs() > 1e-3), "transform did nothing");
+            assert!(
+                v.iter().zip(&x).any(|(a, b)| (a - b).abs() > 1e-3),
+                "transform did nothing"
+            );
             plan.inverse(&mut v, &mut s).unwrap();
-            let err = v.iter().zip(&x).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+            let err = v
+                .iter()
+                .zip(&x)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
             assert!(err < 1e-4, "{kind:?} {rows}x{cols}: {err}");
         }
     }
@@ -128,7 +172,11 @@ fn perfect_reconstruction_all_bases_and_odd_multiples() {
 fn parseval_for_orthonormal_bases() {
     let mut seed = 11;
     for kind in [BasisKind::Haar, BasisKind::Dct] {
-        let shape = VolumeShape { depth: 16, rows: 48, cols: 40 };
+        let shape = VolumeShape {
+            depth: 16,
+            rows: 48,
+            cols: 40,
+        };
         let plan = kind.build(8, 3, 3).plan(shape).unwrap();
         let x: Vec<f32> = (0..shape.len()).map(|_| lcg(&mut seed)).collect();
         let mut v = x.clone();
@@ -137,7 +185,11 @@ fn parseval_for_orthonormal_bases() {
         let e1: f64 = v.iter().map(|a| (*a as f64).powi(2)).sum();
         assert!((e0 - e1).abs() / e0 < 1e-5, "{kind:?}: {e0} vs {e1}");
         // unit gains everywhere except the protected approximation
-        assert!(plan.noise_gains().iter().all(|&g| g == 0.0 || (g - 1.0).abs() < 1e-6));
+        assert!(
+            plan.noise_gains()
+                .iter()
+                .all(|&g| g == 0.0 || (g - 1.0).abs() < 1e-6)
+        );
     }
 }
 
@@ -145,20 +197,33 @@ fn parseval_for_orthonormal_bases() {
 fn bior15_gains_are_exact_row_norms() {
     // Closed form: the bior1.5 analysis high-pass is the Haar pair (norm 1); the low-pass has
     // squared norm 2·(3² + 3² + 22² + 22² + 128²)·2/256² = 1.0576…
-    let lo2: f64 = Wavelet::Bior15.filter_bank().dec_lo.iter().map(|c| c * c).sum();
+    let lo2: f64 = Wavelet::Bior15
+        .filter_bank()
+        .dec_lo
+        .iter()
+        .map(|c| c * c)
+        .sum();
     let g = axis_gains(Wavelet::Bior15, 48, 3);
     assert!((g.approx[1] - lo2.sqrt()).abs() < 1e-12);
     assert!((g.detail[1] - 1.0).abs() < 1e-12);
     assert!(g.approx[3] > g.approx[2] && g.approx[2] > g.approx[1]);
     // and the 3D gains are the standard deviations of the coefficients of white noise (Monte Carlo)
-    let shape = VolumeShape { depth: 8, rows: 16, cols: 16 };
-    let plan = SeparableWavelet::new(Wavelet::Bior15, 2, 2).plan(shape).unwrap();
+    let shape = VolumeShape {
+        depth: 8,
+        rows: 16,
+        cols: 16,
+    };
+    let plan = SeparableWavelet::new(Wavelet::Bior15, 2, 2)
+        .plan(shape)
+        .unwrap();
     let mut seed = 3;
     let trials = 400;
     let mut var = vec![0f64; shape.len()];
     for _ in 0..trials {
         // uniform(-0.5,0.5)·√12 has unit variance
-        let mut v: Vec<f32> = (0..shape.len()).map(|_| lcg(&mut seed) * 12f32.sqrt()).collect();
+        let mut v: Vec<f32> = (0..shape.len())
+            .map(|_| lcg(&mut seed) * 12f32.sqrt())
+            .collect();
         plan.forward(&mut v, &mut Vec::new()).unwrap();
         for (s, c) in var.iter_mut().zip(&v) {
             *s += (*c as f64).powi(2) / trials as f64;
@@ -182,18 +247,51 @@ fn bior15_gains_are_exact_row_norms() {
     assert!(groups.len() >= 4);
     for (g, v, n) in groups {
         let mc = (v / n as f64).sqrt();
-        assert!((mc / g as f64 - 1.0).abs() < 0.05, "gain {g} vs Monte Carlo {mc} over {n}");
+        assert!(
+            (mc / g as f64 - 1.0).abs() < 0.05,
+            "gain {g} vs Monte Carlo {mc} over {n}"
+        );
     }
 }
 
 #[test]
 fn bad_shapes_are_errors() {
     let b = SeparableWavelet::new(Wavelet::Bior15, 3, 3);
-    assert!(b.plan(VolumeShape { depth: 16, rows: 44, cols: 48 }).is_err());
-    assert!(b.plan(VolumeShape { depth: 12, rows: 48, cols: 48 }).is_err());
-    let d = TileDct { block: 8, depth_levels: 3 };
-    assert!(d.plan(VolumeShape { depth: 16, rows: 20, cols: 48 }).is_err());
-    let plan = d.plan(VolumeShape { depth: 16, rows: 16, cols: 16 }).unwrap();
+    assert!(
+        b.plan(VolumeShape {
+            depth: 16,
+            rows: 44,
+            cols: 48
+        })
+        .is_err()
+    );
+    assert!(
+        b.plan(VolumeShape {
+            depth: 12,
+            rows: 48,
+            cols: 48
+        })
+        .is_err()
+    );
+    let d = TileDct {
+        block: 8,
+        depth_levels: 3,
+    };
+    assert!(
+        d.plan(VolumeShape {
+            depth: 16,
+            rows: 20,
+            cols: 48
+        })
+        .is_err()
+    );
+    let plan = d
+        .plan(VolumeShape {
+            depth: 16,
+            rows: 16,
+            cols: 16,
+        })
+        .unwrap();
     assert!(plan.forward(&mut [0.0; 10], &mut Vec::new()).is_err());
     assert!("bior9.9".parse::<BasisKind>().is_err());
 }

@@ -105,7 +105,12 @@ impl DenoiseConfig {
 
     /// Check every parameter; the error names the offending key.
     pub fn validate(&self) -> Result<(), DenoiseError> {
-        let bad = |key: &str, why: String| Err(DenoiseError::Parameter { key: key.into(), reason: why });
+        let bad = |key: &str, why: String| {
+            Err(DenoiseError::Parameter {
+                key: key.into(),
+                reason: why,
+            })
+        };
         if self.block == 0 || self.block > 256 {
             return bad("block", format!("must be in 1..=256, got {}", self.block));
         }
@@ -113,12 +118,15 @@ impl DenoiseConfig {
             return bad("search_window", "must be ≥ 1".into());
         }
         if self.group_size == 0 || self.group_size > 1024 {
-            return bad("group_size", format!("must be in 1..=1024, got {}", self.group_size));
+            return bad(
+                "group_size",
+                format!("must be in 1..=1024, got {}", self.group_size),
+            );
         }
         if self.levels > 8 {
             return bad("levels", format!("must be ≤ 8, got {}", self.levels));
         }
-        if self.depth_levels > 10 || self.group_size % (1usize << self.depth_levels) != 0 {
+        if self.depth_levels > 10 || !self.group_size.is_multiple_of(1usize << self.depth_levels) {
             return bad(
                 "depth_levels",
                 format!(
@@ -128,16 +136,32 @@ impl DenoiseConfig {
             );
         }
         if !self.alpha.is_finite() || self.alpha < 0.0 {
-            return bad("alpha", format!("must be finite and ≥ 0, got {}", self.alpha));
+            return bad(
+                "alpha",
+                format!("must be finite and ≥ 0, got {}", self.alpha),
+            );
         }
         if self.translations.is_empty() {
-            return bad("translations", "needs at least one translation (use [0.0])".into());
+            return bad(
+                "translations",
+                "needs at least one translation (use [0.0])".into(),
+            );
         }
-        if let Some(t) = self.translations.iter().find(|t| !t.is_finite() || **t < 0.0) {
-            return bad("translations", format!("fractions of the block must be finite and ≥ 0, got {t}"));
+        if let Some(t) = self
+            .translations
+            .iter()
+            .find(|t| !t.is_finite() || **t < 0.0)
+        {
+            return bad(
+                "translations",
+                format!("fractions of the block must be finite and ≥ 0, got {t}"),
+            );
         }
         if !self.tv_epsilon.is_finite() || self.tv_epsilon < 0.0 {
-            return bad("tv_epsilon", format!("must be finite and ≥ 0, got {}", self.tv_epsilon));
+            return bad(
+                "tv_epsilon",
+                format!("must be finite and ≥ 0, got {}", self.tv_epsilon),
+            );
         }
         if let Some(s) = self.sigma
             && (!s.is_finite() || s < 0.0)

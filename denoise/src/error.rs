@@ -36,7 +36,9 @@ pub enum DenoiseError {
     #[error("config: {0}")]
     Config(String),
     /// The noise model returned a non-uniform σ map (per-pixel maps are not supported yet).
-    #[error("noise model '{0}' returned a per-pixel σ map; this filter thresholds with one σ per frame")]
+    #[error(
+        "noise model '{0}' returned a per-pixel σ map; this filter thresholds with one σ per frame"
+    )]
     NonUniformNoise(String),
     /// From the basis.
     #[error(transparent)]

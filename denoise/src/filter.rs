@@ -9,9 +9,9 @@ use ndarray::{Array2, ArrayView2};
 use tetrad_bases::{Basis, VolumeShape, VolumeTransform};
 use tetrad_noise::NoiseModel;
 
+use crate::DenoiseError;
 use crate::config::DenoiseConfig;
 use crate::matching::{Matcher, Matches};
-use crate::DenoiseError;
 
 /// A denoised frame and the σ̂ it was filtered with.
 #[derive(Clone, Debug, PartialEq)]
@@ -67,13 +67,19 @@ impl Denoiser {
         config.validate()?;
         let n = config.block;
         let t: Vec<f64> = (0..n)
-            .map(|i| if n == 1 { 0.5 } else { 0.1 + 0.8 * i as f64 / (n - 1) as f64 })
+            .map(|i| {
+                if n == 1 {
+                    0.5
+                } else {
+                    0.1 + 0.8 * i as f64 / (n - 1) as f64
+                }
+            })
             .collect();
         let window = (0..n * n)
             .map(|i| {
                 if config.sine_window {
-                    ((std::f64::consts::PI * t[i / n]).sin() * (std::f64::consts::PI * t[i % n]).sin())
-                        as f32
+                    ((std::f64::consts::PI * t[i / n]).sin()
+                        * (std::f64::consts::PI * t[i % n]).sin()) as f32
                 } else {
                     1.0
                 }
@@ -262,7 +268,11 @@ impl Denoiser {
         let mut vol = self.take(shape.len());
         assemble(&g, h, w, n, &matches, &mut vol);
 
-        let spins: Vec<bool> = if self.config.cycle_spin { vec![false, true] } else { vec![false] };
+        let spins: Vec<bool> = if self.config.cycle_spin {
+            vec![false, true]
+        } else {
+            vec![false]
+        };
         let len = shape.len();
         let filtered: Vec<Vec<Vec<f32>>> = {
             use rayon::prelude::*;
@@ -347,7 +357,10 @@ impl Denoiser {
 }
 
 /// Validate a frame: at least one block, all pixels finite. Returns (rows, cols).
-pub(crate) fn check_frame(frame: ArrayView2<'_, f32>, block: usize) -> Result<(usize, usize), DenoiseError> {
+pub(crate) fn check_frame(
+    frame: ArrayView2<'_, f32>,
+    block: usize,
+) -> Result<(usize, usize), DenoiseError> {
     let (h, w) = frame.dim();
     if h < block || w < block {
         return Err(DenoiseError::FrameTooSmall {
@@ -545,7 +558,11 @@ mod tests {
 
     #[test]
     fn roll_is_invertible() {
-        let shape = VolumeShape { depth: 4, rows: 8, cols: 16 };
+        let shape = VolumeShape {
+            depth: 4,
+            rows: 8,
+            cols: 16,
+        };
         let v: Vec<f32> = (0..shape.len()).map(|i| i as f32).collect();
         let mut r = vec![0f32; v.len()];
         roll3_into(&v, &mut r, shape, 1);
@@ -553,6 +570,6 @@ mod tests {
         let mut back = vec![0f32; v.len()];
         roll3_into(&r, &mut back, shape, -1);
         assert_eq!(back, v);
-        assert_eq!(r[(1 * 8 + 1) * 16 + 1], v[0]);
+        assert_eq!(r[(8 + 1) * 16 + 1], v[0]);
     }
 }

@@ -200,7 +200,9 @@ impl Matcher {
         let mut ds: Vec<f64> = Vec::with_capacity(my * mx);
         // candidate rows / cols of each window offset, wrapped once per tile
         let wrap = |start: usize, len: usize, m: usize| -> Vec<usize> {
-            (0..len).map(|i| (start + m * 4 + i - len / 2) % m).collect()
+            (0..len)
+                .map(|i| (start + m * 4 + i - len / 2) % m)
+                .collect()
         };
         for tyi in 0..ty {
             for txi in 0..tx {
@@ -231,7 +233,8 @@ impl Matcher {
                         }
                     }
                     Some(plan) => {
-                        let approx = fft_buf.correlate(plan, &reference, n, &ext, ew, py, px, my, mx);
+                        let approx =
+                            fft_buf.correlate(plan, &reference, n, &ext, ew, py, px, my, mx);
                         // approximate distances, then the K-th smallest, then exact refinement
                         approx_d.clear();
                         let mut nmax = 0f32;
@@ -355,14 +358,22 @@ impl TopK {
             cap,
             keys: Vec::with_capacity(cap + 1),
             dists: Vec::with_capacity(cap + 1),
-            worst: if cap == 0 { f32::NEG_INFINITY } else { f32::INFINITY },
+            worst: if cap == 0 {
+                f32::NEG_INFINITY
+            } else {
+                f32::INFINITY
+            },
         }
     }
 
     fn clear(&mut self) {
         self.keys.clear();
         self.dists.clear();
-        self.worst = if self.cap == 0 { f32::NEG_INFINITY } else { f32::INFINITY };
+        self.worst = if self.cap == 0 {
+            f32::NEG_INFINITY
+        } else {
+            f32::INFINITY
+        };
     }
 
     #[inline]
@@ -391,7 +402,11 @@ impl TopK {
 #[inline]
 fn key(d: f32, pos: u32) -> u64 {
     let b = d.to_bits();
-    let ord = if b & 0x8000_0000 != 0 { !b } else { b | 0x8000_0000 };
+    let ord = if b & 0x8000_0000 != 0 {
+        !b
+    } else {
+        b | 0x8000_0000
+    };
     ((ord as u64) << 32) | pos as u64
 }
 
@@ -463,7 +478,11 @@ impl FftBuffers {
 
     fn fft2(&mut self, plan: &FftPlan, window: bool, forward: bool) {
         let (ph, pw) = (plan.py, plan.px);
-        let buf = if window { &mut self.win } else { &mut self.refb };
+        let buf = if window {
+            &mut self.win
+        } else {
+            &mut self.refb
+        };
         let (row_fft, col_fft) = if forward {
             (&plan.fwd_r, &plan.fwd_c)
         } else {

@@ -15,7 +15,11 @@ fn pupils(h: usize, w: usize, level: f64) -> Array2<f64> {
             .iter()
             .map(|(cy, cx)| {
                 let d2 = ((y - cy).powi(2) + (x - cx).powi(2)) / 0.2f64.powi(2);
-                if d2 < 1.0 { level * (1.0 + 0.3 * (9.0 * x).sin() * (7.0 * y).cos()) } else { 0.0 }
+                if d2 < 1.0 {
+                    level * (1.0 + 0.3 * (9.0 * x).sin() * (7.0 * y).cos())
+                } else {
+                    0.0
+                }
             })
             .sum()
     })
@@ -25,13 +29,21 @@ fn noisy(clean: &Array2<f64>, ron: f64, seed: u64) -> Array2<f32> {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
     let g = Normal::new(0.0, ron).unwrap();
     clean.mapv(|m| {
-        let p = if m > 0.0 { Poisson::new(m).unwrap().sample(&mut rng) } else { 0.0 };
+        let p = if m > 0.0 {
+            Poisson::new(m).unwrap().sample(&mut rng)
+        } else {
+            0.0
+        };
         (p + g.sample(&mut rng)) as f32
     })
 }
 
 fn mse(a: &Array2<f32>, b: &Array2<f64>) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (*x as f64 - y).powi(2)).sum::<f64>() / a.len() as f64
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (*x as f64 - y).powi(2))
+        .sum::<f64>()
+        / a.len() as f64
 }
 
 #[test]
@@ -39,18 +51,38 @@ fn denoising_lowers_the_error_for_every_basis() {
     let clean = pupils(48, 48, 20.0);
     let frame = noisy(&clean, 1.0, 1);
     let before = mse(&frame, &clean);
-    for basis in [BasisKind::Bior15, BasisKind::Bior44, BasisKind::Haar, BasisKind::Dct] {
-        let cfg = DenoiseConfig { basis, alpha: 2.5, ..DenoiseConfig::default() };
+    for basis in [
+        BasisKind::Bior15,
+        BasisKind::Bior44,
+        BasisKind::Haar,
+        BasisKind::Dct,
+    ] {
+        let cfg = DenoiseConfig {
+            basis,
+            alpha: 2.5,
+            ..DenoiseConfig::default()
+        };
         let out = Denoiser::new(cfg).unwrap().denoise(frame.view()).unwrap();
         let after = mse(&out.frame, &clean);
-        assert!(after < 0.6 * before, "{basis:?}: mse {before:.3} -> {after:.3}");
-        assert!(out.sigma > 2.0 && out.sigma < 6.0, "{basis:?} sigma {}", out.sigma);
+        assert!(
+            after < 0.6 * before,
+            "{basis:?}: mse {before:.3} -> {after:.3}"
+        );
+        assert!(
+            out.sigma > 2.0 && out.sigma < 6.0,
+            "{basis:?} sigma {}",
+            out.sigma
+        );
     }
 }
 
 #[test]
 fn any_frame_size_at_least_one_block() {
-    let d = Denoiser::new(DenoiseConfig { sigma: Some(1.0), ..DenoiseConfig::default() }).unwrap();
+    let d = Denoiser::new(DenoiseConfig {
+        sigma: Some(1.0),
+        ..DenoiseConfig::default()
+    })
+    .unwrap();
     for (h, w) in [(8, 8), (9, 8), (37, 53), (48, 48), (20, 64)] {
         let f = noisy(&pupils(h, w, 5.0), 1.0, 2);
         let out = d.denoise(f.view()).unwrap();
@@ -58,7 +90,10 @@ fn any_frame_size_at_least_one_block() {
         assert!(out.frame.iter().all(|v| v.is_finite()));
     }
     let tiny = Array2::<f32>::zeros((7, 48));
-    assert!(matches!(d.denoise(tiny.view()), Err(DenoiseError::FrameTooSmall { rows: 7, .. })));
+    assert!(matches!(
+        d.denoise(tiny.view()),
+        Err(DenoiseError::FrameTooSmall { rows: 7, .. })
+    ));
 }
 
 #[test]
@@ -70,7 +105,11 @@ fn zero_and_negative_frames_are_valid_and_non_finite_pixels_are_named() {
     let neg = noisy(&Array2::zeros((48, 48)), 1.0, 3);
     assert!(neg.iter().any(|v| *v < 0.0));
     for clip in [true, false] {
-        let d = Denoiser::new(DenoiseConfig { clip_negative: clip, ..DenoiseConfig::default() }).unwrap();
+        let d = Denoiser::new(DenoiseConfig {
+            clip_negative: clip,
+            ..DenoiseConfig::default()
+        })
+        .unwrap();
         let out = d.denoise(neg.view()).unwrap();
         assert!(out.frame.iter().all(|v| v.is_finite()));
         if clip {
@@ -80,7 +119,10 @@ fn zero_and_negative_frames_are_valid_and_non_finite_pixels_are_named() {
     let mut bad = zero.clone();
     bad[[5, 7]] = f32::NAN;
     let e = d.denoise(bad.view()).unwrap_err();
-    assert!(matches!(e, DenoiseError::NonFinite { row: 5, col: 7, .. }), "{e}");
+    assert!(
+        matches!(e, DenoiseError::NonFinite { row: 5, col: 7, .. }),
+        "{e}"
+    );
     bad[[5, 7]] = f32::INFINITY;
     assert!(d.denoise(bad.view()).is_err());
 }
@@ -102,13 +144,26 @@ fn several_alphas_at_once_equal_one_at_a_time() {
 fn bit_identical_at_one_and_two_threads() {
     let frame = noisy(&pupils(48, 48, 2.0), 1.0, 5);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| Denoiser::new(DenoiseConfig::default()).unwrap().denoise(frame.view()).unwrap())
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            Denoiser::new(DenoiseConfig::default())
+                .unwrap()
+                .denoise(frame.view())
+                .unwrap()
+        })
     };
     let a = run(1);
     let b = run(2);
     assert_eq!(a.sigma.to_bits(), b.sigma.to_bits());
-    assert!(a.frame.iter().zip(&b.frame).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(
+        a.frame
+            .iter()
+            .zip(&b.frame)
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    );
 }
 
 #[test]
@@ -120,12 +175,18 @@ fn config_round_trips_and_rejects_unknown_keys() {
     assert!(e.to_string().contains("alpah"), "{e}");
     let e = DenoiseConfig::from_toml_str("group_size = 12\n").unwrap_err();
     assert!(e.to_string().contains("depth_levels"), "{e}");
-    let cfg = DenoiseConfig::from_toml_str("alpha = 2.5\nbasis = \"dct\"\nestimator = \"mad\"\n").unwrap();
+    let cfg = DenoiseConfig::from_toml_str("alpha = 2.5\nbasis = \"dct\"\nestimator = \"mad\"\n")
+        .unwrap();
     assert_eq!(cfg.basis, BasisKind::Dct);
     assert_eq!(cfg.alpha, 2.5);
 }
 
-fn matches_of(frame: &Array2<f32>, block: usize, window: usize, method: MatchingMethod) -> (Vec<(u32, u32)>, MatchingMethod) {
+fn matches_of(
+    frame: &Array2<f32>,
+    block: usize,
+    window: usize,
+    method: MatchingMethod,
+) -> (Vec<(u32, u32)>, MatchingMethod) {
     let (h, w) = frame.dim();
     let m = Matcher::new(h, w, block, 16, window, method);
     let v: Vec<f32> = frame.iter().copied().collect();

@@ -13,7 +13,11 @@ use tetrad_experiments::npy::{read_frames, write_bytes_atomic, write_frames_atom
 use tetrad_experiments::reference::{OopaoReference, default_data_dir, score_denoiser};
 
 #[derive(Parser)]
-#[command(name = "tetrad", version, about = "Full-frame denoising of pyramid WFS frames")]
+#[command(
+    name = "tetrad",
+    version,
+    about = "Full-frame denoising of pyramid WFS frames"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -99,8 +103,10 @@ impl FilterOpts {
     fn config(&self) -> Result<DenoiseConfig> {
         let mut cfg = match &self.config {
             Some(p) => {
-                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-                DenoiseConfig::from_toml_str(&text).with_context(|| format!("config file {}", p.display()))?
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?;
+                DenoiseConfig::from_toml_str(&text)
+                    .with_context(|| format!("config file {}", p.display()))?
             }
             None => DenoiseConfig::default(),
         };
@@ -114,7 +120,9 @@ impl FilterOpts {
             cfg.basis = b.parse::<BasisKind>()?;
         }
         if let Some(e) = &self.estimator {
-            cfg.estimator = e.parse::<EstimatorKind>().map_err(|e| anyhow::anyhow!("--estimator: {e}"))?;
+            cfg.estimator = e
+                .parse::<EstimatorKind>()
+                .map_err(|e| anyhow::anyhow!("--estimator: {e}"))?;
         }
         if let Some(s) = self.sigma {
             cfg.sigma = Some(s);
@@ -148,9 +156,18 @@ fn main() -> std::process::ExitCode {
 fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Denoise { input, output, opts } => cmd_denoise(&input, &output, &opts),
+        Command::Denoise {
+            input,
+            output,
+            opts,
+        } => cmd_denoise(&input, &output, &opts),
         Command::Bench {
-            what: BenchCommand::Denoise { input, repeats, opts },
+            what:
+                BenchCommand::Denoise {
+                    input,
+                    repeats,
+                    opts,
+                },
         } => cmd_bench(input.as_deref(), repeats, &opts),
         Command::Evaluate {
             alphas,
@@ -166,7 +183,10 @@ fn run() -> Result<()> {
 fn check_frames(frames: &Array3<f32>, path: &Path) -> Result<()> {
     for (i, f) in frames.axis_iter(Axis(0)).enumerate() {
         if let Some(((r, c), v)) = f.indexed_iter().find(|(_, v)| !v.is_finite()) {
-            bail!("{}: frame {i}, pixel (row {r}, col {c}) is not finite ({v})", path.display());
+            bail!(
+                "{}: frame {i}, pixel (row {r}, col {c}) is not finite ({v})",
+                path.display()
+            );
         }
     }
     Ok(())
@@ -187,7 +207,12 @@ fn cmd_denoise(input: &Path, output: &Path, opts: &FilterOpts) -> Result<()> {
     check_frames(&frames.data, input)?;
     let (n, h, w) = frames.data.dim();
     if h < cfg.block || w < cfg.block {
-        bail!("{}: frames are {h}x{w}, smaller than one {}x{} block", input.display(), cfg.block, cfg.block);
+        bail!(
+            "{}: frames are {h}x{w}, smaller than one {}x{} block",
+            input.display(),
+            cfg.block,
+            cfg.block
+        );
     }
     let denoiser = Denoiser::new(cfg)?;
     let pool = opts.pool()?;
@@ -213,7 +238,11 @@ fn cmd_denoise(input: &Path, output: &Path, opts: &FilterOpts) -> Result<()> {
     }
     write_frames_atomic(output, &out, frames.single)?;
     let sig: Vec<f32> = results.iter().map(|r| r.sigma).collect();
-    let (smin, smax) = sig.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &s| (a.min(s), b.max(s)));
+    let (smin, smax) = sig
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &s| {
+            (a.min(s), b.max(s))
+        });
     let smean = sig.iter().sum::<f32>() / n as f32;
     eprintln!(
         "tetrad denoise: {n} frame(s) {h}x{w}, sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-, \
@@ -299,7 +328,8 @@ fn cmd_evaluate(
 ) -> Result<()> {
     let cfg = opts.config()?;
     let dir = data.unwrap_or_else(default_data_dir);
-    let reference = OopaoReference::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
+    let reference =
+        OopaoReference::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
     let denoiser = Denoiser::new(cfg.clone())?;
     let pool = opts.pool()?;
     let t0 = Instant::now();
@@ -312,21 +342,33 @@ fn cmd_evaluate(
     println!(
         "OOPAO VLT frames, basis {}, estimator {}, block {} ({} frames per magnitude)",
         cfg.basis.name(),
-        cfg.sigma.map(|s| format!("fixed sigma {s}")).unwrap_or_else(|| cfg.estimator.name().to_string()),
+        cfg.sigma
+            .map(|s| format!("fixed sigma {s}"))
+            .unwrap_or_else(|| cfg.estimator.name().to_string()),
         cfg.block,
         all.first().map(|s| s.frames).unwrap_or(0)
     );
-    println!("| mag | modes | alpha | modal error ratio | modal gain | flux change (e-) | noiseless flux (e-) | mean sigma (e-) |");
+    println!(
+        "| mag | modes | alpha | modal error ratio | modal gain | flux change (e-) | noiseless flux (e-) | mean sigma (e-) |"
+    );
     println!("|---|---|---|---|---|---|---|---|");
     for s in &all {
         println!(
             "| {} | {} | {:.2} | {:.3} | {:.3} | {:+.2} | {:.1} | {:.3} |",
-            s.mag, s.n_modes, s.alpha, s.modal_error_ratio, s.modal_gain, s.flux_change_mean, s.noiseless_flux_mean, s.sigma_mean
+            s.mag,
+            s.n_modes,
+            s.alpha,
+            s.modal_error_ratio,
+            s.modal_gain,
+            s.flux_change_mean,
+            s.noiseless_flux_mean,
+            s.sigma_mean
         );
     }
     eprintln!("evaluated in {:.1} s", t0.elapsed().as_secs_f64());
     if let Some(path) = out {
-        let doc = serde_json::json!({ "scores": all, "config": cfg, "data": dir.display().to_string() });
+        let doc =
+            serde_json::json!({ "scores": all, "config": cfg, "data": dir.display().to_string() });
         write_bytes_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }

@@ -126,7 +126,12 @@ pub fn read_frames(path: &Path) -> Result<Frames, NpyError> {
     };
     let values: Vec<f32> = match size {
         4 => npy.into_vec::<f32>().map_err(fmt)?,
-        8 => npy.into_vec::<f64>().map_err(fmt)?.into_iter().map(|v| v as f32).collect(),
+        8 => npy
+            .into_vec::<f64>()
+            .map_err(fmt)?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect(),
         _ => {
             return Err(NpyError::DType {
                 path: path.into(),
@@ -135,10 +140,11 @@ pub fn read_frames(path: &Path) -> Result<Frames, NpyError> {
             });
         }
     };
-    let data = Array3::from_shape_vec((dims.0, dims.1, dims.2), values).map_err(|e| NpyError::Format {
-        path: path.into(),
-        reason: e.to_string(),
-    })?;
+    let data =
+        Array3::from_shape_vec((dims.0, dims.1, dims.2), values).map_err(|e| NpyError::Format {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
     Ok(Frames {
         data,
         single: dims.3,
@@ -162,11 +168,31 @@ pub fn read_any_f64(path: &Path) -> Result<(Vec<usize>, Vec<f64>), NpyError> {
         _ => (TypeChar::Object, 0),
     };
     let v: Vec<f64> = match (tc, size) {
-        (TypeChar::Float, 4) => npy.into_vec::<f32>().map_err(fmt)?.into_iter().map(f64::from).collect(),
+        (TypeChar::Float, 4) => npy
+            .into_vec::<f32>()
+            .map_err(fmt)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
         (TypeChar::Float, 8) => npy.into_vec::<f64>().map_err(fmt)?,
-        (TypeChar::Int, 1) => npy.into_vec::<i8>().map_err(fmt)?.into_iter().map(f64::from).collect(),
-        (TypeChar::Uint, 1) => npy.into_vec::<u8>().map_err(fmt)?.into_iter().map(f64::from).collect(),
-        (TypeChar::Bool, 1) => npy.into_vec::<bool>().map_err(fmt)?.into_iter().map(|b| b as u8 as f64).collect(),
+        (TypeChar::Int, 1) => npy
+            .into_vec::<i8>()
+            .map_err(fmt)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
+        (TypeChar::Uint, 1) => npy
+            .into_vec::<u8>()
+            .map_err(fmt)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
+        (TypeChar::Bool, 1) => npy
+            .into_vec::<bool>()
+            .map_err(fmt)?
+            .into_iter()
+            .map(|b| b as u8 as f64)
+            .collect(),
         _ => {
             return Err(NpyError::DType {
                 path: path.into(),

@@ -95,6 +95,7 @@ impl ModalProjector {
     }
 
     /// Modal coefficients of a slope vector.
+    #[allow(clippy::needless_range_loop)] // triangular solves read clearer with indices
     pub fn project(&self, s: &[f64]) -> Vec<f64> {
         let n = self.n;
         let b = self.imt.dot(&ndarray::ArrayView1::from(s));
@@ -147,8 +148,10 @@ pub struct MagnitudeSet {
 impl OopaoReference {
     /// Load from a folder laid out like `data/oopao-vlt/`.
     pub fn load(dir: &Path) -> Result<Self, ReferenceError> {
-        let mask = read_2d(&dir.join("valid_pixel_mask_48x48.npy"), Some((48, 48)))?.mapv(|v| v != 0.0);
-        let reference = read_2d(&dir.join("reference_slopes_2D.npy"), Some((40, 20)))?.mapv(|v| v as f32);
+        let mask =
+            read_2d(&dir.join("valid_pixel_mask_48x48.npy"), Some((48, 48)))?.mapv(|v| v != 0.0);
+        let reference =
+            read_2d(&dir.join("reference_slopes_2D.npy"), Some((40, 20)))?.mapv(|v| v as f32);
         let geometry = SlopeGeometry::vlt_48(mask.view(), reference.view())?;
         let im = read_2d(&dir.join("interaction_matrix_KL125.npy"), None)?;
         if im.nrows() != geometry.reference.len() {
@@ -170,19 +173,36 @@ impl OopaoReference {
         let n_modes = match mag {
             14 => 125,
             16 => 20,
-            _ => return Err(ReferenceError::Data(format!("no reference frames at magnitude {mag} (have 14, 16)"))),
+            _ => {
+                return Err(ReferenceError::Data(format!(
+                    "no reference frames at magnitude {mag} (have 14, 16)"
+                )));
+            }
         };
         let (shape, v) = read_any_f64(&self.dir.join(format!("frames_mag{mag}_noisy_i8.npy")))?;
         if shape.len() != 3 || shape[1] != 48 || shape[2] != 48 {
-            return Err(ReferenceError::Data(format!("noisy frames have shape {shape:?}")));
+            return Err(ReferenceError::Data(format!(
+                "noisy frames have shape {shape:?}"
+            )));
         }
-        let noisy = Array3::from_shape_vec((shape[0], 48, 48), v.into_iter().map(|x| x as f32).collect())
-            .map_err(|e| ReferenceError::Data(e.to_string()))?;
-        let noiseless_slopes = read_2d(&self.dir.join(format!("slopes_mag{mag}_noiseless.npy")), Some((shape[0], 632)))?;
-        let noisy_slopes_first20 = read_2d(&self.dir.join(format!("slopes_mag{mag}_noisy_first20.npy")), Some((20, 632)))?;
+        let noisy = Array3::from_shape_vec(
+            (shape[0], 48, 48),
+            v.into_iter().map(|x| x as f32).collect(),
+        )
+        .map_err(|e| ReferenceError::Data(e.to_string()))?;
+        let noiseless_slopes = read_2d(
+            &self.dir.join(format!("slopes_mag{mag}_noiseless.npy")),
+            Some((shape[0], 632)),
+        )?;
+        let noisy_slopes_first20 = read_2d(
+            &self.dir.join(format!("slopes_mag{mag}_noisy_first20.npy")),
+            Some((20, 632)),
+        )?;
         let (_, flux) = read_any_f64(&self.dir.join(format!("valid_flux_noiseless_mag{mag}.npy")))?;
         if flux.len() != shape[0] {
-            return Err(ReferenceError::Data("flux file length differs from the frame count".into()));
+            return Err(ReferenceError::Data(
+                "flux file length differs from the frame count".into(),
+            ));
         }
         Ok(MagnitudeSet {
             mag,
@@ -241,7 +261,12 @@ pub fn score_denoiser(
             let outs = denoiser
                 .denoise_alphas(frame, sigma, alphas)
                 .map_err(|source| ReferenceError::Denoise { frame: i, source })?;
-            let m0 = proj.project(set.noiseless_slopes.row(i).as_slice().unwrap_or(&set.noiseless_slopes.row(i).to_vec()));
+            let m0 = proj.project(
+                set.noiseless_slopes
+                    .row(i)
+                    .as_slice()
+                    .unwrap_or(&set.noiseless_slopes.row(i).to_vec()),
+            );
             let mn = proj.project(&geo.slopes(frame)?);
             let mut md = Vec::with_capacity(alphas.len());
             let mut flux = Vec::with_capacity(alphas.len());

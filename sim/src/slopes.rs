@@ -129,7 +129,10 @@ impl SlopeGeometry {
     }
 
     fn valid_pixels(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.valid.indexed_iter().filter(|(_, v)| **v).map(|(p, _)| p)
+        self.valid
+            .indexed_iter()
+            .filter(|(_, v)| **v)
+            .map(|(p, _)| p)
     }
 
     /// Slopes with the zero-flux guard (all zero when the mean valid intensity is ≤ 0).
@@ -210,7 +213,10 @@ mod tests {
     fn zero_flux_gives_zero_slopes_not_nan() {
         let g = geometry();
         let f = Array2::zeros((12, 12));
-        assert!(matches!(g.slopes_checked(f.view()), Err(SlopeError::NoFlux(_))));
+        assert!(matches!(
+            g.slopes_checked(f.view()),
+            Err(SlopeError::NoFlux(_))
+        ));
         assert!(g.slopes(f.view()).unwrap().iter().all(|v| *v == 0.0));
         let neg = Array2::from_elem((12, 12), -1.0f32);
         assert!(g.slopes(neg.view()).unwrap().iter().all(|v| v.is_finite()));

@@ -1,0 +1,277 @@
+//! The `tetrad` command line: good input works, bad input fails cleanly and leaves no output.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use tetrad_experiments::npy::{read_frames, write_f32_atomic};
+
+fn tetrad() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tetrad"))
+}
+
+fn write_f32(path: &Path, shape: &[u64], v: Vec<f32>) {
+    write_f32_atomic(path, shape, v.into_iter()).unwrap();
+}
+
+fn frame_values(n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|i| ((i * 7919) % 13) as f32 * 0.5 - 1.0)
+        .collect()
+}
+
+/// Run, expecting failure; returns stderr. The output path must not exist afterwards (or keep
+/// its previous content).
+fn fails(args: &[&str], output: &Path, expect: &[&str]) {
+    std::fs::write(output, b"previous").unwrap();
+    let out = tetrad().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{args:?} succeeded: {err}");
+    for e in expect {
+        assert!(err.contains(e), "{args:?}: stderr lacks '{e}': {err}");
+    }
+    assert_eq!(
+        std::fs::read(output).unwrap(),
+        b"previous",
+        "output clobbered"
+    );
+    let leftovers: Vec<PathBuf> = std::fs::read_dir(output.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+#[test]
+fn denoises_frames_and_stacks_of_f32_and_f64() {
+    let dir = tempfile::tempdir().unwrap();
+    let inp = dir.path().join("in.npy");
+    let out = dir.path().join("out.npy");
+    write_f32(&inp, &[3, 40, 44], frame_values(3 * 40 * 44));
+    let r = tetrad()
+        .args([
+            "denoise",
+            inp.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--alpha",
+            "2",
+            "--threads",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        stderr.contains("3 frame(s)")
+            && stderr.contains("ms per frame")
+            && stderr.contains("sigma"),
+        "{stderr}"
+    );
+    let f = read_frames(&out).unwrap();
+    assert_eq!(f.data.dim(), (3, 40, 44));
+    assert!(!f.single);
+    assert!(f.data.iter().all(|v| v.is_finite()));
+
+    // single f64 frame, all zero → [H, W] f32, finite
+    let zero = dir.path().join("zero.npy");
+    {
+        let file = std::fs::File::create(&zero).unwrap();
+        let mut w = std::io::BufWriter::new(file);
+        use npyz::WriterBuilder;
+        let mut wr = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(&[48, 48])
+            .writer(&mut w)
+            .begin_nd()
+            .unwrap();
+        wr.extend(std::iter::repeat_n(0f64, 48 * 48)).unwrap();
+        wr.finish().unwrap();
+    }
+    let r = tetrad()
+        .args([
+            "denoise",
+            zero.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--basis",
+            "dct",
+            "--estimator",
+            "mad",
+        ])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let f = read_frames(&out).unwrap();
+    assert!(f.single);
+    assert_eq!(f.data.dim(), (1, 48, 48));
+    assert!(f.data.iter().all(|v| *v == 0.0));
+}
+
+#[test]
+fn bad_input_gives_clear_errors_and_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.npy");
+    let o = out.to_str().unwrap();
+
+    let nan = dir.path().join("nan.npy");
+    let mut v = frame_values(2 * 48 * 48);
+    v[48 * 48 + 5 * 48 + 7] = f32::NAN;
+    write_f32(&nan, &[2, 48, 48], v);
+    fails(
+        &["denoise", nan.to_str().unwrap(), o],
+        &out,
+        &["frame 1", "row 5", "col 7", "not finite"],
+    );
+
+    let inf = dir.path().join("inf.npy");
+    let mut v = frame_values(48 * 48);
+    v[3] = f32::INFINITY;
+    write_f32(&inf, &[48, 48], v);
+    fails(
+        &["denoise", inf.to_str().unwrap(), o],
+        &out,
+        &["frame 0", "row 0", "col 3"],
+    );
+
+    let rank = dir.path().join("rank.npy");
+    write_f32(&rank, &[2304], frame_values(2304));
+    fails(
+        &["denoise", rank.to_str().unwrap(), o],
+        &out,
+        &["[2304]", "[H, W]"],
+    );
+
+    let small = dir.path().join("small.npy");
+    write_f32(&small, &[6, 48], frame_values(6 * 48));
+    fails(
+        &["denoise", small.to_str().unwrap(), o],
+        &out,
+        &["6x48", "smaller than one 8x8 block"],
+    );
+
+    let empty = dir.path().join("empty.npy");
+    write_f32(&empty, &[0, 48, 48], vec![]);
+    fails(
+        &["denoise", empty.to_str().unwrap(), o],
+        &out,
+        &["empty stack"],
+    );
+
+    let trunc = dir.path().join("trunc.npy");
+    write_f32(&trunc, &[2, 48, 48], frame_values(2 * 48 * 48));
+    let bytes = std::fs::read(&trunc).unwrap();
+    std::fs::write(&trunc, &bytes[..bytes.len() - 100]).unwrap();
+    fails(
+        &["denoise", trunc.to_str().unwrap(), o],
+        &out,
+        &["trunc.npy", "not a readable .npy"],
+    );
+
+    let garbage = dir.path().join("garbage.npy");
+    std::fs::write(&garbage, b"this is not numpy").unwrap();
+    fails(
+        &["denoise", garbage.to_str().unwrap(), o],
+        &out,
+        &["garbage.npy"],
+    );
+
+    let ints = dir.path().join("ints.npy");
+    {
+        let file = std::fs::File::create(&ints).unwrap();
+        let mut w = std::io::BufWriter::new(file);
+        use npyz::WriterBuilder;
+        let mut wr = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(&[48, 48])
+            .writer(&mut w)
+            .begin_nd()
+            .unwrap();
+        wr.extend(std::iter::repeat_n(1i32, 48 * 48)).unwrap();
+        wr.finish().unwrap();
+    }
+    fails(
+        &["denoise", ints.to_str().unwrap(), o],
+        &out,
+        &["dtype <i4", "float32 or float64"],
+    );
+
+    let good = dir.path().join("good.npy");
+    write_f32(&good, &[48, 48], frame_values(48 * 48));
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "alpha = 2.0\nblok = 8\n").unwrap();
+    fails(
+        &[
+            "denoise",
+            good.to_str().unwrap(),
+            o,
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+        &out,
+        &["bad.toml", "blok"],
+    );
+    fails(
+        &["denoise", good.to_str().unwrap(), o, "--basis", "bior9.9"],
+        &out,
+        &["bior9.9"],
+    );
+    fails(
+        &["denoise", good.to_str().unwrap(), o, "--alpha=-1"],
+        &out,
+        &["alpha"],
+    );
+    fails(
+        &[
+            "denoise",
+            dir.path().join("missing.npy").to_str().unwrap(),
+            o,
+        ],
+        &out,
+        &["missing.npy"],
+    );
+}
+
+#[test]
+fn bench_prints_json_with_the_required_fields() {
+    let r = tetrad()
+        .args(["bench", "denoise", "--threads", "1", "--repeats", "1"])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    for key in [
+        "median_ms_per_frame",
+        "p90_ms_per_frame",
+        "frame_shape",
+        "threads",
+        "config",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(v["frame_shape"], serde_json::json!([48, 48]));
+    assert_eq!(v["threads"], 1);
+    assert_eq!(v["config"]["group_size"], 16);
+}
+
+#[test]
+fn same_output_bits_at_one_and_two_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let inp = tetrad_experiments::reference::default_data_dir().join("sample_mag14_noisy.npy");
+    let mut outs = Vec::new();
+    for t in ["1", "2"] {
+        let out = dir.path().join(format!("out{t}.npy"));
+        let r = tetrad()
+            .args([
+                "denoise",
+                inp.to_str().unwrap(),
+                out.to_str().unwrap(),
+                "--threads",
+                t,
+            ])
+            .output()
+            .unwrap();
+        assert!(r.status.success());
+        outs.push(std::fs::read(&out).unwrap());
+    }
+    assert_eq!(outs[0], outs[1]);
+}

@@ -1,0 +1,81 @@
+//! The denoiser on frames from an independent simulator (OOPAO, the paper's VLT system):
+//! our slopes agree with OOPAO's, and the modal error ratio with the defaults and α = 1.75
+//! beats the bounds of the denoiser issue (≤ 0.72 at mag 14, ≤ 0.28 at mag 16).
+
+use tetrad_denoise::{DenoiseConfig, Denoiser};
+use tetrad_experiments::reference::{
+    ModalProjector, OopaoReference, default_data_dir, score_denoiser,
+};
+
+fn reference() -> OopaoReference {
+    OopaoReference::load(&default_data_dir()).expect("reference data in data/oopao-vlt")
+}
+
+#[test]
+fn our_slopes_equal_oopao_slopes() {
+    let r = reference();
+    for mag in [14, 16] {
+        let set = r.magnitude(mag).unwrap();
+        for i in 0..20 {
+            let ours = r
+                .geometry
+                .slopes(set.noisy.index_axis(ndarray::Axis(0), i))
+                .unwrap();
+            let theirs = set.noisy_slopes_first20.row(i);
+            let scale = theirs.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            let err = ours
+                .iter()
+                .zip(theirs)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                err < 1e-5 * scale.max(1e-3),
+                "mag {mag} frame {i}: max diff {err} (scale {scale})"
+            );
+        }
+    }
+}
+
+#[test]
+fn modal_projection_inverts_the_interaction_matrix() {
+    let r = reference();
+    let p = ModalProjector::new(r.im.view(), 125).unwrap();
+    let m: Vec<f64> = (0..125)
+        .map(|i| ((i * 37 % 11) as f64 - 5.0) * 1e-9)
+        .collect();
+    let s = r.im.dot(&ndarray::Array1::from(m.clone()));
+    let back = p.project(s.as_slice().unwrap());
+    let err = back
+        .iter()
+        .zip(&m)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(err < 1e-6 * 5e-9, "{err}");
+}
+
+#[test]
+fn modal_error_ratio_meets_the_paper_bounds() {
+    let r = reference();
+    let d = Denoiser::new(DenoiseConfig::default()).unwrap();
+    assert_eq!(d.config().alpha, 1.75);
+    for (mag, bound) in [(14, 0.72), (16, 0.28)] {
+        let set = r.magnitude(mag).unwrap();
+        let s = &score_denoiser(&r, &set, &d, &[1.75]).unwrap()[0];
+        eprintln!(
+            "mag {mag}: modal error ratio {:.3}, modal gain {:.3} (noisy {:.3}), flux change {:+.1} e-, sigma {:.3}",
+            s.modal_error_ratio, s.modal_gain, s.modal_gain_noisy, s.flux_change_mean, s.sigma_mean
+        );
+        assert_eq!(s.frames, 200);
+        assert!(
+            s.modal_error_ratio <= bound,
+            "mag {mag}: ratio {} > {bound}",
+            s.modal_error_ratio
+        );
+        // a denoiser that returned zeros would score ratio ≈ 1/SNR but gain 0
+        assert!(s.modal_gain > 0.1, "mag {mag}: modal gain {}", s.modal_gain);
+        assert!(
+            (s.modal_gain_noisy - 1.0).abs() < 0.1,
+            "noisy slopes are unbiased"
+        );
+    }
+}
