@@ -269,15 +269,7 @@ fn lifting_rows(
                 }
             }
             if lifted {
-                for o in 0..m {
-                    let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
-                    let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
-                    let sl = &mut lo[o * w..(o + 1) * w];
-                    for i in 0..w {
-                        sl[i] += c1 * (hi[p1 * w + i] - hi[m1 * w + i])
-                            + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
-                    }
-                }
+                lift_update(lo, hi, m, w, (c1, c2), 1.0);
             }
             for i in 0..n {
                 let d = base + i * l.stride;
@@ -291,15 +283,7 @@ fn lifting_rows(
                 hi[o * w..(o + 1) * w].copy_from_slice(&data[sd..sd + w]);
             }
             if lifted {
-                for o in 0..m {
-                    let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
-                    let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
-                    let sl = &mut lo[o * w..(o + 1) * w];
-                    for i in 0..w {
-                        sl[i] -= c1 * (hi[p1 * w + i] - hi[m1 * w + i])
-                            + c2 * (hi[m2 * w + i] - hi[p2 * w + i]);
-                    }
-                }
+                lift_update(lo, hi, m, w, (c1, c2), -1.0);
             }
             for o in 0..m {
                 let e = base + 2 * o * l.stride;
@@ -310,6 +294,20 @@ fn lifting_rows(
                     data[od + i] = h * (s - d);
                 }
             }
+        }
+    }
+}
+
+/// `lo[o] += sign · (c1 (hi[o+1] − hi[o−1]) + c2 (hi[o−2] − hi[o+2]))` on rows of `w` values
+/// (indices mod `m`); `sign` = 1 analyses, −1 undoes it exactly.
+fn lift_update(lo: &mut [f32], hi: &[f32], m: usize, w: usize, (c1, c2): (f32, f32), sign: f32) {
+    for o in 0..m {
+        let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
+        let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
+        let sl = &mut lo[o * w..(o + 1) * w];
+        for i in 0..w {
+            sl[i] += sign
+                * (c1 * (hi[p1 * w + i] - hi[m1 * w + i]) + c2 * (hi[m2 * w + i] - hi[p2 * w + i]));
         }
     }
 }

@@ -13,6 +13,22 @@ fn write_f32(path: &Path, shape: &[u64], v: Vec<f32>) {
     write_f32_atomic(path, shape, v.into_iter()).unwrap();
 }
 
+/// Write a `.npy` of any element type (f64, i32 cases) filled with `value`.
+fn write_npy<T: npyz::AutoSerialize + Copy>(path: &Path, shape: &[u64], value: T) {
+    use npyz::WriterBuilder;
+    let file = std::fs::File::create(path).unwrap();
+    let mut w = std::io::BufWriter::new(file);
+    let mut wr = npyz::WriteOptions::new()
+        .default_dtype()
+        .shape(shape)
+        .writer(&mut w)
+        .begin_nd()
+        .unwrap();
+    let n: u64 = shape.iter().product();
+    wr.extend(std::iter::repeat_n(value, n as usize)).unwrap();
+    wr.finish().unwrap();
+}
+
 fn frame_values(n: usize) -> Vec<f32> {
     (0..n)
         .map(|i| ((i * 7919) % 13) as f32 * 0.5 - 1.0)
@@ -75,19 +91,7 @@ fn denoises_frames_and_stacks_of_f32_and_f64() {
 
     // single f64 frame, all zero → [H, W] f32, finite
     let zero = dir.path().join("zero.npy");
-    {
-        let file = std::fs::File::create(&zero).unwrap();
-        let mut w = std::io::BufWriter::new(file);
-        use npyz::WriterBuilder;
-        let mut wr = npyz::WriteOptions::new()
-            .default_dtype()
-            .shape(&[48, 48])
-            .writer(&mut w)
-            .begin_nd()
-            .unwrap();
-        wr.extend(std::iter::repeat_n(0f64, 48 * 48)).unwrap();
-        wr.finish().unwrap();
-    }
+    write_npy(&zero, &[48, 48], 0f64);
     let r = tetrad()
         .args([
             "denoise",
@@ -176,19 +180,7 @@ fn bad_input_gives_clear_errors_and_no_output() {
     );
 
     let ints = dir.path().join("ints.npy");
-    {
-        let file = std::fs::File::create(&ints).unwrap();
-        let mut w = std::io::BufWriter::new(file);
-        use npyz::WriterBuilder;
-        let mut wr = npyz::WriteOptions::new()
-            .default_dtype()
-            .shape(&[48, 48])
-            .writer(&mut w)
-            .begin_nd()
-            .unwrap();
-        wr.extend(std::iter::repeat_n(1i32, 48 * 48)).unwrap();
-        wr.finish().unwrap();
-    }
+    write_npy(&ints, &[48, 48], 1i32);
     fails(
         &["denoise", ints.to_str().unwrap(), o],
         &out,
