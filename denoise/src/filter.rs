@@ -128,6 +128,11 @@ impl Denoiser {
     /// Estimate σ̂ of a frame with the configured noise model.
     pub fn estimate_sigma(&self, frame: ArrayView2<'_, f32>) -> Result<f32, DenoiseError> {
         check_frame(frame, self.config.block)?;
+        self.estimate_sigma_checked(frame)
+    }
+
+    /// σ̂ of a frame already validated by [`check_frame`].
+    fn estimate_sigma_checked(&self, frame: ArrayView2<'_, f32>) -> Result<f32, DenoiseError> {
         let est = self.noise.estimate(frame)?;
         est.uniform_sigma()
             .ok_or_else(|| DenoiseError::NonUniformNoise(self.noise.name().to_string()))
@@ -135,8 +140,9 @@ impl Denoiser {
 
     /// Denoise one frame with σ̂ from the noise model and the configured α.
     pub fn denoise(&self, frame: ArrayView2<'_, f32>) -> Result<Denoised, DenoiseError> {
-        let sigma = self.estimate_sigma(frame)?;
-        let mut out = self.denoise_alphas(frame, sigma, &[self.config.alpha])?;
+        let (h0, w0) = check_frame(frame, self.config.block)?;
+        let sigma = self.estimate_sigma_checked(frame)?;
+        let mut out = self.filter_checked(frame, (h0, w0), sigma, &[self.config.alpha])?;
         Ok(Denoised {
             frame: out.pop().unwrap_or_default(),
             sigma,
@@ -162,7 +168,18 @@ impl Denoiser {
         sigma: f32,
         alphas: &[f64],
     ) -> Result<Vec<Array2<f32>>, DenoiseError> {
-        let (h0, w0) = check_frame(frame, self.config.block)?;
+        let dims = check_frame(frame, self.config.block)?;
+        self.filter_checked(frame, dims, sigma, alphas)
+    }
+
+    /// [`Denoiser::denoise_alphas`] on a frame already validated by [`check_frame`].
+    fn filter_checked(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        (h0, w0): (usize, usize),
+        sigma: f32,
+        alphas: &[f64],
+    ) -> Result<Vec<Array2<f32>>, DenoiseError> {
         if !sigma.is_finite() || sigma < 0.0 {
             return Err(DenoiseError::Parameter {
                 key: "sigma".into(),

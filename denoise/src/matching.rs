@@ -12,7 +12,7 @@
 //!
 //! [`MatchingMethod::Auto`] picks the path from a cost model measured on this code: the direct
 //! path costs N²·M² multiply-adds per tile (vectorised), the FFT path three 2D FFTs of size
-//! (M+N−1)²; direct wins for the paper's 8×8 blocks and 32×32 window (see `tetrad bench matching`).
+//! (M+N−1)²; direct wins for the paper's 8×8 blocks and 32×32 window.
 
 use std::sync::Arc;
 
@@ -289,7 +289,7 @@ impl Matcher {
 }
 
 /// `ip[i][j] = Σ_a Σ_b r[a][b] · ext[py+i+a][px+j+b]`, accumulated from 0 in the order a, b
-/// (register-blocked over 8 columns; the per-element order is that of [`direct_dot`]).
+/// (register-blocked over 32 and 8 columns; the per-element order is that of [`direct_dot`]).
 #[allow(clippy::too_many_arguments)]
 fn direct_inner_products(
     r: &[f32],

@@ -261,12 +261,7 @@ pub fn score_denoiser(
             let outs = denoiser
                 .denoise_alphas(frame, sigma, alphas)
                 .map_err(|source| ReferenceError::Denoise { frame: i, source })?;
-            let m0 = proj.project(
-                set.noiseless_slopes
-                    .row(i)
-                    .as_slice()
-                    .unwrap_or(&set.noiseless_slopes.row(i).to_vec()),
-            );
+            let m0 = proj.project(&set.noiseless_slopes.row(i).to_vec());
             let mn = proj.project(&geo.slopes(frame)?);
             let mut md = Vec::with_capacity(alphas.len());
             let mut flux = Vec::with_capacity(alphas.len());
