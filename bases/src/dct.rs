@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use crate::wavelet::{AxisFilters, Lines, Wavelet, analyze_rows, synthesize_rows};
+use crate::wavelet::lifting_lines;
 use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
 
 /// 2D DCT on N×N tiles ⊗ Haar along depth.
@@ -70,7 +70,7 @@ impl Basis for TileDct {
         for z in 0..approx_depth {
             for ty in (0..shape.rows).step_by(n) {
                 for tx in (0..shape.cols).step_by(n) {
-                    gains[(z * shape.rows + ty) * shape.cols + tx] = 0.0;
+                    gains[(ty * shape.cols + tx) * shape.depth + z] = 0.0;
                 }
             }
         }
@@ -80,7 +80,6 @@ impl Basis for TileDct {
             n,
             depth_levels: self.depth_levels,
             d,
-            haar: AxisFilters::new(Wavelet::Haar),
             gains,
         }))
     }
@@ -93,15 +92,15 @@ struct TileDctPlan {
     n: usize,
     depth_levels: usize,
     d: Vec<f32>,
-    haar: AxisFilters,
     gains: Vec<f32>,
 }
 
 impl TileDctPlan {
-    /// Apply `M` (forward: D, inverse: Dᵀ) to every tile of every slice: Y = M X Mᵀ.
-    fn tiles(&self, data: &mut [f32], transpose: bool) {
+    /// Apply `M` (forward: D, inverse: Dᵀ) to every tile along cols then rows: Y = M X Mᵀ, each
+    /// "sample" being the contiguous run of `depth` values at a pixel.
+    fn tiles(&self, data: &mut [f32], transpose: bool, tmp: &mut [f32]) {
         let n = self.n;
-        let (rows, cols) = (self.shape.rows, self.shape.cols);
+        let (rows, cols, k) = (self.shape.rows, self.shape.cols, self.shape.depth);
         let m = |u: usize, x: usize| {
             if transpose {
                 self.d[x * n + u]
@@ -109,51 +108,45 @@ impl TileDctPlan {
                 self.d[u * n + x]
             }
         };
-        let mut tile = vec![0f32; n * n];
-        let mut tmp = vec![0f32; n * n];
-        for z in 0..self.shape.depth {
-            let slice = &mut data[z * rows * cols..(z + 1) * rows * cols];
-            for ty in (0..rows).step_by(n) {
-                for tx in (0..cols).step_by(n) {
-                    for a in 0..n {
-                        tile[a * n..(a + 1) * n].copy_from_slice(
-                            &slice[(ty + a) * cols + tx..(ty + a) * cols + tx + n],
-                        );
-                    }
-                    // tmp = X Mᵀ (rows)
-                    for a in 0..n {
-                        for u in 0..n {
-                            let mut s = 0.0;
-                            for x in 0..n {
-                                s += m(u, x) * tile[a * n + x];
-                            }
-                            tmp[a * n + u] = s;
-                        }
-                    }
-                    // Y = M tmp (columns)
-                    for u in 0..n {
-                        let out = &mut slice[(ty + u) * cols + tx..(ty + u) * cols + tx + n];
-                        out.fill(0.0);
-                        for a in 0..n {
-                            let c = m(u, a);
-                            for (o, t) in out.iter_mut().zip(&tmp[a * n..(a + 1) * n]) {
-                                *o += c * t;
-                            }
-                        }
-                    }
+        let tmp = &mut tmp[..n * k];
+        for ty in (0..rows).step_by(n) {
+            for tx in (0..cols).step_by(n) {
+                // along cols, one tile row at a time
+                for a in 0..n {
+                    let base = ((ty + a) * cols + tx) * k;
+                    self.apply(&m, &mut data[base..base + n * k], k, k, tmp);
+                }
+                // along rows, one tile column at a time (stride cols·k)
+                for b in 0..n {
+                    let base = (ty * cols + tx + b) * k;
+                    self.apply(&m, &mut data[base..], cols * k, k, tmp);
                 }
             }
         }
     }
 
-    fn depth_lines(&self, level: usize) -> Lines {
-        let plane = self.shape.rows * self.shape.cols;
-        Lines {
-            n: self.shape.depth >> level,
-            stride: plane,
-            width: plane,
-            groups: 1,
-            group_stride: 0,
+    /// `out[u] = Σ_x M(u, x) · in[x]` over `n` runs of `k` values spaced by `stride`.
+    fn apply(
+        &self,
+        m: &impl Fn(usize, usize) -> f32,
+        data: &mut [f32],
+        stride: usize,
+        k: usize,
+        tmp: &mut [f32],
+    ) {
+        let n = self.n;
+        tmp.fill(0.0);
+        for u in 0..n {
+            let out = &mut tmp[u * k..(u + 1) * k];
+            for x in 0..n {
+                let c = m(u, x);
+                for (o, v) in out.iter_mut().zip(&data[x * stride..x * stride + k]) {
+                    *o += c * v;
+                }
+            }
+        }
+        for u in 0..n {
+            data[u * stride..u * stride + k].copy_from_slice(&tmp[u * k..(u + 1) * k]);
         }
     }
 }
@@ -166,18 +159,20 @@ impl VolumeTransform for TileDctPlan {
         &self.name
     }
     fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
-        scratch.resize(self.shape.len(), 0.0);
-        self.tiles(data, false);
+        scratch.resize(self.n * self.shape.depth + 8, 0.0);
+        self.tiles(data, false, scratch);
+        let (k, px) = (self.shape.depth, self.shape.rows * self.shape.cols);
         for l in 0..self.depth_levels {
-            analyze_rows(&self.haar, data, self.depth_lines(l), scratch);
+            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, true);
         }
     }
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
-        scratch.resize(self.shape.len(), 0.0);
+        scratch.resize(self.n * self.shape.depth + 8, 0.0);
+        let (k, px) = (self.shape.depth, self.shape.rows * self.shape.cols);
         for l in (0..self.depth_levels).rev() {
-            synthesize_rows(&self.haar, data, self.depth_lines(l), scratch);
+            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, false);
         }
-        self.tiles(data, true);
+        self.tiles(data, true, scratch);
     }
     fn noise_gains(&self) -> &[f32] {
         &self.gains

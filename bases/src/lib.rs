@@ -2,7 +2,7 @@
 //!
 //! Sparse 3D representations for tetrad's collaborative filter. A *basis* ([`Basis`]) is planned
 //! for one volume shape into a [`VolumeTransform`]: an in-place linear analysis / synthesis of a
-//! `[depth, rows, cols]` f32 volume plus the exact noise gain of every coefficient (the standard
+//! `[depth, rows, cols]` f32 volume (stored with depth contiguous, see [`VolumeShape`]) plus the exact noise gain of every coefficient (the standard
 //! deviation a coefficient has when the input is unit white noise). The filter thresholds
 //! coefficient `i` at `α·σ·gain[i]`; a gain of 0 marks coefficients that are never thresholded
 //! (the final approximation band).
@@ -45,7 +45,11 @@ pub use dct::TileDct;
 pub use separable::{SeparablePlan, SeparableWavelet};
 pub use wavelet::{AxisGains, FilterBank, Wavelet, axis_gains, wavedec_1d, waverec_1d};
 
-/// Shape of a group volume: `depth` slices of `rows × cols`, stored row-major `[depth][row][col]`.
+/// Shape of a group volume: `depth` slices of `rows × cols`.
+///
+/// Storage is row-major `[row][col][depth]`: voxel `(z, y, x)` is at `(y·cols + x)·depth + z`, so
+/// the `depth` values at one pixel (the K blocks of a group, or their coefficients) are
+/// contiguous.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct VolumeShape {
     /// Number of slices (the group size K).

@@ -1,5 +1,9 @@
-//! Separable multi-level 3D wavelet transform of a `[depth, rows, cols]` volume, periodised, with
-//! Mallat packing (the layout of `pywt.wavedecn` coefficients put back into one array).
+//! Separable multi-level 3D wavelet transform of a volume stored `[row][col][depth]` (depth
+//! contiguous, see [`crate::VolumeShape`]), periodised, with Mallat packing (the layout of
+//! `pywt.wavedecn` coefficients put back into one array).
+//!
+//! With depth contiguous, both spatial axes run as row operations over contiguous runs of depth
+//! values (vectorised), and the depth axis (Haar by default) runs along short contiguous lines.
 
 use std::sync::Arc;
 
@@ -108,8 +112,8 @@ impl SeparablePlan {
     }
 
     fn scratch_len(&self) -> usize {
-        // transpose buffer + row scratch, each at most the whole volume
-        2 * self.shape.len()
+        // row operations need n·width ≤ the volume; lines need n + 4
+        self.shape.len() + 8
     }
 }
 
@@ -128,9 +132,9 @@ fn subband_gains(dims: [usize; 3], levels: [usize; 3], g: &[AxisGains]) -> Vec<f
         })
         .collect();
     let mut out = Vec::with_capacity(dims.iter().product());
-    for z in 0..dims[0] {
-        for y in 0..dims[1] {
-            for x in 0..dims[2] {
+    for y in 0..dims[1] {
+        for x in 0..dims[2] {
+            for z in 0..dims[0] {
                 let idx = [lev[0][z], lev[1][y], lev[2][x]];
                 let l = idx.iter().flatten().min().copied();
                 let gain = match l {
@@ -163,23 +167,17 @@ impl VolumeTransform for SeparablePlan {
 
     fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_len(), 0.0);
-        let [_, rr, cc] = self.shape.dims();
-        let plane = rr * cc;
         let max_l = *self.levels.iter().max().unwrap_or(&0);
         for l in 1..=max_l {
-            let sub = self.sub_box(l - 1);
-            self.level_pass(l, sub, plane, cc, data, scratch, true);
+            self.level_pass(l, self.sub_box(l - 1), data, scratch, true);
         }
     }
 
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_len(), 0.0);
-        let [_, rr, cc] = self.shape.dims();
-        let plane = rr * cc;
         let max_l = *self.levels.iter().max().unwrap_or(&0);
         for l in (1..=max_l).rev() {
-            let sub = self.sub_box(l - 1);
-            self.level_pass(l, sub, plane, cc, data, scratch, false);
+            self.level_pass(l, self.sub_box(l - 1), data, scratch, false);
         }
     }
 
@@ -199,17 +197,18 @@ impl SeparablePlan {
         ]
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// One level on the sub-box `[dz, dy, dx]` (depth, rows, cols), axes in the order depth,
+    /// rows, cols (reversed for the inverse).
     fn level_pass(
         &self,
         l: usize,
         [dz, dy, dx]: [usize; 3],
-        plane: usize,
-        cc: usize,
         data: &mut [f32],
         scratch: &mut [f32],
         forward: bool,
     ) {
+        let [kk, _, cc] = self.shape.dims();
+        let row = cc * kk; // stride between rows
         let axes: [usize; 3] = if forward { [0, 1, 2] } else { [2, 1, 0] };
         for a in axes {
             if l > self.levels[a] {
@@ -218,74 +217,80 @@ impl SeparablePlan {
             let f = &self.filters[a];
             match a {
                 0 => {
-                    let lines = Lines {
-                        n: dz,
-                        stride: plane,
-                        width: dx,
-                        groups: dy,
-                        group_stride: cc,
-                    };
-                    if forward {
-                        analyze_rows(f, data, lines, scratch)
-                    } else {
-                        synthesize_rows(f, data, lines, scratch)
+                    // depth: contiguous lines of dz values, one per (row, col) of the sub-box
+                    for y in 0..dy {
+                        let slab = &mut data[y * row..];
+                        line_pass(f, slab, dz, dx, kk, scratch, forward);
                     }
                 }
                 1 => {
-                    let lines = Lines {
-                        n: dy,
-                        stride: cc,
-                        width: dx,
-                        groups: dz,
-                        group_stride: plane,
-                    };
-                    if forward {
-                        analyze_rows(f, data, lines, scratch)
+                    // rows: each sample is the run of (col, depth) values of one row
+                    let lines = if dz == kk {
+                        Lines {
+                            n: dy,
+                            stride: row,
+                            width: dx * kk,
+                            groups: 1,
+                            group_stride: 0,
+                        }
                     } else {
-                        synthesize_rows(f, data, lines, scratch)
-                    }
-                }
-                _ if f.lifting.is_some() => {
-                    let c = f.lifting.unwrap_or((0.0, 0.0));
-                    for z in 0..dz {
-                        lifting_lines(c, &mut data[z * plane..], dx, dy, cc, scratch, forward);
-                    }
+                        Lines {
+                            n: dy,
+                            stride: row,
+                            width: dz,
+                            groups: dx,
+                            group_stride: kk,
+                        }
+                    };
+                    row_pass(f, data, lines, scratch, forward);
                 }
                 _ => {
-                    // The last axis is contiguous: transpose the sub-box to [x][z][y] so that
-                    // the transform runs as row operations over dz·dy contiguous values.
-                    let width = dz * dy;
-                    let (t, rest) = scratch.split_at_mut(dx * width);
-                    for z in 0..dz {
-                        let slab = &data[z * plane..];
-                        for x in 0..dx {
-                            let dst = &mut t[x * width + z * dy..x * width + z * dy + dy];
-                            for (y, v) in dst.iter_mut().enumerate() {
-                                *v = slab[y * cc + x];
-                            }
-                        }
-                    }
+                    // cols: each sample is the depth run at one (row, col)
                     let lines = Lines {
                         n: dx,
-                        stride: width,
-                        width,
-                        groups: 1,
-                        group_stride: 0,
+                        stride: kk,
+                        width: dz,
+                        groups: dy,
+                        group_stride: row,
                     };
-                    if forward {
-                        analyze_rows(f, t, lines, rest)
-                    } else {
-                        synthesize_rows(f, t, lines, rest)
-                    }
-                    for z in 0..dz {
-                        for y in 0..dy {
-                            let dst = &mut data[z * plane + y * cc..z * plane + y * cc + dx];
-                            for (x, v) in dst.iter_mut().enumerate() {
-                                *v = t[x * width + z * dy + y];
-                            }
-                        }
-                    }
+                    row_pass(f, data, lines, scratch, forward);
                 }
+            }
+        }
+    }
+}
+
+fn row_pass(f: &AxisFilters, data: &mut [f32], lines: Lines, scratch: &mut [f32], forward: bool) {
+    if forward {
+        analyze_rows(f, data, lines, scratch)
+    } else {
+        synthesize_rows(f, data, lines, scratch)
+    }
+}
+
+/// A transform level along contiguous lines: lifting when the wavelet has a lifting form, else
+/// the filter bank one line at a time (as rows of width 1).
+fn line_pass(
+    f: &AxisFilters,
+    data: &mut [f32],
+    n: usize,
+    lines: usize,
+    stride: usize,
+    scratch: &mut [f32],
+    forward: bool,
+) {
+    match f.lifting {
+        Some(c) => lifting_lines(c, data, n, lines, stride, scratch, forward),
+        None => {
+            for j in 0..lines {
+                let l = Lines {
+                    n,
+                    stride: 1,
+                    width: 1,
+                    groups: 1,
+                    group_stride: 0,
+                };
+                row_pass(f, &mut data[j * stride..], l, scratch, forward);
             }
         }
     }

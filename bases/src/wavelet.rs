@@ -254,16 +254,18 @@ fn lifting_rows(
     let m = n / 2;
     let h = std::f32::consts::FRAC_1_SQRT_2;
     let lifted = c1 != 0.0 || c2 != 0.0;
+    // rows of one group are one contiguous block when the stride equals the width
+    let packed = l.stride == w;
     for g in 0..l.groups {
         let base = g * l.group_stride;
+        let row = |i: usize| base + i * l.stride;
         let (lo, hi) = scratch[..n * w].split_at_mut(m * w);
         if forward {
             for o in 0..m {
-                let e = base + 2 * o * l.stride;
-                let od = base + (2 * o + 1) * l.stride;
-                let (sl, dl) = (&mut lo[o * w..(o + 1) * w], &mut hi[o * w..(o + 1) * w]);
+                let (ra, rb) = (&data[row(2 * o)..][..w], &data[row(2 * o + 1)..][..w]);
+                let (sl, dl) = (&mut lo[o * w..][..w], &mut hi[o * w..][..w]);
                 for i in 0..w {
-                    let (a, b) = (data[e + i], data[od + i]);
+                    let (a, b) = (ra[i], rb[i]);
                     sl[i] = h * (a + b);
                     dl[i] = h * (a - b);
                 }
@@ -271,29 +273,97 @@ fn lifting_rows(
             if lifted {
                 lift_update(lo, hi, m, w, (c1, c2), 1.0);
             }
-            for i in 0..n {
-                let d = base + i * l.stride;
-                data[d..d + w].copy_from_slice(&scratch[i * w..(i + 1) * w]);
+            if packed {
+                data[base..base + n * w].copy_from_slice(&scratch[..n * w]);
+            } else {
+                for i in 0..n {
+                    data[row(i)..][..w].copy_from_slice(&scratch[i * w..][..w]);
+                }
             }
         } else {
-            for o in 0..m {
-                let sa = base + o * l.stride;
-                let sd = base + (m + o) * l.stride;
-                lo[o * w..(o + 1) * w].copy_from_slice(&data[sa..sa + w]);
-                hi[o * w..(o + 1) * w].copy_from_slice(&data[sd..sd + w]);
+            if packed {
+                scratch[..n * w].copy_from_slice(&data[base..base + n * w]);
+            } else {
+                for i in 0..n {
+                    scratch[i * w..][..w].copy_from_slice(&data[row(i)..][..w]);
+                }
             }
+            let (lo, hi) = scratch[..n * w].split_at_mut(m * w);
             if lifted {
                 lift_update(lo, hi, m, w, (c1, c2), -1.0);
             }
             for o in 0..m {
-                let e = base + 2 * o * l.stride;
-                let od = base + (2 * o + 1) * l.stride;
+                let (sl, dl) = (&lo[o * w..][..w], &hi[o * w..][..w]);
+                let (e, od) = (row(2 * o), row(2 * o + 1));
                 for i in 0..w {
-                    let (s, d) = (lo[o * w + i], hi[o * w + i]);
-                    data[e + i] = h * (s + d);
-                    data[od + i] = h * (s - d);
+                    data[e + i] = h * (sl[i] + dl[i]);
+                }
+                for i in 0..w {
+                    data[od + i] = h * (sl[i] - dl[i]);
                 }
             }
+        }
+    }
+}
+
+/// Haar level along contiguous lines (the lifting form with no update).
+fn haar_lines(
+    data: &mut [f32],
+    n: usize,
+    lines: usize,
+    line_stride: usize,
+    scratch: &mut [f32],
+    forward: bool,
+) {
+    // fixed lengths (the usual group depths) compile to straight-line vector code
+    match n {
+        16 => haar_lines_fixed::<16>(data, lines, line_stride, forward),
+        8 => haar_lines_fixed::<8>(data, lines, line_stride, forward),
+        4 => haar_lines_fixed::<4>(data, lines, line_stride, forward),
+        2 => haar_lines_fixed::<2>(data, lines, line_stride, forward),
+        _ => {
+            let tmp = &mut scratch[..n];
+            for j in 0..lines {
+                let line = &mut data[j * line_stride..j * line_stride + n];
+                haar_line(line, tmp, forward);
+                line.copy_from_slice(tmp);
+            }
+        }
+    }
+}
+
+fn haar_lines_fixed<const N: usize>(
+    data: &mut [f32],
+    lines: usize,
+    line_stride: usize,
+    forward: bool,
+) {
+    let mut tmp = [0f32; N];
+    for j in 0..lines {
+        let line: &mut [f32; N] = (&mut data[j * line_stride..j * line_stride + N])
+            .try_into()
+            .expect("N values");
+        haar_line(line, &mut tmp, forward);
+        *line = tmp;
+    }
+}
+
+#[inline(always)]
+fn haar_line(line: &[f32], tmp: &mut [f32], forward: bool) {
+    let n = line.len();
+    let m = n / 2;
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    if forward {
+        for o in 0..m {
+            let (a, b) = (line[2 * o], line[2 * o + 1]);
+            tmp[o] = h * (a + b);
+            tmp[m + o] = h * (a - b);
+        }
+    } else {
+        for o in 0..m {
+            let (s, d) = (line[o], line[m + o]);
+            tmp[2 * o] = h * (s + d);
+            tmp[2 * o + 1] = h * (s - d);
         }
     }
 }
@@ -304,10 +374,11 @@ fn lift_update(lo: &mut [f32], hi: &[f32], m: usize, w: usize, (c1, c2): (f32, f
     for o in 0..m {
         let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
         let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
-        let sl = &mut lo[o * w..(o + 1) * w];
+        let (r1, r2) = (&hi[p1 * w..][..w], &hi[m1 * w..][..w]);
+        let (r3, r4) = (&hi[m2 * w..][..w], &hi[p2 * w..][..w]);
+        let sl = &mut lo[o * w..][..w];
         for i in 0..w {
-            sl[i] += sign
-                * (c1 * (hi[p1 * w + i] - hi[m1 * w + i]) + c2 * (hi[m2 * w + i] - hi[p2 * w + i]));
+            sl[i] += sign * (c1 * (r1[i] - r2[i]) + c2 * (r3[i] - r4[i]));
         }
     }
 }
@@ -325,6 +396,9 @@ pub(crate) fn lifting_lines(
 ) {
     let m = n / 2;
     let h = std::f32::consts::FRAC_1_SQRT_2;
+    if c1 == 0.0 && c2 == 0.0 {
+        return haar_lines(data, n, lines, line_stride, scratch, forward);
+    }
     // lo: m values; hx: the m details with two periodic guard values on each side
     let (lo, hx) = scratch[..2 * m + 4].split_at_mut(m);
     let guard = |hx: &mut [f32]| {

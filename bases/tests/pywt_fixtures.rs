@@ -91,6 +91,18 @@ fn multilevel_dwt_matches_pywavelets() {
     }
 }
 
+fn to_depth_last(v: &[f64], s: VolumeShape) -> Vec<f64> {
+    let mut out = vec![0.0; v.len()];
+    for z in 0..s.depth {
+        for y in 0..s.rows {
+            for x in 0..s.cols {
+                out[(y * s.cols + x) * s.depth + z] = v[(z * s.rows + y) * s.cols + x];
+            }
+        }
+    }
+    out
+}
+
 #[test]
 fn volume_transform_matches_pywavelets_wavedecn() {
     let fx = fixtures();
@@ -111,11 +123,12 @@ fn volume_transform_matches_pywavelets_wavedecn() {
         let plan = SeparableWavelet::new(w, levels, levels)
             .plan(shape)
             .unwrap();
-        let x = vecf(&case["x"]);
+        // fixtures are [depth][row][col]; tetrad stores [row][col][depth]
+        let x = to_depth_last(&vecf(&case["x"]), shape);
         let mut v: Vec<f32> = x.iter().map(|&a| a as f32).collect();
         let mut scratch = Vec::new();
         plan.forward(&mut v, &mut scratch).unwrap();
-        let expect = vecf(&case["packed"]);
+        let expect = to_depth_last(&vecf(&case["packed"]), shape);
         let got: Vec<f64> = v.iter().map(|&a| a as f64).collect();
         let d = max_abs_diff(&got, &expect);
         assert!(d < 2e-5, "{w:?}: max |ours - pywt| = {d}");

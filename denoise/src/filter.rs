@@ -421,23 +421,38 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
     out
 }
 
-/// The frame-sized volume: slice k holds, at each tile's position, the k-th block matched to it.
+/// Wrapped row and column indices of the `n` pixels of each of the `k` blocks of a group.
+fn block_indices(
+    pos: &[(u32, u32)],
+    n: usize,
+    h: usize,
+    w: usize,
+    ys: &mut Vec<usize>,
+    xs: &mut Vec<usize>,
+) {
+    ys.clear();
+    xs.clear();
+    for &(my, mx) in pos {
+        let (my, mx) = (my as usize, mx as usize);
+        ys.extend((0..n).map(|a| if my + a < h { my + a } else { (my + a) % h }));
+        xs.extend((0..n).map(|b| if mx + b < w { mx + b } else { (mx + b) % w }));
+    }
+}
+
+/// The frame-sized volume (stored `[row][col][depth]`): slice z holds, at each tile's position,
+/// the z-th block matched to it.
 fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches, vol: &mut [f32]) {
     let k = m.k;
     let (_, tx) = m.tiles;
+    let (mut ys, mut xs) = (Vec::new(), Vec::new());
     for (t, group) in m.positions.chunks(k).enumerate() {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
-        for (z, &(my, mx)) in group.iter().enumerate() {
-            let (my, mx) = (my as usize, mx as usize);
-            for a in 0..n {
-                let dst = &mut vol[(z * h + py + a) * w + px..(z * h + py + a) * w + px + n];
-                let sy = (my + a) % h;
-                if mx + n <= w {
-                    dst.copy_from_slice(&g[sy * w + mx..sy * w + mx + n]);
-                } else {
-                    for (b, d) in dst.iter_mut().enumerate() {
-                        *d = g[sy * w + (mx + b) % w];
-                    }
+        block_indices(group, n, h, w, &mut ys, &mut xs);
+        for a in 0..n {
+            for b in 0..n {
+                let dst = &mut vol[((py + a) * w + px + b) * k..((py + a) * w + px + b + 1) * k];
+                for (z, d) in dst.iter_mut().enumerate() {
+                    *d = g[ys[z * n + a] * w + xs[z * n + b]];
                 }
             }
         }
@@ -446,17 +461,17 @@ fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches, vol: &mut [f32
 
 /// Circular shift by `s` along all three axes, into `out` (same length as `v`).
 fn roll3_into(v: &[f32], out: &mut [f32], shape: VolumeShape, s: isize) {
-    let [d, h, w] = shape.dims();
+    let [k, h, w] = shape.dims();
     let sh = |i: usize, n: usize| ((i as isize + s).rem_euclid(n as isize)) as usize;
-    let xs = sh(0, w);
-    for z in 0..d {
-        let zd = sh(z, d);
-        for y in 0..h {
-            let yd = sh(y, h);
-            let src = &v[(z * h + y) * w..(z * h + y + 1) * w];
-            let dst = &mut out[(zd * h + yd) * w..(zd * h + yd + 1) * w];
-            dst[xs..].copy_from_slice(&src[..w - xs]);
-            dst[..xs].copy_from_slice(&src[w - xs..]);
+    let zs = sh(0, k);
+    for y in 0..h {
+        let yd = sh(y, h);
+        for x in 0..w {
+            let xd = sh(x, w);
+            let src = &v[(y * w + x) * k..(y * w + x + 1) * k];
+            let dst = &mut out[(yd * w + xd) * k..(yd * w + xd + 1) * k];
+            dst[zs..].copy_from_slice(&src[..k - zs]);
+            dst[..zs].copy_from_slice(&src[k - zs..]);
         }
     }
 }
@@ -470,29 +485,31 @@ fn threshold(c: &mut [f32], gains: &[f32], thr: f32) {
     }
 }
 
-/// 3D total variation of a filtered group: ¼Σ|Δ³ₓ| + ¼Σ|Δ³ᵧ| + Σ|Δ_z|.
+/// 3D total variation of a filtered group stored `[a][b][z]` (row, col within the block, depth):
+/// ¼Σ|Δ³ along cols| + ¼Σ|Δ³ along rows| + Σ|Δ along depth|.
 fn tv3d(group: &[f32], n: usize, k: usize) -> f32 {
-    let mut tx = 0f32;
-    let mut ty = 0f32;
-    let mut tz = 0f32;
-    for z in 0..k {
-        let s = &group[z * n * n..(z + 1) * n * n];
-        for a in 0..n {
-            for b in 0..n.saturating_sub(3) {
-                let r = &s[a * n + b..];
-                tx += (r[3] - 3.0 * r[2] + 3.0 * r[1] - r[0]).abs();
-                let c = |i: usize| s[(b + i) * n + a];
-                ty += (c(3) - 3.0 * c(2) + 3.0 * c(1) - c(0)).abs();
-            }
+    // per-depth partial sums (vectorised over z), added up at the end
+    let mut acc_xy = vec![0f32; k];
+    let mut acc_z = vec![0f32; k];
+    let at = |a: usize, b: usize| &group[(a * n + b) * k..(a * n + b + 1) * k];
+    let third = |acc: &mut [f32], p: &[f32], q: &[f32], r: &[f32], s: &[f32]| {
+        for z in 0..k {
+            acc[z] += (s[z] - 3.0 * r[z] + 3.0 * q[z] - p[z]).abs();
         }
-        if z + 1 < k {
-            let s2 = &group[(z + 1) * n * n..(z + 2) * n * n];
-            for (p, q) in s.iter().zip(s2) {
-                tz += (q - p).abs();
+    };
+    for a in 0..n {
+        for b in 0..n.saturating_sub(3) {
+            third(&mut acc_xy, at(a, b), at(a, b + 1), at(a, b + 2), at(a, b + 3));
+            third(&mut acc_xy, at(b, a), at(b + 1, a), at(b + 2, a), at(b + 3, a));
+        }
+        for b in 0..n {
+            let g = at(a, b);
+            for z in 1..k {
+                acc_z[z] += (g[z] - g[z - 1]).abs();
             }
         }
     }
-    0.25 * tx + 0.25 * ty + tz
+    0.25 * acc_xy.iter().sum::<f32>() + acc_z.iter().sum::<f32>()
 }
 
 /// Inverse-TV weighted aggregation of every group at its matched positions.
@@ -511,39 +528,45 @@ fn aggregate(
     let mut wgt = vec![0f32; h * w];
     let (_, tx) = m.tiles;
     let mut group = vec![0f32; k * n * n];
+    let mut gt = vec![0f32; k * n * n];
     let mut ww = vec![0f32; n * n];
+    let (mut ys, mut xs) = (Vec::new(), Vec::new());
     for (t, pos) in m.positions.chunks(k).enumerate() {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
-        for z in 0..k {
-            for a in 0..n {
-                let src = &est[(z * h + py + a) * w + px..(z * h + py + a) * w + px + n];
-                group[(z * n + a) * n..(z * n + a + 1) * n].copy_from_slice(src);
-            }
+        for a in 0..n {
+            let src = &est[((py + a) * w + px) * k..((py + a) * w + px + n) * k];
+            group[a * n * k..(a + 1) * n * k].copy_from_slice(src);
         }
         let wt = 1.0 / (tv3d(&group, n, k) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
             *o = wt * wv;
         }
-        for (z, &(my, mx)) in pos.iter().enumerate() {
-            let (my, mx) = (my as usize, mx as usize);
+        // [a][b][z] → [z][a][b], so each block row is contiguous
+        for (ab, g) in group.chunks_exact(k).enumerate() {
+            for (z, v) in g.iter().enumerate() {
+                gt[z * n * n + ab] = *v;
+            }
+        }
+        block_indices(pos, n, h, w, &mut ys, &mut xs);
+        for z in 0..k {
+            let x0 = xs[z * n];
+            let contiguous = x0 + n <= w;
             for a in 0..n {
-                let y = (my + a) % h;
+                let row = ys[z * n + a] * w;
                 let win = &ww[a * n..(a + 1) * n];
-                let blk = &group[(z * n + a) * n..(z * n + a + 1) * n];
-                if mx + n <= w {
-                    let nrow = &mut num[y * w + mx..y * w + mx + n];
-                    for ((o, &wv), &v) in nrow.iter_mut().zip(win).zip(blk) {
+                let blk = &gt[(z * n + a) * n..(z * n + a + 1) * n];
+                if contiguous {
+                    for ((o, &wv), &v) in num[row + x0..row + x0 + n].iter_mut().zip(win).zip(blk) {
                         *o += wv * v;
                     }
-                    let wrow = &mut wgt[y * w + mx..y * w + mx + n];
-                    for (o, &wv) in wrow.iter_mut().zip(win) {
+                    for (o, &wv) in wgt[row + x0..row + x0 + n].iter_mut().zip(win) {
                         *o += wv;
                     }
                 } else {
                     for b in 0..n {
-                        let x = (mx + b) % w;
-                        num[y * w + x] += win[b] * blk[b];
-                        wgt[y * w + x] += win[b];
+                        let i = row + xs[z * n + b];
+                        num[i] += win[b] * blk[b];
+                        wgt[i] += win[b];
                     }
                 }
             }
@@ -558,19 +581,31 @@ mod tests {
 
     #[test]
     fn tv_of_constant_and_ramp_is_zero_in_plane() {
-        let n = 8;
-        let k = 4;
-        let g = vec![3.0f32; k * n * n];
-        assert_eq!(tv3d(&g, n, k), 0.0);
-        // quadratic ramp has zero third difference
-        let q: Vec<f32> = (0..k * n * n).map(|i| ((i % n) as f32).powi(2)).collect();
-        assert_eq!(tv3d(&q, n, k), 0.0);
+        let (n, k) = (8, 4);
+        let group = |f: &dyn Fn(usize, usize, usize) -> f32| -> Vec<f32> {
+            let mut g = vec![0f32; k * n * n];
+            for a in 0..n {
+                for b in 0..n {
+                    for z in 0..k {
+                        g[(a * n + b) * k + z] = f(a, b, z);
+                    }
+                }
+            }
+            g
+        };
+        assert_eq!(tv3d(&group(&|_, _, _| 3.0), n, k), 0.0);
+        // quadratic ramps have zero third differences
+        assert_eq!(tv3d(&group(&|_, b, _| (b as f32).powi(2)), n, k), 0.0);
+        assert_eq!(tv3d(&group(&|a, _, _| (a as f32).powi(2)), n, k), 0.0);
+        // a cubic along cols costs |Δ³| = 6 at each of the n·(n−3)·k places, times ¼
+        let c = tv3d(&group(&|_, b, _| (b as f32).powi(3)), n, k);
+        assert!(
+            (c - 0.25 * 6.0 * (n * (n - 3) * k) as f32).abs() < 1e-3,
+            "{c}"
+        );
         // a step along depth costs its size times the slice area
-        let mut s = vec![0f32; k * n * n];
-        for v in &mut s[n * n..] {
-            *v = 1.0;
-        }
-        assert!((tv3d(&s, n, k) - (n * n) as f32).abs() < 1e-4);
+        let s = tv3d(&group(&|_, _, z| if z >= 1 { 1.0 } else { 0.0 }), n, k);
+        assert!((s - (n * n) as f32).abs() < 1e-4);
     }
 
     #[test]
@@ -587,6 +622,6 @@ mod tests {
         let mut back = vec![0f32; v.len()];
         roll3_into(&r, &mut back, shape, -1);
         assert_eq!(back, v);
-        assert_eq!(r[(8 + 1) * 16 + 1], v[0]);
+        assert_eq!(r[(16 + 1) * 4 + 1], v[0]); // voxel (z 1, y 1, x 1)
     }
 }

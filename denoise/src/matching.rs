@@ -193,6 +193,7 @@ impl Matcher {
         let (my, mx) = self.win;
         let mut positions = Vec::with_capacity(ty * tx * k);
         let mut ip = vec![0f32; my * mx];
+        let mut dist = vec![0f32; my * mx];
         let mut reference = vec![0f32; n * n];
         let mut fft_buf = FftBuffers::default();
         let mut top = TopK::new(k - 1);
@@ -219,17 +220,27 @@ impl Matcher {
                 match &self.fft {
                     None => {
                         direct_inner_products(&reference, n, &ext, ew, py, px, my, mx, &mut ip);
+                        // all distances first (vectorised), then one scan with early rejection
                         for (i, &cy) in rows_i.iter().enumerate() {
                             let nrow = &norms[cy * w..(cy + 1) * w];
-                            let iprow = &ip[i * mx..(i + 1) * mx];
-                            for (j, &cx) in cols_j.iter().enumerate() {
-                                let d = nr + nrow[cx] - 2.0 * iprow[j];
-                                // cheap rejection before building the key (ties go through)
-                                if d > top.worst || (i, j) == centre {
-                                    continue;
-                                }
-                                top.push(key(d, (cy * w + cx) as u32), d);
+                            let drow = &mut dist[i * mx..(i + 1) * mx];
+                            let first = (w - cols_j[0]).min(mx);
+                            drow[..first].copy_from_slice(&nrow[cols_j[0]..cols_j[0] + first]);
+                            for (d, s) in drow[first..].iter_mut().zip(nrow.iter().cycle()) {
+                                *d = *s;
                             }
+                            for (d, p) in drow.iter_mut().zip(&ip[i * mx..(i + 1) * mx]) {
+                                *d = nr + *d - 2.0 * p;
+                            }
+                        }
+                        let skip = centre.0 * mx + centre.1;
+                        for (idx, &d) in dist.iter().enumerate() {
+                            // ties with the worst go through: the key breaks them
+                            if d > top.worst || idx == skip {
+                                continue;
+                            }
+                            let (cy, cx) = (rows_i[idx / mx], cols_j[idx % mx]);
+                            top.push(key(d, (cy * w + cx) as u32), d);
                         }
                     }
                     Some(plan) => {
@@ -336,7 +347,7 @@ fn dot_block<const L: usize>(
             let c = r[a * n + b];
             let e: &[f32; L] = row[b..b + L].try_into().expect("L values");
             for l in 0..L {
-                acc[l] += c * e[l];
+                acc[l] = c.mul_add(e[l], acc[l]);
             }
         }
     }
@@ -415,7 +426,7 @@ fn direct_dot(r: &[f32], n: usize, ext: &[f32], ew: usize, y: usize, x: usize) -
     let mut s = 0f32;
     for a in 0..n {
         for b in 0..n {
-            s += r[a * n + b] * ext[(y + a) * ew + x + b];
+            s = r[a * n + b].mul_add(ext[(y + a) * ew + x + b], s);
         }
     }
     s
