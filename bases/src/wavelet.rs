@@ -295,11 +295,12 @@ fn lifting_rows(
             for o in 0..m {
                 let (sl, dl) = (&lo[o * w..][..w], &hi[o * w..][..w]);
                 let (e, od) = (row(2 * o), row(2 * o + 1));
+                // rows 2o and 2o+1 are disjoint (stride ≥ width)
+                let (first, second) = data.split_at_mut(od);
+                let (de, dd) = (&mut first[e..e + w], &mut second[..w]);
                 for i in 0..w {
-                    data[e + i] = h * (sl[i] + dl[i]);
-                }
-                for i in 0..w {
-                    data[od + i] = h * (sl[i] - dl[i]);
+                    de[i] = h * (sl[i] + dl[i]);
+                    dd[i] = h * (sl[i] - dl[i]);
                 }
             }
         }
@@ -371,15 +372,34 @@ fn haar_line(line: &[f32], tmp: &mut [f32], forward: bool) {
 /// `lo[o] += sign · (c1 (hi[o+1] − hi[o−1]) + c2 (hi[o−2] − hi[o+2]))` on rows of `w` values
 /// (indices mod `m`); `sign` = 1 analyses, −1 undoes it exactly.
 fn lift_update(lo: &mut [f32], hi: &[f32], m: usize, w: usize, (c1, c2): (f32, f32), sign: f32) {
-    for o in 0..m {
-        let (p1, m1) = ((o + 1) % m, (o + m - 1) % m);
-        let (p2, m2) = ((o + 2) % m, (o + 2 * m - 2) % m);
-        let (r1, r2) = (&hi[p1 * w..][..w], &hi[m1 * w..][..w]);
-        let (r3, r4) = (&hi[m2 * w..][..w], &hi[p2 * w..][..w]);
-        let sl = &mut lo[o * w..][..w];
-        for i in 0..w {
+    let update = |sl: &mut [f32], r1: &[f32], r2: &[f32], r3: &[f32], r4: &[f32]| {
+        for i in 0..sl.len() {
             sl[i] += sign * (c1 * (r1[i] - r2[i]) + c2 * (r3[i] - r4[i]));
         }
+    };
+    // rows 2..m−2 have no periodic wrap: one long loop over all of them
+    let (a, b) = if m >= 5 { (2, m - 2) } else { (0, 0) };
+    if b > a {
+        let (s, e) = (a * w, b * w);
+        update(
+            &mut lo[s..e],
+            &hi[s + w..e + w],
+            &hi[s - w..e - w],
+            &hi[s - 2 * w..e - 2 * w],
+            &hi[s + 2 * w..e + 2 * w],
+        );
+    }
+    let wrap = |i: usize| i % m;
+    for o in (0..m).filter(|&o| o < a || o >= b) {
+        let (p1, m1) = (wrap(o + 1), wrap(o + m - 1));
+        let (p2, m2) = (wrap(o + 2), wrap(o + 2 * m - 2));
+        update(
+            &mut lo[o * w..][..w],
+            &hi[p1 * w..][..w],
+            &hi[m1 * w..][..w],
+            &hi[m2 * w..][..w],
+            &hi[p2 * w..][..w],
+        );
     }
 }
 

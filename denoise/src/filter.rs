@@ -274,40 +274,29 @@ impl Denoiser {
         let n = self.config.block;
         let k = self.config.group_size;
         // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
-        let mut g = vec![0f32; h * w];
-        for y in 0..h {
-            for x in 0..w {
-                g[y * w + x] = padded[((y + t) % h) * w + (x + t) % w];
-            }
-        }
+        let g = roll2(padded, h, w, t, t);
         let matches = plan.matcher.match_frame(&g);
+        let bi = BlockIndex::new(&matches, n, h, w);
         let shape = plan.transform.shape();
-        let mut vol = self.take(shape.len());
-        assemble(&g, h, w, n, &matches, &mut vol);
-
-        let spins: Vec<bool> = if self.config.cycle_spin {
-            vec![false, true]
-        } else {
-            vec![false]
-        };
         let len = shape.len();
-        let filtered: Vec<Vec<Vec<f32>>> = {
+        // cycle spinning: the second volume is the first circularly shifted by (1, 1, 1)
+        let spins: &[usize] = if self.config.cycle_spin {
+            &[0, 1]
+        } else {
+            &[0]
+        };
+        let mut filtered: Vec<Vec<Vec<f32>>> = {
             use rayon::prelude::*;
             spins
                 .par_iter()
                 .map(|&spin| {
                     let mut v = self.take(len);
-                    if spin {
-                        roll3_into(&vol, &mut v, shape, 1);
-                    } else {
-                        v.copy_from_slice(&vol);
-                    }
+                    assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
                     let mut scratch = self.take(0);
                     plan.transform.forward_unchecked(&mut v, &mut scratch);
                     let mut out = Vec::with_capacity(alphas.len());
                     for (ai, &a) in alphas.iter().enumerate() {
-                        let last = ai + 1 == alphas.len();
-                        let mut c = if last {
+                        let mut c = if ai + 1 == alphas.len() {
                             std::mem::take(&mut v)
                         } else {
                             let mut c = self.take(len);
@@ -316,12 +305,6 @@ impl Denoiser {
                         };
                         threshold(&mut c, plan.transform.noise_gains(), (a as f32) * sigma);
                         plan.transform.inverse_unchecked(&mut c, &mut scratch);
-                        if spin {
-                            let mut r = self.take(len);
-                            roll3_into(&c, &mut r, shape, -1);
-                            self.give(c);
-                            c = r;
-                        }
                         out.push(c);
                     }
                     self.give(scratch);
@@ -329,43 +312,24 @@ impl Denoiser {
                 })
                 .collect()
         };
-        self.give(vol);
         let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
-        let result = (0..alphas.len())
-            .map(|ai| {
-                let mut est = self.take(len);
-                est.copy_from_slice(&filtered[0][ai]);
-                if filtered.len() > 1 {
-                    let s = 1.0 / filtered.len() as f32;
-                    for f in &filtered[1..] {
-                        for (e, v) in est.iter_mut().zip(&f[ai]) {
-                            *e += v;
-                        }
-                    }
-                    for e in est.iter_mut() {
-                        *e *= s;
-                    }
+        let mut result = Vec::with_capacity(alphas.len());
+        for ai in 0..alphas.len() {
+            let mut est = std::mem::take(&mut filtered[0][ai]);
+            if filtered.len() > 1 {
+                average_unshifted(&mut est, &filtered[1][ai], shape);
+            }
+            if self.config.clip_negative {
+                for e in est.iter_mut() {
+                    *e = e.max(0.0);
                 }
-                if self.config.clip_negative {
-                    for e in est.iter_mut() {
-                        *e = e.max(0.0);
-                    }
-                }
-                let (num, wgt) = aggregate(&est, h, w, n, k, &matches, &self.window, eps);
-                self.give(est);
-                // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
-                let mut pn = vec![0f32; h * w];
-                let mut pw = vec![0f32; h * w];
-                for y in 0..h {
-                    for x in 0..w {
-                        let d = ((y + t) % h) * w + (x + t) % w;
-                        pn[d] = num[y * w + x];
-                        pw[d] = wgt[y * w + x];
-                    }
-                }
-                (pn, pw)
-            })
-            .collect();
+            }
+            let (num, wgt) = aggregate(&est, h, w, n, k, &matches, &bi, &self.window, eps);
+            self.give(est);
+            // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
+            let back = |v: &[f32]| roll2(v, h, w, h - t % h, w - t % w);
+            result.push((back(&num), back(&wgt)));
+        }
         for f in filtered.into_iter().flatten() {
             self.give(f);
         }
@@ -421,57 +385,128 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
     out
 }
 
-/// Wrapped row and column indices of the `n` pixels of each of the `k` blocks of a group.
-fn block_indices(
-    pos: &[(u32, u32)],
-    n: usize,
-    h: usize,
-    w: usize,
-    ys: &mut Vec<usize>,
-    xs: &mut Vec<usize>,
-) {
-    ys.clear();
-    xs.clear();
-    for &(my, mx) in pos {
-        let (my, mx) = (my as usize, mx as usize);
-        ys.extend((0..n).map(|a| if my + a < h { my + a } else { (my + a) % h }));
-        xs.extend((0..n).map(|b| if mx + b < w { mx + b } else { (mx + b) % w }));
+/// Wrapped row and column indices of the `n` pixels of every matched block (tile-major, then
+/// block, then pixel), computed once per translation and shared by assembly and aggregation.
+struct BlockIndex {
+    ys: Vec<usize>,
+    xs: Vec<usize>,
+}
+
+impl BlockIndex {
+    fn new(m: &Matches, n: usize, h: usize, w: usize) -> Self {
+        let mut ys = Vec::with_capacity(m.positions.len() * n);
+        let mut xs = Vec::with_capacity(m.positions.len() * n);
+        for &(my, mx) in &m.positions {
+            let (my, mx) = (my as usize, mx as usize);
+            ys.extend((0..n).map(|a| (my + a) % h));
+            xs.extend((0..n).map(|b| (mx + b) % w));
+        }
+        BlockIndex { ys, xs }
+    }
+
+    /// Rows and cols of the blocks of tile `t` (`k·n` each).
+    fn tile(&self, t: usize, kn: usize) -> (&[usize], &[usize]) {
+        (
+            &self.ys[t * kn..(t + 1) * kn],
+            &self.xs[t * kn..(t + 1) * kn],
+        )
     }
 }
 
+/// `out[y][x] = v[(y + dy) mod h][(x + dx) mod w]` (a circular shift of an image).
+fn roll2(v: &[f32], h: usize, w: usize, dy: usize, dx: usize) -> Vec<f32> {
+    let mut out = vec![0f32; h * w];
+    let dx = dx % w;
+    for y in 0..h {
+        let src = &v[((y + dy) % h) * w..((y + dy) % h + 1) * w];
+        let dst = &mut out[y * w..(y + 1) * w];
+        dst[..w - dx].copy_from_slice(&src[dx..]);
+        dst[w - dx..].copy_from_slice(&src[..dx]);
+    }
+    out
+}
+
 /// The frame-sized volume (stored `[row][col][depth]`): slice z holds, at each tile's position,
-/// the z-th block matched to it.
-fn assemble(g: &[f32], h: usize, w: usize, n: usize, m: &Matches, vol: &mut [f32]) {
-    let k = m.k;
-    let (_, tx) = m.tiles;
-    let (mut ys, mut xs) = (Vec::new(), Vec::new());
-    for (t, group) in m.positions.chunks(k).enumerate() {
+/// the z-th block matched to it. With `shift` = 1 the volume is written circularly shifted by
+/// (1, 1, 1) (the cycle-spinning pass), without a separate copy.
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    g: &[f32],
+    h: usize,
+    w: usize,
+    n: usize,
+    m: &Matches,
+    bi: &BlockIndex,
+    vol: &mut [f32],
+    shift: usize,
+) {
+    // the default geometry gets constant loop bounds (unrolled, vectorised)
+    if n == 8 && m.k == 16 {
+        assemble_impl(g, h, w, 8, 16, m, bi, vol, shift)
+    } else {
+        assemble_impl(g, h, w, n, m.k, m, bi, vol, shift)
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn assemble_impl(
+    g: &[f32],
+    h: usize,
+    w: usize,
+    n: usize,
+    k: usize,
+    m: &Matches,
+    bi: &BlockIndex,
+    vol: &mut [f32],
+    shift: usize,
+) {
+    let (ty, tx) = m.tiles;
+    let mut doff = vec![0usize; n * n];
+    for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
-        block_indices(group, n, h, w, &mut ys, &mut xs);
+        let (ys, xs) = bi.tile(t, k * n);
+        // destination offset of each pixel of the tile (shifted for the cycle-spin pass)
         for a in 0..n {
+            let y = (py + a + shift) % h;
             for b in 0..n {
-                let dst = &mut vol[((py + a) * w + px + b) * k..((py + a) * w + px + b + 1) * k];
-                for (z, d) in dst.iter_mut().enumerate() {
-                    *d = g[ys[z * n + a] * w + xs[z * n + b]];
+                doff[a * n + b] = (y * w + (px + b + shift) % w) * k;
+            }
+        }
+        for z in 0..k {
+            let zz = (z + shift) % k;
+            let (yz, xz) = (&ys[z * n..(z + 1) * n], &xs[z * n..(z + 1) * n]);
+            let contiguous = xz[0] + n <= w;
+            for a in 0..n {
+                let row = &g[yz[a] * w..(yz[a] + 1) * w];
+                let d = &doff[a * n..(a + 1) * n];
+                if contiguous {
+                    for (off, v) in d.iter().zip(&row[xz[0]..xz[0] + n]) {
+                        vol[off + zz] = *v;
+                    }
+                } else {
+                    for (off, x) in d.iter().zip(xz) {
+                        vol[off + zz] = row[*x];
+                    }
                 }
             }
         }
     }
 }
 
-/// Circular shift by `s` along all three axes, into `out` (same length as `v`).
-fn roll3_into(v: &[f32], out: &mut [f32], shape: VolumeShape, s: isize) {
+/// `est = (est + unshift(c)) / 2`, where `c` is a volume shifted by (1, 1, 1).
+fn average_unshifted(est: &mut [f32], c: &[f32], shape: VolumeShape) {
     let [k, h, w] = shape.dims();
-    let sh = |i: usize, n: usize| ((i as isize + s).rem_euclid(n as isize)) as usize;
-    let zs = sh(0, k);
     for y in 0..h {
-        let yd = sh(y, h);
+        let ys = (y + 1) % h;
         for x in 0..w {
-            let xd = sh(x, w);
-            let src = &v[(y * w + x) * k..(y * w + x + 1) * k];
-            let dst = &mut out[(yd * w + xd) * k..(yd * w + xd + 1) * k];
-            dst[zs..].copy_from_slice(&src[..k - zs]);
-            dst[..zs].copy_from_slice(&src[k - zs..]);
+            let xs = (x + 1) % w;
+            let e = &mut est[(y * w + x) * k..(y * w + x + 1) * k];
+            let s = &c[(ys * w + xs) * k..(ys * w + xs + 1) * k];
+            for (ez, sz) in e[..k - 1].iter_mut().zip(&s[1..]) {
+                *ez = (*ez + sz) * 0.5;
+            }
+            e[k - 1] = (e[k - 1] + s[0]) * 0.5;
         }
     }
 }
@@ -487,10 +522,12 @@ fn threshold(c: &mut [f32], gains: &[f32], thr: f32) {
 
 /// 3D total variation of a filtered group stored `[a][b][z]` (row, col within the block, depth):
 /// ¼Σ|Δ³ along cols| + ¼Σ|Δ³ along rows| + Σ|Δ along depth|.
-fn tv3d(group: &[f32], n: usize, k: usize) -> f32 {
+#[inline(always)]
+fn tv3d(group: &[f32], n: usize, k: usize, acc: &mut [f32]) -> f32 {
     // per-depth partial sums (vectorised over z), added up at the end
-    let mut acc_xy = vec![0f32; k];
-    let mut acc_z = vec![0f32; k];
+    let (acc_xy, acc_z) = acc[..2 * k].split_at_mut(k);
+    acc_xy.fill(0.0);
+    acc_z.fill(0.0);
     let at = |a: usize, b: usize| &group[(a * n + b) * k..(a * n + b + 1) * k];
     let third = |acc: &mut [f32], p: &[f32], q: &[f32], r: &[f32], s: &[f32]| {
         for z in 0..k {
@@ -499,8 +536,8 @@ fn tv3d(group: &[f32], n: usize, k: usize) -> f32 {
     };
     for a in 0..n {
         for b in 0..n.saturating_sub(3) {
-            third(&mut acc_xy, at(a, b), at(a, b + 1), at(a, b + 2), at(a, b + 3));
-            third(&mut acc_xy, at(b, a), at(b + 1, a), at(b + 2, a), at(b + 3, a));
+            third(acc_xy, at(a, b), at(a, b + 1), at(a, b + 2), at(a, b + 3));
+            third(acc_xy, at(b, a), at(b + 1, a), at(b + 2, a), at(b + 3, a));
         }
         for b in 0..n {
             let g = at(a, b);
@@ -521,23 +558,44 @@ fn aggregate(
     n: usize,
     k: usize,
     m: &Matches,
+    bi: &BlockIndex,
+    window: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    if n == 8 && k == 16 {
+        aggregate_impl(est, h, w, 8, 16, m, bi, window, eps)
+    } else {
+        aggregate_impl(est, h, w, n, k, m, bi, window, eps)
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn aggregate_impl(
+    est: &[f32],
+    h: usize,
+    w: usize,
+    n: usize,
+    k: usize,
+    m: &Matches,
+    bi: &BlockIndex,
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
     let mut num = vec![0f32; h * w];
     let mut wgt = vec![0f32; h * w];
-    let (_, tx) = m.tiles;
+    let (ty, tx) = m.tiles;
     let mut group = vec![0f32; k * n * n];
     let mut gt = vec![0f32; k * n * n];
     let mut ww = vec![0f32; n * n];
-    let (mut ys, mut xs) = (Vec::new(), Vec::new());
-    for (t, pos) in m.positions.chunks(k).enumerate() {
+    let mut acc = vec![0f32; 2 * k];
+    for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
         for a in 0..n {
             let src = &est[((py + a) * w + px) * k..((py + a) * w + px + n) * k];
             group[a * n * k..(a + 1) * n * k].copy_from_slice(src);
         }
-        let wt = 1.0 / (tv3d(&group, n, k) + eps);
+        let wt = 1.0 / (tv3d(&group, n, k, &mut acc) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
             *o = wt * wv;
         }
@@ -547,7 +605,7 @@ fn aggregate(
                 gt[z * n * n + ab] = *v;
             }
         }
-        block_indices(pos, n, h, w, &mut ys, &mut xs);
+        let (ys, xs) = bi.tile(t, k * n);
         for z in 0..k {
             let x0 = xs[z * n];
             let contiguous = x0 + n <= w;
@@ -593,35 +651,61 @@ mod tests {
             }
             g
         };
-        assert_eq!(tv3d(&group(&|_, _, _| 3.0), n, k), 0.0);
+        let mut acc = vec![0f32; 2 * k];
+        assert_eq!(tv3d(&group(&|_, _, _| 3.0), n, k, &mut acc), 0.0);
         // quadratic ramps have zero third differences
-        assert_eq!(tv3d(&group(&|_, b, _| (b as f32).powi(2)), n, k), 0.0);
-        assert_eq!(tv3d(&group(&|a, _, _| (a as f32).powi(2)), n, k), 0.0);
+        assert_eq!(
+            tv3d(&group(&|_, b, _| (b as f32).powi(2)), n, k, &mut acc),
+            0.0
+        );
+        assert_eq!(
+            tv3d(&group(&|a, _, _| (a as f32).powi(2)), n, k, &mut acc),
+            0.0
+        );
         // a cubic along cols costs |Δ³| = 6 at each of the n·(n−3)·k places, times ¼
-        let c = tv3d(&group(&|_, b, _| (b as f32).powi(3)), n, k);
+        let c = tv3d(&group(&|_, b, _| (b as f32).powi(3)), n, k, &mut acc);
         assert!(
             (c - 0.25 * 6.0 * (n * (n - 3) * k) as f32).abs() < 1e-3,
             "{c}"
         );
         // a step along depth costs its size times the slice area
-        let s = tv3d(&group(&|_, _, z| if z >= 1 { 1.0 } else { 0.0 }), n, k);
+        let s = tv3d(
+            &group(&|_, _, z| if z >= 1 { 1.0 } else { 0.0 }),
+            n,
+            k,
+            &mut acc,
+        );
         assert!((s - (n * n) as f32).abs() < 1e-4);
     }
 
     #[test]
-    fn roll_is_invertible() {
-        let shape = VolumeShape {
-            depth: 4,
-            rows: 8,
-            cols: 16,
+    fn cycle_spin_assembly_and_unshift_are_inverse() {
+        // a fake one-tile frame: the volume of shift 1 averaged back onto shift 0 is unchanged
+        let (h, w, n, k) = (8, 8, 8, 4);
+        let g: Vec<f32> = (0..h * w).map(|i| i as f32).collect();
+        let m = Matches {
+            k,
+            tiles: (1, 1),
+            positions: vec![(0, 0), (1, 2), (3, 5), (7, 7)],
         };
-        let v: Vec<f32> = (0..shape.len()).map(|i| i as f32).collect();
-        let mut r = vec![0f32; v.len()];
-        roll3_into(&v, &mut r, shape, 1);
-        assert_ne!(r, v);
-        let mut back = vec![0f32; v.len()];
-        roll3_into(&r, &mut back, shape, -1);
-        assert_eq!(back, v);
-        assert_eq!(r[(16 + 1) * 4 + 1], v[0]); // voxel (z 1, y 1, x 1)
+        let shape = VolumeShape {
+            depth: k,
+            rows: h,
+            cols: w,
+        };
+        let mut v0 = vec![0f32; shape.len()];
+        let mut v1 = vec![0f32; shape.len()];
+        let bi = BlockIndex::new(&m, n, h, w);
+        assemble(&g, h, w, n, &m, &bi, &mut v0, 0);
+        assemble(&g, h, w, n, &m, &bi, &mut v1, 1);
+        assert_ne!(v0, v1);
+        // voxel (z, y, x) of the plain volume sits at (z+1, y+1, x+1) in the shifted one
+        assert_eq!(v1[(w + 1) * k + 1], v0[0]);
+        let mut e = v0.clone();
+        average_unshifted(&mut e, &v1, shape);
+        assert_eq!(e, v0);
+        let r = roll2(&g, h, w, 3, 5);
+        assert_eq!(roll2(&r, h, w, h - 3, w - 5), g);
+        assert_eq!(r[0], g[3 * w + 5]);
     }
 }

@@ -142,23 +142,25 @@ impl Matcher {
     pub fn norm_map(&self, frame: &[f32]) -> Vec<f32> {
         let (h, w, n) = (self.rows, self.cols, self.block);
         let mut hs = vec![0f32; h * w];
+        let mut sq = vec![0f32; w + n];
         for y in 0..h {
-            let row = &frame[y * w..(y + 1) * w];
-            for x in 0..w {
-                let mut s = 0f32;
-                for b in 0..n {
-                    let v = row[(x + b) % w];
-                    s += v * v;
+            cyclic_copy(&frame[y * w..(y + 1) * w], 0, &mut sq);
+            for v in sq.iter_mut() {
+                *v *= *v;
+            }
+            let o = &mut hs[y * w..(y + 1) * w];
+            for b in 0..n {
+                for (oi, si) in o.iter_mut().zip(&sq[b..b + w]) {
+                    *oi += si;
                 }
-                hs[y * w + x] = s;
             }
         }
         let mut out = vec![0f32; h * w];
         for y in 0..h {
             let o = &mut out[y * w..(y + 1) * w];
             for a in 0..n {
-                let src = &hs[((y + a) % h) * w..((y + a) % h + 1) * w];
-                for (oi, si) in o.iter_mut().zip(src) {
+                let r = (y + a) % h;
+                for (oi, si) in o.iter_mut().zip(&hs[r * w..(r + 1) * w]) {
                     *oi += si;
                 }
             }
@@ -174,12 +176,14 @@ impl Matcher {
         let ew = w + self.win.1 + self.block;
         let (oy, ox) = (self.win.0 / 2, self.win.1 / 2);
         let mut ext = vec![0f32; eh * ew];
+        let x0 = (w - ox % w) % w;
         for u in 0..eh {
             let sy = (u + h * 4 - oy % h) % h;
-            for v in 0..ew {
-                let sx = (v + w * 4 - ox % w) % w;
-                ext[u * ew + v] = frame[sy * w + sx];
-            }
+            cyclic_copy(
+                &frame[sy * w..(sy + 1) * w],
+                x0,
+                &mut ext[u * ew..(u + 1) * ew],
+            );
         }
         (ext, ew)
     }
@@ -281,12 +285,13 @@ impl Matcher {
                     }
                 }
                 positions.push((py as u32, px as u32));
-                for &kk in &top.keys {
+                let kept = top.sorted().len();
+                for &kk in &top.keys[..kept] {
                     let pos = (kk & 0xffff_ffff) as usize;
                     positions.push(((pos / w) as u32, (pos % w) as u32));
                 }
                 // fewer candidates than K − 1 (tiny frames): pad with the reference
-                for _ in top.keys.len()..k - 1 {
+                for _ in kept..k - 1 {
                     positions.push((py as u32, px as u32));
                 }
             }
@@ -296,6 +301,17 @@ impl Matcher {
             tiles: (ty, tx),
             positions,
         }
+    }
+}
+
+/// `dst[i] = src[(start + i) mod src.len()]`, by segment copies.
+fn cyclic_copy(src: &[f32], start: usize, dst: &mut [f32]) {
+    let (mut pos, mut from) = (0, start);
+    while pos < dst.len() {
+        let len = (src.len() - from).min(dst.len() - pos);
+        dst[pos..pos + len].copy_from_slice(&src[from..from + len]);
+        pos += len;
+        from = 0;
     }
 }
 
@@ -313,20 +329,69 @@ fn direct_inner_products(
     mx: usize,
     ip: &mut [f32],
 ) {
-    for i in 0..my {
+    let mut i = 0;
+    // two rows at a time: 8 independent FMA chains hide the FMA latency
+    while i + 2 <= my {
         let mut j0 = 0;
         while j0 + 32 <= mx {
-            dot_block::<32>(r, n, ext, ew, py + i, px + j0, &mut ip[i * mx + j0..]);
+            let (o0, o1) = ip[i * mx..].split_at_mut(mx);
+            dot_block2::<32>(r, n, ext, ew, py + i, px + j0, &mut o0[j0..], &mut o1[j0..]);
             j0 += 32;
         }
-        while j0 + 8 <= mx {
-            dot_block::<8>(r, n, ext, ew, py + i, px + j0, &mut ip[i * mx + j0..]);
-            j0 += 8;
+        for ii in i..i + 2 {
+            let mut j = j0;
+            while j + 8 <= mx {
+                dot_block::<8>(r, n, ext, ew, py + ii, px + j, &mut ip[ii * mx + j..]);
+                j += 8;
+            }
+            for jj in j..mx {
+                ip[ii * mx + jj] = direct_dot(r, n, ext, ew, py + ii, px + jj);
+            }
         }
-        for j in j0..mx {
-            ip[i * mx + j] = direct_dot(r, n, ext, ew, py + i, px + j);
+        i += 2;
+    }
+    for ii in i..my {
+        let mut j = 0;
+        while j + 8 <= mx {
+            dot_block::<8>(r, n, ext, ew, py + ii, px + j, &mut ip[ii * mx + j..]);
+            j += 8;
+        }
+        for jj in j..mx {
+            ip[ii * mx + jj] = direct_dot(r, n, ext, ew, py + ii, px + jj);
         }
     }
+}
+
+/// [`dot_block`] for two consecutive window rows at once (same per-element arithmetic).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn dot_block2<const L: usize>(
+    r: &[f32],
+    n: usize,
+    ext: &[f32],
+    ew: usize,
+    y: usize,
+    x: usize,
+    out0: &mut [f32],
+    out1: &mut [f32],
+) {
+    let mut acc0 = [0f32; L];
+    let mut acc1 = [0f32; L];
+    for a in 0..n {
+        let row0 = &ext[(y + a) * ew + x..];
+        let row1 = &ext[(y + 1 + a) * ew + x..];
+        for b in 0..n {
+            let c = r[a * n + b];
+            let e0: &[f32; L] = row0[b..b + L].try_into().expect("L values");
+            let e1: &[f32; L] = row1[b..b + L].try_into().expect("L values");
+            for l in 0..L {
+                acc0[l] = c.mul_add(e0[l], acc0[l]);
+                acc1[l] = c.mul_add(e1[l], acc1[l]);
+            }
+        }
+    }
+    out0[..L].copy_from_slice(&acc0);
+    out1[..L].copy_from_slice(&acc1);
 }
 
 /// `L` consecutive inner products held in registers (independent accumulation chains).
@@ -354,9 +419,11 @@ fn dot_block<const L: usize>(
     out[..L].copy_from_slice(&acc);
 }
 
-/// The `k` smallest keys seen, ascending (keys are unique: they embed the candidate position).
+/// The `cap` smallest keys seen, kept in a binary max-heap (keys are unique: they embed the
+/// candidate position); [`TopK::sorted`] returns them ascending.
 struct TopK {
     cap: usize,
+    len: usize,
     keys: Vec<u64>,
     dists: Vec<f32>,
     /// Distance of the worst kept key once full (+∞ before): larger distances cannot enter.
@@ -367,8 +434,9 @@ impl TopK {
     fn new(cap: usize) -> Self {
         TopK {
             cap,
-            keys: Vec::with_capacity(cap + 1),
-            dists: Vec::with_capacity(cap + 1),
+            len: 0,
+            keys: vec![0; cap],
+            dists: vec![0.0; cap],
             worst: if cap == 0 {
                 f32::NEG_INFINITY
             } else {
@@ -378,8 +446,7 @@ impl TopK {
     }
 
     fn clear(&mut self) {
-        self.keys.clear();
-        self.dists.clear();
+        self.len = 0;
         self.worst = if self.cap == 0 {
             f32::NEG_INFINITY
         } else {
@@ -387,24 +454,59 @@ impl TopK {
         };
     }
 
+    /// The kept keys, ascending.
+    fn sorted(&mut self) -> &[u64] {
+        let k = &mut self.keys[..self.len];
+        k.sort_unstable();
+        k
+    }
+
     #[inline]
     fn push(&mut self, key: u64, d: f32) {
-        if self.cap == 0 {
-            return;
-        }
-        if self.keys.len() == self.cap {
-            match self.keys.last() {
-                Some(&worst) if key < worst => {}
-                _ => return,
+        if self.len < self.cap {
+            // append and sift up
+            let mut i = self.len;
+            self.len += 1;
+            while i > 0 {
+                let p = (i - 1) / 2;
+                if self.keys[p] >= key {
+                    break;
+                }
+                self.keys[i] = self.keys[p];
+                self.dists[i] = self.dists[p];
+                i = p;
             }
-            self.keys.pop();
-            self.dists.pop();
+            self.keys[i] = key;
+            self.dists[i] = d;
+        } else {
+            if self.cap == 0 || key >= self.keys[0] {
+                return;
+            }
+            // replace the root and sift down
+            let n = self.len;
+            let mut i = 0;
+            loop {
+                let l = 2 * i + 1;
+                if l >= n {
+                    break;
+                }
+                let c = if l + 1 < n && self.keys[l + 1] > self.keys[l] {
+                    l + 1
+                } else {
+                    l
+                };
+                if self.keys[c] <= key {
+                    break;
+                }
+                self.keys[i] = self.keys[c];
+                self.dists[i] = self.dists[c];
+                i = c;
+            }
+            self.keys[i] = key;
+            self.dists[i] = d;
         }
-        let at = self.keys.partition_point(|&k| k < key);
-        self.keys.insert(at, key);
-        self.dists.insert(at, d);
-        if self.keys.len() == self.cap {
-            self.worst = self.dists[self.cap - 1];
+        if self.len == self.cap {
+            self.worst = self.dists[0];
         }
     }
 }
