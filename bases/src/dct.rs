@@ -177,4 +177,7 @@ impl VolumeTransform for TileDctPlan {
     fn noise_gains(&self) -> &[f32] {
         &self.gains
     }
+    fn scratch_len(&self) -> usize {
+        self.n * self.shape.depth + 8
+    }
 }

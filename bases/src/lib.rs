@@ -124,6 +124,13 @@ pub trait VolumeTransform: Send + Sync + Debug {
     /// coefficient order; 0 for coefficients that must never be thresholded.
     fn noise_gains(&self) -> &[f32];
 
+    /// Scratch values the transforms use (a caller that keeps a scratch buffer of this length
+    /// avoids any allocation or zeroing in [`VolumeTransform::forward_unchecked`] and
+    /// [`VolumeTransform::inverse_unchecked`]).
+    fn scratch_len(&self) -> usize {
+        self.shape().len() + 8
+    }
+
     /// Checked in-place analysis.
     fn forward(&self, data: &mut [f32], scratch: &mut Vec<f32>) -> Result<(), BasisError> {
         self.check_len(data.len())?;

@@ -67,6 +67,9 @@ pub struct SeparablePlan {
     filters: [AxisFilters; 3],
     levels: [usize; 3],
     gains: Vec<f32>,
+    /// Levels 2.. run on the approximation sub-box gathered into a compact volume, so that every
+    /// level works on packed rows (long contiguous runs).
+    inner: Option<Box<SeparablePlan>>,
 }
 
 impl SeparablePlan {
@@ -98,9 +101,30 @@ impl SeparablePlan {
             .map(|a| axis_gains(wav[a], dims[a], levels[a]))
             .collect();
         let gains = subband_gains(dims, levels, &g);
-        Ok(SeparablePlan {
+        Ok(Self::build(shape, basis.name(), wav, levels, gains))
+    }
+
+    /// The plan without gains for the inner levels.
+    fn build(
+        shape: VolumeShape,
+        name: String,
+        wav: [Wavelet; 3],
+        levels: [usize; 3],
+        gains: Vec<f32>,
+    ) -> Self {
+        let inner = (levels.iter().max().copied().unwrap_or(0) > 1).then(|| {
+            let d = shape.dims();
+            let sub = VolumeShape {
+                depth: d[0] >> levels[0].min(1),
+                rows: d[1] >> levels[1].min(1),
+                cols: d[2] >> levels[2].min(1),
+            };
+            let lv = levels.map(|l| l.saturating_sub(1));
+            Box::new(Self::build(sub, name.clone(), wav, lv, Vec::new()))
+        });
+        SeparablePlan {
             shape,
-            name: basis.name(),
+            name,
             filters: [
                 AxisFilters::new(wav[0]),
                 AxisFilters::new(wav[1]),
@@ -108,12 +132,73 @@ impl SeparablePlan {
             ],
             levels,
             gains,
-        })
+            inner,
+        }
     }
 
-    fn scratch_len(&self) -> usize {
-        // row operations need n·width ≤ the volume; lines need n + 4
-        self.shape.len() + 8
+    fn scratch_values(&self) -> usize {
+        // row operations need n·width ≤ the volume, lines n + 4; then the compact inner volume
+        // and its own scratch
+        self.shape.len()
+            + 8
+            + self
+                .inner
+                .as_ref()
+                .map_or(0, |i| i.shape.len() + i.scratch_values())
+    }
+
+    fn forward_in(&self, data: &mut [f32], scratch: &mut [f32]) {
+        let (rows, rest) = scratch.split_at_mut(self.shape.len() + 8);
+        if self.levels.iter().any(|&l| l > 0) {
+            self.level_pass(1, self.shape.dims(), data, rows, true);
+        }
+        if let Some(inner) = &self.inner {
+            let (compact, inner_scratch) = rest.split_at_mut(inner.shape.len());
+            self.gather(data, compact, inner.shape);
+            inner.forward_in(compact, inner_scratch);
+            self.scatter(compact, data, inner.shape);
+        }
+    }
+
+    fn inverse_in(&self, data: &mut [f32], scratch: &mut [f32]) {
+        let (rows, rest) = scratch.split_at_mut(self.shape.len() + 8);
+        if let Some(inner) = &self.inner {
+            let (compact, inner_scratch) = rest.split_at_mut(inner.shape.len());
+            self.gather(data, compact, inner.shape);
+            inner.inverse_in(compact, inner_scratch);
+            self.scatter(compact, data, inner.shape);
+        }
+        if self.levels.iter().any(|&l| l > 0) {
+            self.level_pass(1, self.shape.dims(), data, rows, false);
+        }
+    }
+
+    /// Copy the approximation sub-box of `data` into a compact volume of shape `sub`.
+    fn gather(&self, data: &[f32], compact: &mut [f32], sub: VolumeShape) {
+        let (kk, cc) = (self.shape.depth, self.shape.cols);
+        for y in 0..sub.rows {
+            for x in 0..sub.cols {
+                let src = &data[(y * cc + x) * kk..][..sub.depth];
+                let dst = &mut compact[(y * sub.cols + x) * sub.depth..][..sub.depth];
+                for (d, v) in dst.iter_mut().zip(src) {
+                    *d = *v;
+                }
+            }
+        }
+    }
+
+    /// Inverse of [`SeparablePlan::gather`].
+    fn scatter(&self, compact: &[f32], data: &mut [f32], sub: VolumeShape) {
+        let (kk, cc) = (self.shape.depth, self.shape.cols);
+        for y in 0..sub.rows {
+            for x in 0..sub.cols {
+                let src = &compact[(y * sub.cols + x) * sub.depth..][..sub.depth];
+                let dst = &mut data[(y * cc + x) * kk..][..sub.depth];
+                for (d, v) in dst.iter_mut().zip(src) {
+                    *d = *v;
+                }
+            }
+        }
     }
 }
 
@@ -166,37 +251,25 @@ impl VolumeTransform for SeparablePlan {
     }
 
     fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
-        scratch.resize(self.scratch_len(), 0.0);
-        let max_l = *self.levels.iter().max().unwrap_or(&0);
-        for l in 1..=max_l {
-            self.level_pass(l, self.sub_box(l - 1), data, scratch, true);
-        }
+        scratch.resize(self.scratch_values(), 0.0);
+        self.forward_in(data, scratch);
     }
 
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
-        scratch.resize(self.scratch_len(), 0.0);
-        let max_l = *self.levels.iter().max().unwrap_or(&0);
-        for l in (1..=max_l).rev() {
-            self.level_pass(l, self.sub_box(l - 1), data, scratch, false);
-        }
+        scratch.resize(self.scratch_values(), 0.0);
+        self.inverse_in(data, scratch);
     }
 
     fn noise_gains(&self) -> &[f32] {
         &self.gains
     }
+
+    fn scratch_len(&self) -> usize {
+        self.scratch_values()
+    }
 }
 
 impl SeparablePlan {
-    /// Size of the approximation sub-box after `done` levels.
-    fn sub_box(&self, done: usize) -> [usize; 3] {
-        let d = self.shape.dims();
-        [
-            d[0] >> done.min(self.levels[0]),
-            d[1] >> done.min(self.levels[1]),
-            d[2] >> done.min(self.levels[2]),
-        ]
-    }
-
     /// One level on the sub-box `[dz, dy, dx]` (depth, rows, cols), axes in the order depth,
     /// rows, cols (reversed for the inverse).
     fn level_pass(

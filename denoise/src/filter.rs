@@ -292,7 +292,8 @@ impl Denoiser {
                 .map(|&spin| {
                     let mut v = self.take(len);
                     assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
-                    let mut scratch = self.take(0);
+                    // a scratch of the transform's own length: no re-zeroing per call
+                    let mut scratch = self.take(plan.transform.scratch_len());
                     plan.transform.forward_unchecked(&mut v, &mut scratch);
                     let mut out = Vec::with_capacity(alphas.len());
                     for (ai, &a) in alphas.iter().enumerate() {
@@ -390,10 +391,15 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
 struct BlockIndex {
     ys: Vec<usize>,
     xs: Vec<usize>,
+    /// Per tile, `[a][z]`: frame offset of row a of block z (`ys · w`).
+    row_off: Vec<usize>,
+    /// Per tile, `[b][z]`: column b of block z.
+    col: Vec<usize>,
 }
 
 impl BlockIndex {
     fn new(m: &Matches, n: usize, h: usize, w: usize) -> Self {
+        let k = m.k;
         let mut ys = Vec::with_capacity(m.positions.len() * n);
         let mut xs = Vec::with_capacity(m.positions.len() * n);
         for &(my, mx) in &m.positions {
@@ -401,14 +407,37 @@ impl BlockIndex {
             ys.extend((0..n).map(|a| (my + a) % h));
             xs.extend((0..n).map(|b| (mx + b) % w));
         }
-        BlockIndex { ys, xs }
+        let mut row_off = vec![0; ys.len()];
+        let mut col = vec![0; xs.len()];
+        for t in 0..m.positions.len() / k {
+            for z in 0..k {
+                for a in 0..n {
+                    row_off[t * n * k + a * k + z] = ys[(t * k + z) * n + a] * w;
+                    col[t * n * k + a * k + z] = xs[(t * k + z) * n + a];
+                }
+            }
+        }
+        BlockIndex {
+            ys,
+            xs,
+            row_off,
+            col,
+        }
     }
 
-    /// Rows and cols of the blocks of tile `t` (`k·n` each).
+    /// Rows and cols of the blocks of tile `t` (`k·n` each, block-major).
     fn tile(&self, t: usize, kn: usize) -> (&[usize], &[usize]) {
         (
             &self.ys[t * kn..(t + 1) * kn],
             &self.xs[t * kn..(t + 1) * kn],
+        )
+    }
+
+    /// Row offsets and cols of the blocks of tile `t`, pixel-major (`[a][z]`, `[b][z]`).
+    fn tile_t(&self, t: usize, kn: usize) -> (&[usize], &[usize]) {
+        (
+            &self.row_off[t * kn..(t + 1) * kn],
+            &self.col[t * kn..(t + 1) * kn],
         )
     }
 }
@@ -462,32 +491,27 @@ fn assemble_impl(
     shift: usize,
 ) {
     let (ty, tx) = m.tiles;
-    let mut doff = vec![0usize; n * n];
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
-        let (ys, xs) = bi.tile(t, k * n);
-        // destination offset of each pixel of the tile (shifted for the cycle-spin pass)
+        let (roff, col) = bi.tile_t(t, k * n);
         for a in 0..n {
             let y = (py + a + shift) % h;
+            let ra = &roff[a * k..(a + 1) * k];
             for b in 0..n {
-                doff[a * n + b] = (y * w + (px + b + shift) % w) * k;
-            }
-        }
-        for z in 0..k {
-            let zz = (z + shift) % k;
-            let (yz, xz) = (&ys[z * n..(z + 1) * n], &xs[z * n..(z + 1) * n]);
-            let contiguous = xz[0] + n <= w;
-            for a in 0..n {
-                let row = &g[yz[a] * w..(yz[a] + 1) * w];
-                let d = &doff[a * n..(a + 1) * n];
-                if contiguous {
-                    for (off, v) in d.iter().zip(&row[xz[0]..xz[0] + n]) {
-                        vol[off + zz] = *v;
+                let cb = &col[b * k..(b + 1) * k];
+                let x = (px + b + shift) % w;
+                let dst = &mut vol[(y * w + x) * k..(y * w + x + 1) * k];
+                // the k values of this pixel, one from each matched block; with shift 1 the
+                // depth index moves by one too
+                if shift == 0 {
+                    for ((v, r), c) in dst.iter_mut().zip(ra).zip(cb) {
+                        *v = g[r + c];
                     }
                 } else {
-                    for (off, x) in d.iter().zip(xz) {
-                        vol[off + zz] = row[*x];
+                    for ((v, r), c) in dst[1..].iter_mut().zip(ra).zip(cb) {
+                        *v = g[r + c];
                     }
+                    dst[0] = g[ra[k - 1] + cb[k - 1]];
                 }
             }
         }

@@ -193,22 +193,20 @@ impl Matcher {
         let (h, w, n, k) = (self.rows, self.cols, self.block, self.k);
         let norms = self.norm_map(frame);
         let (ext, ew) = self.extend(frame);
+        // the norm map extended like the frame: window norms of a tile are plain sub-rows
+        let (norms_ext, _) = self.extend(&norms);
         let (ty, tx) = (h / n, w / n);
         let (my, mx) = self.win;
+        let keep = (k - 1).min(my * mx - 1);
+        let centre = (my / 2) * mx + mx / 2;
         let mut positions = Vec::with_capacity(ty * tx * k);
         let mut ip = vec![0f32; my * mx];
         let mut dist = vec![0f32; my * mx];
         let mut reference = vec![0f32; n * n];
         let mut fft_buf = FftBuffers::default();
-        let mut top = TopK::new(k - 1);
-        let mut approx_d: Vec<(f64, usize, usize)> = Vec::with_capacity(my * mx);
-        let mut ds: Vec<f64> = Vec::with_capacity(my * mx);
-        // candidate rows / cols of each window offset, wrapped once per tile
-        let wrap = |start: usize, len: usize, m: usize| -> Vec<usize> {
-            (0..len)
-                .map(|i| (start + m * 4 + i - len / 2) % m)
-                .collect()
-        };
+        let mut sample: Vec<f32> = Vec::with_capacity(my * mx);
+        let mut keys: Vec<u64> = Vec::with_capacity(my * mx);
+        let (mut rowpos, mut colpos) = (Vec::with_capacity(my), Vec::with_capacity(mx));
         for tyi in 0..ty {
             for txi in 0..tx {
                 let (py, px) = (tyi * n, txi * n);
@@ -217,81 +215,76 @@ impl Matcher {
                         .copy_from_slice(&frame[(py + a) * w + px..(py + a) * w + px + n]);
                 }
                 let nr = norms[py * w + px];
-                let rows_i = wrap(py, my, h);
-                let cols_j = wrap(px, mx, w);
-                let centre = (my / 2, mx / 2);
-                top.clear();
+                // candidate (i, j) of the window has its top-left at ext (py + i, px + j), which is
+                // frame pixel ((py + i − My/2) mod H, (px + j − Mx/2) mod W)
+                rowpos.clear();
+                rowpos.extend((0..my).map(|i| (((py + h * 4 + i - my / 2) % h) * w) as u32));
+                colpos.clear();
+                colpos.extend((0..mx).map(|j| ((px + w * 4 + j - mx / 2) % w) as u32));
                 match &self.fft {
                     None => {
                         direct_inner_products(&reference, n, &ext, ew, py, px, my, mx, &mut ip);
-                        // all distances first (vectorised), then one scan with early rejection
-                        for (i, &cy) in rows_i.iter().enumerate() {
-                            let nrow = &norms[cy * w..(cy + 1) * w];
+                        for i in 0..my {
+                            let nrow = &norms_ext[(py + i) * ew + px..][..mx];
                             let drow = &mut dist[i * mx..(i + 1) * mx];
-                            let first = (w - cols_j[0]).min(mx);
-                            drow[..first].copy_from_slice(&nrow[cols_j[0]..cols_j[0] + first]);
-                            for (d, s) in drow[first..].iter_mut().zip(nrow.iter().cycle()) {
-                                *d = *s;
+                            for ((d, nc), p) in drow.iter_mut().zip(nrow).zip(&ip[i * mx..]) {
+                                *d = nr + nc - 2.0 * p;
                             }
-                            for (d, p) in drow.iter_mut().zip(&ip[i * mx..(i + 1) * mx]) {
-                                *d = nr + *d - 2.0 * p;
-                            }
-                        }
-                        let skip = centre.0 * mx + centre.1;
-                        for (idx, &d) in dist.iter().enumerate() {
-                            // ties with the worst go through: the key breaks them
-                            if d > top.worst || idx == skip {
-                                continue;
-                            }
-                            let (cy, cx) = (rows_i[idx / mx], cols_j[idx % mx]);
-                            top.push(key(d, (cy * w + cx) as u32), d);
                         }
                     }
                     Some(plan) => {
                         let approx =
                             fft_buf.correlate(plan, &reference, n, &ext, ew, py, px, my, mx);
-                        // approximate distances, then the K-th smallest, then exact refinement
-                        approx_d.clear();
+                        // approximate (f64) distances; then an exact recomputation, with the
+                        // arithmetic of the direct path, of every candidate within a safe margin
+                        // of the K-th smallest (the FFT error is far below the margin; f32
+                        // direct distances differ from the true ones by < 1e-5·(‖r‖² + ‖c‖²))
                         let mut nmax = 0f32;
-                        for (i, &cy) in rows_i.iter().enumerate() {
-                            for (j, &cx) in cols_j.iter().enumerate() {
-                                if (i, j) == centre {
-                                    continue;
-                                }
-                                let nc = norms[cy * w + cx];
+                        let mut ds: Vec<f64> = Vec::with_capacity(my * mx);
+                        for i in 0..my {
+                            let nrow = &norms_ext[(py + i) * ew + px..][..mx];
+                            for (j, &nc) in nrow.iter().enumerate() {
                                 nmax = nmax.max(nc);
-                                let d = nr as f64 + nc as f64 - 2.0 * approx[i * mx + j];
-                                approx_d.push((d, i, j));
+                                ds.push(nr as f64 + nc as f64 - 2.0 * approx[i * mx + j]);
                             }
                         }
-                        let keep = (k - 1).min(approx_d.len());
-                        if keep > 0 {
-                            ds.clear();
-                            ds.extend(approx_d.iter().map(|c| c.0));
-                            ds.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
-                            // FFT (f64) error is far below this; the f32 direct distances differ
-                            // from the true ones by < 1e-5·(‖r‖² + ‖c‖²)
-                            let tol = 1e-4 * (nr as f64 + nmax as f64) + 1e-30;
-                            let limit = ds[keep - 1] + tol;
-                            for &(d, i, j) in &approx_d {
-                                if d <= limit {
-                                    let (cy, cx) = (rows_i[i], cols_j[j]);
-                                    let dot = direct_dot(&reference, n, &ext, ew, py + i, px + j);
-                                    let de = nr + norms[cy * w + cx] - 2.0 * dot;
-                                    top.push(key(de, (cy * w + cx) as u32), de);
-                                }
-                            }
+                        ds[centre] = f64::INFINITY;
+                        let mut sorted = ds.clone();
+                        let limit = if keep > 0 {
+                            sorted.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
+                            sorted[keep - 1] + 1e-4 * (nr as f64 + nmax as f64) + 1e-30
+                        } else {
+                            f64::NEG_INFINITY
+                        };
+                        for (idx, d) in dist.iter_mut().enumerate() {
+                            *d = if ds[idx] <= limit {
+                                let (i, j) = (idx / mx, idx % mx);
+                                let dot = direct_dot(&reference, n, &ext, ew, py + i, px + j);
+                                nr + norms_ext[(py + i) * ew + px + j] - 2.0 * dot
+                            } else {
+                                f32::INFINITY
+                            };
                         }
                     }
                 }
+                dist[centre] = f32::INFINITY;
+                select_nearest(
+                    &dist,
+                    mx,
+                    centre,
+                    keep,
+                    &rowpos,
+                    &colpos,
+                    &mut sample,
+                    &mut keys,
+                );
                 positions.push((py as u32, px as u32));
-                let kept = top.sorted().len();
-                for &kk in &top.keys[..kept] {
+                for &kk in &keys {
                     let pos = (kk & 0xffff_ffff) as usize;
                     positions.push(((pos / w) as u32, (pos % w) as u32));
                 }
                 // fewer candidates than K − 1 (tiny frames): pad with the reference
-                for _ in kept..k - 1 {
+                for _ in keys.len()..k - 1 {
                     positions.push((py as u32, px as u32));
                 }
             }
@@ -419,96 +412,56 @@ fn dot_block<const L: usize>(
     out[..L].copy_from_slice(&acc);
 }
 
-/// The `cap` smallest keys seen, kept in a binary max-heap (keys are unique: they embed the
-/// candidate position); [`TopK::sorted`] returns them ascending.
-struct TopK {
-    cap: usize,
-    len: usize,
-    keys: Vec<u64>,
-    dists: Vec<f32>,
-    /// Distance of the worst kept key once full (+∞ before): larger distances cannot enter.
-    worst: f32,
-}
-
-impl TopK {
-    fn new(cap: usize) -> Self {
-        TopK {
-            cap,
-            len: 0,
-            keys: vec![0; cap],
-            dists: vec![0.0; cap],
-            worst: if cap == 0 {
-                f32::NEG_INFINITY
-            } else {
-                f32::INFINITY
-            },
+/// The `keep` nearest candidates by (distance, position), ascending, as keys in `keys`.
+///
+/// A threshold T is first taken as the `keep`-th smallest distance of a sample of the
+/// candidates (the window rows around the centre): at least `keep` candidates lie at or below it,
+/// so every one of the `keep` nearest does too. Only those are then keyed and sorted. The result is
+/// exactly that of sorting all candidates.
+#[allow(clippy::too_many_arguments)]
+fn select_nearest(
+    dist: &[f32],
+    mx: usize,
+    centre: usize,
+    keep: usize,
+    rowpos: &[u32],
+    colpos: &[u32],
+    sample: &mut Vec<f32>,
+    keys: &mut Vec<u64>,
+) {
+    keys.clear();
+    if keep == 0 {
+        return;
+    }
+    let finite = |d: &f32| d.is_finite();
+    // sample: a band of rows around the centre holding at least `keep` + 1 finite candidates
+    let band = (keep + 1).max(96);
+    let lo = centre.saturating_sub(band / 2);
+    let hi = (lo + band).min(dist.len());
+    sample.clear();
+    sample.extend(dist[lo..hi].iter().copied().filter(finite));
+    if sample.len() < keep {
+        sample.clear();
+        sample.extend(dist.iter().copied().filter(finite));
+    }
+    let t = if sample.len() >= keep {
+        let (_, kth, _) = sample.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
+        *kth
+    } else {
+        f32::INFINITY
+    };
+    for (i, (drow, &rp)) in dist.chunks_exact(mx).zip(rowpos).enumerate() {
+        for (j, (&d, &cp)) in drow.iter().zip(colpos).enumerate() {
+            if d <= t && i * mx + j != centre {
+                keys.push(key(d, rp + cp));
+            }
         }
     }
-
-    fn clear(&mut self) {
-        self.len = 0;
-        self.worst = if self.cap == 0 {
-            f32::NEG_INFINITY
-        } else {
-            f32::INFINITY
-        };
+    if keys.len() > keep {
+        keys.select_nth_unstable(keep - 1);
+        keys.truncate(keep);
     }
-
-    /// The kept keys, ascending.
-    fn sorted(&mut self) -> &[u64] {
-        let k = &mut self.keys[..self.len];
-        k.sort_unstable();
-        k
-    }
-
-    #[inline]
-    fn push(&mut self, key: u64, d: f32) {
-        if self.len < self.cap {
-            // append and sift up
-            let mut i = self.len;
-            self.len += 1;
-            while i > 0 {
-                let p = (i - 1) / 2;
-                if self.keys[p] >= key {
-                    break;
-                }
-                self.keys[i] = self.keys[p];
-                self.dists[i] = self.dists[p];
-                i = p;
-            }
-            self.keys[i] = key;
-            self.dists[i] = d;
-        } else {
-            if self.cap == 0 || key >= self.keys[0] {
-                return;
-            }
-            // replace the root and sift down
-            let n = self.len;
-            let mut i = 0;
-            loop {
-                let l = 2 * i + 1;
-                if l >= n {
-                    break;
-                }
-                let c = if l + 1 < n && self.keys[l + 1] > self.keys[l] {
-                    l + 1
-                } else {
-                    l
-                };
-                if self.keys[c] <= key {
-                    break;
-                }
-                self.keys[i] = self.keys[c];
-                self.dists[i] = self.dists[c];
-                i = c;
-            }
-            self.keys[i] = key;
-            self.dists[i] = d;
-        }
-        if self.len == self.cap {
-            self.worst = self.dists[0];
-        }
-    }
+    keys.sort_unstable();
 }
 
 /// Sort key of (distance, position): the f32 total order mapped to u32, then the position.
