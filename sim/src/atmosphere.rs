@@ -256,7 +256,7 @@ mod tests {
         assert!((gamma(0.5) - PI.sqrt()).abs() < 1e-12);
         // K_{1/2}(x) = sqrt(π/(2x)) e^{-x}
         for x in [0.05, 0.3, 1.0, 3.0] {
-            let exact = (PI / (2.0 * x)).sqrt() * (-x as f64).exp();
+            let exact = (PI / (2.0 * x)).sqrt() * (-x).exp();
             assert!((bessel_k(0.5, x) / exact - 1.0).abs() < 1e-8, "x {x}");
         }
     }
