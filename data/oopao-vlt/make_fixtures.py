@@ -25,6 +25,8 @@ for mag in (14, 16):
     save(f"valid_flux_noiseless_mag{mag}.npy", clean[:, mask].sum(axis=1).astype(np.float64))
 save("sample_mag14_noisy.npy", np.load(f"{src}/frames_mag14_noisy.npy")[:20].astype(np.float32))
 save("ref_frame_flat_mag10.npy", np.load(f"{src}/ref_frame_flat_mag10.npy").astype(np.float32))
+save("dm_valid_actuators_21x21.npy", np.load(f"{src}/dm_valid_actuators_21x21.npy").astype(np.uint8))
+save("M2C_KL.npy", np.load(f"{src}/M2C_KL.npy").astype(np.float32))
 save("valid_pixel_mask_48x48.npy", np.load(f"{src}/valid_pixel_mask_48x48.npy").astype(np.uint8))
 save("reference_slopes_2D.npy", np.load(f"{src}/reference_slopes_2D.npy").astype(np.float32))
 save("interaction_matrix_KL125.npy", np.ascontiguousarray(np.load(f"{src}/interaction_matrix_KL344.npy")[:, :125]).astype(np.float32))

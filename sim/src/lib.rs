@@ -7,7 +7,10 @@
 #![warn(missing_docs)]
 
 pub mod atmosphere;
+pub mod dm;
+pub mod linalg;
 pub mod pyramid;
+pub mod scao;
 pub mod slopes;
 
 pub use slopes::{SlopeError, SlopeGeometry};

@@ -1,0 +1,88 @@
+//! Deformable mirror: Gaussian influence functions with mechanical coupling on a Fried grid.
+
+use serde::{Deserialize, Serialize};
+
+use crate::pyramid::TelescopeConfig;
+
+/// DM parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DmConfig {
+    /// Actuators across the grid (Fried geometry: the outer actuators sit on the pupil edge).
+    pub actuators: usize,
+    /// Mechanical coupling: an influence function's value at one pitch from its actuator.
+    pub coupling: f64,
+    /// Actuators within this distance (in pitches) beyond the pupil radius are controlled.
+    pub valid_margin_pitch: f64,
+}
+
+/// A DM sampled on the pupil grid: OPD = Σ_k c_k·IF_k (m of OPD per unit command).
+#[derive(Clone, Debug)]
+pub struct Dm {
+    /// Controlled actuators (row-major indices into the `actuators²` grid).
+    pub valid: Vec<usize>,
+    res: usize,
+    /// Pupil pixels (indices into `res²`).
+    pupil_px: Vec<usize>,
+    /// Influence functions at the pupil pixels, pixel-major: `[pixel][actuator]`.
+    ifs: Vec<f64>,
+}
+
+impl Dm {
+    /// Build the influence functions on the telescope's pupil grid.
+    pub fn new(cfg: &DmConfig, tel: &TelescopeConfig) -> Self {
+        let n = cfg.actuators.max(2);
+        let pitch = tel.diameter / (n - 1) as f64;
+        let c = (n - 1) as f64 / 2.0;
+        let valid: Vec<usize> = (0..n * n)
+            .filter(|&k| {
+                let (i, j) = ((k / n) as f64 - c, (k % n) as f64 - c);
+                (i * i + j * j).sqrt() * pitch <= tel.diameter / 2.0 + cfg.valid_margin_pitch * pitch
+            })
+            .collect();
+        let res = tel.resolution;
+        let pupil = tel.pupil();
+        let pupil_px: Vec<usize> = (0..res * res).filter(|&p| pupil[p] > 0.0).collect();
+        let px = tel.pixel();
+        let pc = (res as f64 - 1.0) / 2.0;
+        let ln_c = cfg.coupling.ln();
+        let mut ifs = Vec::with_capacity(pupil_px.len() * valid.len());
+        for &p in &pupil_px {
+            let (y, x) = (((p / res) as f64 - pc) * px, ((p % res) as f64 - pc) * px);
+            for &a in &valid {
+                let (ay, ax) = (((a / n) as f64 - c) * pitch, ((a % n) as f64 - c) * pitch);
+                let r2 = ((y - ay).powi(2) + (x - ax).powi(2)) / (pitch * pitch);
+                ifs.push((ln_c * r2).exp());
+            }
+        }
+        Dm { valid, res, pupil_px, ifs }
+    }
+
+    /// Controlled actuators.
+    pub fn n_actuators(&self) -> usize {
+        self.valid.len()
+    }
+
+    /// Pupil pixels.
+    pub fn pupil_pixels(&self) -> &[usize] {
+        &self.pupil_px
+    }
+
+    /// Influence functions, `[pupil pixel][actuator]`.
+    pub fn influence(&self) -> &[f64] {
+        &self.ifs
+    }
+
+    /// OPD (m) on the `res²` grid for actuator commands `cmd`.
+    pub fn opd_into(&self, cmd: &[f64], out: &mut [f64]) {
+        out[..self.res * self.res].fill(0.0);
+        let na = self.valid.len();
+        for (row, &p) in self.ifs.chunks_exact(na).zip(&self.pupil_px) {
+            let mut s = 0.0;
+            for (a, c) in row.iter().zip(cmd) {
+                s += a * c;
+            }
+            out[p] = s;
+        }
+    }
+}

@@ -1,0 +1,56 @@
+//! The closed loop against OOPAO.
+
+use std::path::Path;
+
+use tetrad_sim::scao::{ModalBasisConfig, NoProcessing, ScaoConfig, System, preset};
+
+fn vlt(mag: f64) -> ScaoConfig {
+    let mut cfg = ScaoConfig::from_toml_str(preset("vlt-paper").unwrap()).unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    cfg.control.modal_basis = ModalBasisConfig::File { path: root.join("data/oopao-vlt/M2C_KL.npy") };
+    cfg.run.magnitude = mag;
+    cfg
+}
+
+fn read_f32(path: &Path) -> (Vec<usize>, Vec<f64>) {
+    let bytes = std::fs::read(path).unwrap();
+    let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
+    let shape = npy.shape().iter().map(|&s| s as usize).collect();
+    (shape, npy.into_vec::<f32>().unwrap().into_iter().map(f64::from).collect())
+}
+
+#[test]
+fn interaction_matrix_matches_oopao_on_the_first_20_modes() {
+    let mut cfg = vlt(10.0);
+    cfg.control.modes = Some(20);
+    let sys = System::new(cfg).unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/oopao-vlt");
+    let (shape, im) = read_f32(&root.join("interaction_matrix_KL125.npy"));
+    let (rows, cols) = (shape[0], shape[1]);
+    let bytes = std::fs::read(root.join("valid_pixel_mask_48x48.npy")).unwrap();
+    let mask = npyz::NpyFile::new(&bytes[..]).unwrap().into_vec::<u8>().unwrap();
+    let ours = &sys.geometry.valid;
+    let differ = (0..20 * 20).filter(|&k| ours[[k / 20, k % 20]] != (mask[(2 + k / 20) * 48 + 2 + k % 20] != 0)).count();
+    eprintln!("valid pixels differing from OOPAO's (one pupil): {differ}");
+    assert_eq!(sys.geometry.reference.len(), rows, "valid pixels: {} slopes vs OOPAO {rows}", sys.geometry.reference.len());
+    let n = sys.n_modes;
+    for k in 0..20 {
+        let a: Vec<f64> = (0..rows).map(|i| sys.interaction[i * n + k]).collect();
+        let b: Vec<f64> = (0..rows).map(|i| im[i * cols + k]).collect();
+        let dot: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let corr = dot / (na * nb);
+        eprintln!("mode {k}: correlation {corr:.4}, norm ratio {:.3}", na / nb);
+        assert!(corr > 0.9, "mode {k}: {corr}");
+    }
+    eprintln!("calibration {:.2} s", sys.calibration_s);
+}
+
+#[test]
+#[ignore = "long: a 1200-step loop"]
+fn mag10_loop() {
+    let sys = System::new(vlt(10.0)).unwrap();
+    let r = sys.run(&mut NoProcessing, |_| {}).unwrap();
+    eprintln!("SR {:.3} RMS {:.1} nm, {:.2} ms/it", r.sr_marechal_2200nm, r.residual_rms_nm, r.ms_per_iteration_median);
+}
