@@ -4,5 +4,7 @@
 //! OOPAO reference frames and the modal scores of a denoiser ([`reference`]).
 #![warn(missing_docs)]
 
+pub mod loop_run;
 pub mod npy;
+pub mod plot;
 pub mod reference;

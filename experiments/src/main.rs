@@ -9,7 +9,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{Array3, Axis};
 use rayon::prelude::*;
 use tetrad_denoise::{BasisKind, DenoiseConfig, Denoiser, EstimatorKind};
+use tetrad_experiments::loop_run::{DenoiseProcessor, RunFile, load_config};
 use tetrad_experiments::npy::{read_frames, write_bytes_atomic, write_frames_atomic};
+use tetrad_sim::scao::{FrameProcessor, NoProcessing, ScaoConfig, System};
 use tetrad_experiments::reference::{OopaoReference, default_data_dir, score_denoiser};
 
 #[derive(Parser)]
@@ -39,6 +41,24 @@ enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Run the SCAO closed loop (noisy, or with the denoiser as frame processor).
+    Simulate(SimulateArgs),
+    /// The built-in demonstration: short vlt-paper loops, noisy vs denoised, at a few
+    /// magnitudes; prints a table and writes a PNG plot of SR vs magnitude.
+    Quickstart {
+        /// Output folder (results JSON and PNG).
+        #[arg(long, default_value = "tetrad-quickstart")]
+        out: PathBuf,
+        /// Magnitudes.
+        #[arg(long, value_delimiter = ',', default_value = "12,14,15,16")]
+        mags: Vec<f64>,
+        /// Loop steps per run (the first quarter is discarded).
+        #[arg(long, default_value_t = 500)]
+        iterations: usize,
+        /// Threshold factor α of the denoiser.
+        #[arg(long, default_value_t = 1.75)]
+        alpha: f64,
+    },
     /// Score the denoiser on the bundled OOPAO frames (mag 14 and 16): modal error ratio, modal
     /// gain and flux change for several α.
     Evaluate {
@@ -57,6 +77,55 @@ enum Command {
         #[command(flatten)]
         opts: FilterOpts,
     },
+}
+
+#[derive(Args, Clone, Debug)]
+struct SimulateArgs {
+    /// Built-in preset.
+    #[arg(long, default_value = "vlt-paper")]
+    preset: String,
+    /// Guide-star magnitude.
+    #[arg(long)]
+    mag: Option<f64>,
+    /// Loop rate (Hz).
+    #[arg(long)]
+    freq: Option<f64>,
+    /// Read-out noise (e-).
+    #[arg(long)]
+    ron: Option<f64>,
+    /// Controlled KL modes (default: the paper's Table 2).
+    #[arg(long)]
+    modes: Option<usize>,
+    /// Modulation radius (λ/D).
+    #[arg(long)]
+    modulation: Option<f64>,
+    /// Fried parameter at 500 nm (m).
+    #[arg(long)]
+    r0: Option<f64>,
+    /// Loop steps.
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Steps left out of the statistics.
+    #[arg(long)]
+    discard: Option<usize>,
+    /// Seed: atmosphere seed S, noise seed S + 1.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Frame processor: none or paper (the denoiser).
+    #[arg(long, default_value = "none")]
+    denoise: String,
+    /// Denoiser α (with --denoise paper).
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Loop configuration overrides (TOML, any subset of the preset's keys).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Result file (JSON, written atomically).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Subcommand)]
@@ -169,6 +238,8 @@ fn run() -> Result<()> {
                     opts,
                 },
         } => cmd_bench(input.as_deref(), repeats, &opts),
+        Command::Simulate(a) => cmd_simulate(&a),
+        Command::Quickstart { out, mags, iterations, alpha } => cmd_quickstart(&out, &mags, iterations, alpha),
         Command::Evaluate {
             alphas,
             mags,
@@ -372,5 +443,141 @@ fn cmd_evaluate(
         write_bytes_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
+    Ok(())
+}
+
+fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be ≥ 1");
+        }
+        b = b.num_threads(t);
+    }
+    Ok(b.build()?)
+}
+
+fn loop_progress(n: u64, label: &str) -> ProgressBar {
+    let pb = ProgressBar::new(n);
+    pb.set_style(
+        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} steps {elapsed} (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_message(label.to_string());
+    pb
+}
+
+/// One loop run; returns the result file's JSON.
+fn run_loop(cfg: &ScaoConfig, denoise: Option<&DenoiseConfig>, label: &str) -> Result<(tetrad_sim::scao::RunResult, f64)> {
+    let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
+    let mut processor: Box<dyn FrameProcessor> = match denoise {
+        Some(d) => Box::new(DenoiseProcessor::new(d.clone())?),
+        None => Box::new(NoProcessing),
+    };
+    let pb = loop_progress(cfg.run.iterations as u64, label);
+    let r = sys.run(processor.as_mut(), |_| pb.inc(1))?;
+    pb.finish_and_clear();
+    Ok((r, sys.calibration_s))
+}
+
+fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
+    let overrides = match &a.config {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?),
+        None => None,
+    };
+    let mut cfg = load_config(&a.preset, overrides.as_deref())
+        .with_context(|| a.config.as_ref().map(|p| format!("config {}", p.display())).unwrap_or_else(|| format!("preset {}", a.preset)))?;
+    if let Some(m) = a.mag {
+        cfg.run.magnitude = m;
+    }
+    if let Some(f) = a.freq {
+        if !(f > 0.0) {
+            bail!("--freq must be > 0");
+        }
+        cfg.telescope.frequency = f;
+    }
+    if let Some(r) = a.ron {
+        cfg.detector.ron = r;
+    }
+    if a.modes.is_some() {
+        cfg.control.modes = a.modes;
+    }
+    if let Some(m) = a.modulation {
+        cfg.pyramid.modulation = m;
+    }
+    if let Some(r0) = a.r0 {
+        cfg.atmosphere.r0 = r0;
+    }
+    if let Some(n) = a.iterations {
+        cfg.run.iterations = n;
+    }
+    if let Some(d) = a.discard {
+        cfg.run.discard = d;
+    }
+    if let Some(s) = a.seed {
+        cfg.run.atmosphere_seed = s;
+        cfg.run.noise_seed = s + 1;
+    }
+    if cfg.run.discard >= cfg.run.iterations {
+        bail!("--discard ({}) must be smaller than --iterations ({})", cfg.run.discard, cfg.run.iterations);
+    }
+    let denoise = match a.denoise.as_str() {
+        "none" => None,
+        "paper" => Some(DenoiseConfig { alpha: a.alpha.unwrap_or(1.75), ..DenoiseConfig::default() }),
+        other => bail!("--denoise: unknown processor '{other}' (none, paper)"),
+    };
+    let pool = pool(a.threads)?;
+    let (r, cal) = pool.install(|| run_loop(&cfg, denoise.as_ref(), &format!("mag {}", cfg.run.magnitude)))?;
+    let file = RunFile::new(&r, cal, &cfg, denoise.as_ref());
+    write_bytes_atomic(&a.out, serde_json::to_string_pretty(&file)?.as_bytes())
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    eprintln!(
+        "mag {}: SR(2.2 µm, Maréchal) {:.3}, SR(K, long exposure) {:.3}, residual {:.1} nm RMS, {} modes, {:.2} ms/step, calibration {:.2} s -> {}",
+        cfg.run.magnitude, r.sr_marechal_2200nm, r.sr_long_exposure_k, r.residual_rms_nm, r.modes, r.ms_per_iteration_median, cal, a.out.display()
+    );
+    Ok(())
+}
+
+fn cmd_quickstart(out: &Path, mags: &[f64], iterations: usize, alpha: f64) -> Result<()> {
+    if iterations < 8 {
+        bail!("--iterations must be ≥ 8");
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let base = load_config("vlt-paper", None)?;
+    let den = DenoiseConfig { alpha, ..DenoiseConfig::default() };
+    println!("vlt-paper, 1 kHz, RON 1 e-, {iterations} steps ({} discarded), same atmosphere and noise seeds for both", iterations / 4);
+    println!("| mag | modes | SR noisy | SR denoised | ΔSR | RMS noisy (nm) | RMS denoised (nm) |");
+    println!("|---|---|---|---|---|---|---|");
+    let (mut noisy_pts, mut den_pts) = (Vec::new(), Vec::new());
+    let mut rows = Vec::new();
+    for &m in mags {
+        let mut cfg = base.clone();
+        cfg.run.magnitude = m;
+        cfg.run.iterations = iterations;
+        cfg.run.discard = iterations / 4;
+        let (rn, _) = run_loop(&cfg, None, &format!("mag {m} noisy"))?;
+        let (rd, _) = run_loop(&cfg, Some(&den), &format!("mag {m} denoised"))?;
+        println!(
+            "| {m} | {} | {:.3} | {:.3} | {:+.3} | {:.1} | {:.1} |",
+            rn.modes, rn.sr_marechal_2200nm, rd.sr_marechal_2200nm, rd.sr_marechal_2200nm - rn.sr_marechal_2200nm, rn.residual_rms_nm, rd.residual_rms_nm
+        );
+        noisy_pts.push((m, rn.sr_marechal_2200nm));
+        den_pts.push((m, rd.sr_marechal_2200nm));
+        rows.push(serde_json::json!({"mag": m, "modes": rn.modes, "noisy": {"sr_marechal_2200nm": rn.sr_marechal_2200nm, "sr_long_exposure_k": rn.sr_long_exposure_k, "residual_rms_nm": rn.residual_rms_nm}, "denoised": {"sr_marechal_2200nm": rd.sr_marechal_2200nm, "sr_long_exposure_k": rd.sr_long_exposure_k, "residual_rms_nm": rd.residual_rms_nm}}));
+    }
+    let png = out.join("sr_vs_mag.png");
+    let tmp = out.join(".sr_vs_mag.tmp.png"); // plotters picks the encoder by extension
+    tetrad_experiments::plot::lines(
+        &tmp,
+        "vlt-paper closed loop: Strehl ratio (Maréchal, 2.2 µm)",
+        "guide-star magnitude",
+        "SR",
+        &[("noisy", noisy_pts), (&format!("denoised (α = {alpha})"), den_pts)],
+    )
+    .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    std::fs::rename(&tmp, &png)?;
+    let doc = serde_json::json!({"runs": rows, "config": base, "denoise": den, "iterations": iterations});
+    write_bytes_atomic(&out.join("quickstart.json"), serde_json::to_string_pretty(&doc)?.as_bytes())?;
+    eprintln!("wrote {} and {}", png.display(), out.join("quickstart.json").display());
     Ok(())
 }

@@ -456,7 +456,8 @@ impl System {
                 for (m, r) in modal.iter().zip(row) {
                     u += m * r;
                 }
-                *c -= cfg.control.gain * u;
+                // residual = atmosphere − DM, so the DM follows the reconstructed modes
+                *c += cfg.control.gain * u;
             }
             pending.push_back(cmd.clone());
             applied = pending.pop_front().unwrap_or_default();
