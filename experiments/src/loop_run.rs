@@ -15,7 +15,9 @@ pub struct DenoiseProcessor {
 impl DenoiseProcessor {
     /// Wrap a denoiser.
     pub fn new(config: DenoiseConfig) -> Result<Self, tetrad_denoise::DenoiseError> {
-        Ok(DenoiseProcessor { denoiser: Denoiser::new(config)? })
+        Ok(DenoiseProcessor {
+            denoiser: Denoiser::new(config)?,
+        })
     }
 }
 
@@ -25,7 +27,10 @@ impl FrameProcessor for DenoiseProcessor {
     }
 
     fn process(&mut self, mut frame: ArrayViewMut2<'_, f32>) -> Result<(), String> {
-        let out = self.denoiser.denoise(frame.view()).map_err(|e| e.to_string())?;
+        let out = self
+            .denoiser
+            .denoise(frame.view())
+            .map_err(|e| e.to_string())?;
         frame.assign(&out.frame);
         Ok(())
     }
@@ -64,14 +69,21 @@ pub enum LoopConfigError {
 
 /// A preset, optionally overridden by a (partial) TOML file; relative file paths in the modal
 /// basis are resolved against the repository when they do not exist from the working directory.
-pub fn load_config(preset_name: &str, overrides: Option<&str>) -> Result<ScaoConfig, LoopConfigError> {
+pub fn load_config(
+    preset_name: &str,
+    overrides: Option<&str>,
+) -> Result<ScaoConfig, LoopConfigError> {
     let text = preset(preset_name).ok_or_else(|| LoopConfigError::Preset(preset_name.into()))?;
-    let mut value: toml::Value = toml::from_str(text).map_err(|e| LoopConfigError::Toml(e.to_string()))?;
+    let mut value: toml::Value =
+        toml::from_str(text).map_err(|e| LoopConfigError::Toml(e.to_string()))?;
     if let Some(o) = overrides {
-        let ov: toml::Value = toml::from_str(o).map_err(|e| LoopConfigError::Toml(e.to_string()))?;
+        let ov: toml::Value =
+            toml::from_str(o).map_err(|e| LoopConfigError::Toml(e.to_string()))?;
         merge(&mut value, ov);
     }
-    let mut cfg: ScaoConfig = value.try_into().map_err(|e: toml::de::Error| LoopConfigError::Toml(e.to_string()))?;
+    let mut cfg: ScaoConfig = value
+        .try_into()
+        .map_err(|e: toml::de::Error| LoopConfigError::Toml(e.to_string()))?;
     let ModalBasisConfig::File { path } = &cfg.control.modal_basis;
     if path.is_relative() && !path.exists() {
         let alt = repo_root().join(path);
@@ -114,7 +126,12 @@ pub struct RunFile<'a> {
 
 impl<'a> RunFile<'a> {
     /// Assemble from a run.
-    pub fn new(r: &'a RunResult, calibration_s: f64, config: &'a ScaoConfig, denoise: Option<&'a DenoiseConfig>) -> Self {
+    pub fn new(
+        r: &'a RunResult,
+        calibration_s: f64,
+        config: &'a ScaoConfig,
+        denoise: Option<&'a DenoiseConfig>,
+    ) -> Self {
         RunFile {
             sr_marechal_2200nm: r.sr_marechal_2200nm,
             sr_long_exposure_k: r.sr_long_exposure_k,

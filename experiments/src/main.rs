@@ -11,8 +11,8 @@ use rayon::prelude::*;
 use tetrad_denoise::{BasisKind, DenoiseConfig, Denoiser, EstimatorKind};
 use tetrad_experiments::loop_run::{DenoiseProcessor, RunFile, load_config};
 use tetrad_experiments::npy::{read_frames, write_bytes_atomic, write_frames_atomic};
-use tetrad_sim::scao::{FrameProcessor, NoProcessing, ScaoConfig, System};
 use tetrad_experiments::reference::{OopaoReference, default_data_dir, score_denoiser};
+use tetrad_sim::scao::{FrameProcessor, NoProcessing, ScaoConfig, System};
 
 #[derive(Parser)]
 #[command(
@@ -239,7 +239,12 @@ fn run() -> Result<()> {
                 },
         } => cmd_bench(input.as_deref(), repeats, &opts),
         Command::Simulate(a) => cmd_simulate(&a),
-        Command::Quickstart { out, mags, iterations, alpha } => cmd_quickstart(&out, &mags, iterations, alpha),
+        Command::Quickstart {
+            out,
+            mags,
+            iterations,
+            alpha,
+        } => cmd_quickstart(&out, &mags, iterations, alpha),
         Command::Evaluate {
             alphas,
             mags,
@@ -468,7 +473,11 @@ fn loop_progress(n: u64, label: &str) -> ProgressBar {
 }
 
 /// One loop run; returns the result file's JSON.
-fn run_loop(cfg: &ScaoConfig, denoise: Option<&DenoiseConfig>, label: &str) -> Result<(tetrad_sim::scao::RunResult, f64)> {
+fn run_loop(
+    cfg: &ScaoConfig,
+    denoise: Option<&DenoiseConfig>,
+    label: &str,
+) -> Result<(tetrad_sim::scao::RunResult, f64)> {
     let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
     let mut processor: Box<dyn FrameProcessor> = match denoise {
         Some(d) => Box::new(DenoiseProcessor::new(d.clone())?),
@@ -482,16 +491,22 @@ fn run_loop(cfg: &ScaoConfig, denoise: Option<&DenoiseConfig>, label: &str) -> R
 
 fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
     let overrides = match &a.config {
-        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?),
+        Some(p) => {
+            Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
+        }
         None => None,
     };
-    let mut cfg = load_config(&a.preset, overrides.as_deref())
-        .with_context(|| a.config.as_ref().map(|p| format!("config {}", p.display())).unwrap_or_else(|| format!("preset {}", a.preset)))?;
+    let mut cfg = load_config(&a.preset, overrides.as_deref()).with_context(|| {
+        a.config
+            .as_ref()
+            .map(|p| format!("config {}", p.display()))
+            .unwrap_or_else(|| format!("preset {}", a.preset))
+    })?;
     if let Some(m) = a.mag {
         cfg.run.magnitude = m;
     }
     if let Some(f) = a.freq {
-        if !(f > 0.0) {
+        if f.is_nan() || f <= 0.0 {
             bail!("--freq must be > 0");
         }
         cfg.telescope.frequency = f;
@@ -519,21 +534,41 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
         cfg.run.noise_seed = s + 1;
     }
     if cfg.run.discard >= cfg.run.iterations {
-        bail!("--discard ({}) must be smaller than --iterations ({})", cfg.run.discard, cfg.run.iterations);
+        bail!(
+            "--discard ({}) must be smaller than --iterations ({})",
+            cfg.run.discard,
+            cfg.run.iterations
+        );
     }
     let denoise = match a.denoise.as_str() {
         "none" => None,
-        "paper" => Some(DenoiseConfig { alpha: a.alpha.unwrap_or(1.75), ..DenoiseConfig::default() }),
+        "paper" => Some(DenoiseConfig {
+            alpha: a.alpha.unwrap_or(1.75),
+            ..DenoiseConfig::default()
+        }),
         other => bail!("--denoise: unknown processor '{other}' (none, paper)"),
     };
     let pool = pool(a.threads)?;
-    let (r, cal) = pool.install(|| run_loop(&cfg, denoise.as_ref(), &format!("mag {}", cfg.run.magnitude)))?;
+    let (r, cal) = pool.install(|| {
+        run_loop(
+            &cfg,
+            denoise.as_ref(),
+            &format!("mag {}", cfg.run.magnitude),
+        )
+    })?;
     let file = RunFile::new(&r, cal, &cfg, denoise.as_ref());
     write_bytes_atomic(&a.out, serde_json::to_string_pretty(&file)?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!(
         "mag {}: SR(2.2 µm, Maréchal) {:.3}, SR(K, long exposure) {:.3}, residual {:.1} nm RMS, {} modes, {:.2} ms/step, calibration {:.2} s -> {}",
-        cfg.run.magnitude, r.sr_marechal_2200nm, r.sr_long_exposure_k, r.residual_rms_nm, r.modes, r.ms_per_iteration_median, cal, a.out.display()
+        cfg.run.magnitude,
+        r.sr_marechal_2200nm,
+        r.sr_long_exposure_k,
+        r.residual_rms_nm,
+        r.modes,
+        r.ms_per_iteration_median,
+        cal,
+        a.out.display()
     );
     Ok(())
 }
@@ -544,8 +579,14 @@ fn cmd_quickstart(out: &Path, mags: &[f64], iterations: usize, alpha: f64) -> Re
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let base = load_config("vlt-paper", None)?;
-    let den = DenoiseConfig { alpha, ..DenoiseConfig::default() };
-    println!("vlt-paper, 1 kHz, RON 1 e-, {iterations} steps ({} discarded), same atmosphere and noise seeds for both", iterations / 4);
+    let den = DenoiseConfig {
+        alpha,
+        ..DenoiseConfig::default()
+    };
+    println!(
+        "vlt-paper, 1 kHz, RON 1 e-, {iterations} steps ({} discarded), same atmosphere and noise seeds for both",
+        iterations / 4
+    );
     println!("| mag | modes | SR noisy | SR denoised | ΔSR | RMS noisy (nm) | RMS denoised (nm) |");
     println!("|---|---|---|---|---|---|---|");
     let (mut noisy_pts, mut den_pts) = (Vec::new(), Vec::new());
@@ -559,7 +600,12 @@ fn cmd_quickstart(out: &Path, mags: &[f64], iterations: usize, alpha: f64) -> Re
         let (rd, _) = run_loop(&cfg, Some(&den), &format!("mag {m} denoised"))?;
         println!(
             "| {m} | {} | {:.3} | {:.3} | {:+.3} | {:.1} | {:.1} |",
-            rn.modes, rn.sr_marechal_2200nm, rd.sr_marechal_2200nm, rd.sr_marechal_2200nm - rn.sr_marechal_2200nm, rn.residual_rms_nm, rd.residual_rms_nm
+            rn.modes,
+            rn.sr_marechal_2200nm,
+            rd.sr_marechal_2200nm,
+            rd.sr_marechal_2200nm - rn.sr_marechal_2200nm,
+            rn.residual_rms_nm,
+            rd.residual_rms_nm
         );
         noisy_pts.push((m, rn.sr_marechal_2200nm));
         den_pts.push((m, rd.sr_marechal_2200nm));
@@ -572,12 +618,23 @@ fn cmd_quickstart(out: &Path, mags: &[f64], iterations: usize, alpha: f64) -> Re
         "vlt-paper closed loop: Strehl ratio (Maréchal, 2.2 µm)",
         "guide-star magnitude",
         "SR",
-        &[("noisy", noisy_pts), (&format!("denoised (α = {alpha})"), den_pts)],
+        &[
+            ("noisy", noisy_pts),
+            (&format!("denoised (α = {alpha})"), den_pts),
+        ],
     )
     .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     std::fs::rename(&tmp, &png)?;
-    let doc = serde_json::json!({"runs": rows, "config": base, "denoise": den, "iterations": iterations});
-    write_bytes_atomic(&out.join("quickstart.json"), serde_json::to_string_pretty(&doc)?.as_bytes())?;
-    eprintln!("wrote {} and {}", png.display(), out.join("quickstart.json").display());
+    let doc =
+        serde_json::json!({"runs": rows, "config": base, "denoise": den, "iterations": iterations});
+    write_bytes_atomic(
+        &out.join("quickstart.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
+    eprintln!(
+        "wrote {} and {}",
+        png.display(),
+        out.join("quickstart.json").display()
+    );
     Ok(())
 }

@@ -16,6 +16,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use tetrad_denoise::Denoiser;
 use tetrad_sim::SlopeGeometry;
+use tetrad_sim::linalg::LeastSquares;
 
 use crate::npy::{read_2d, read_any_f64};
 
@@ -46,13 +47,11 @@ pub enum ReferenceError {
     },
 }
 
-/// Projection of slopes on the first `n` KL modes: `m = pinv(IM[:, :n]) s`, computed as the
-/// least-squares solution through the Cholesky factor of `IMᵀIM` (IM has full column rank).
+/// Projection of slopes on the first `n` KL modes: `m = pinv(IM[:, :n]) s` (least squares,
+/// [`tetrad_sim::linalg::LeastSquares`]).
 #[derive(Clone, Debug)]
 pub struct ModalProjector {
-    n: usize,
-    imt: Array2<f64>,
-    chol: Vec<f64>,
+    ls: LeastSquares,
 }
 
 impl ModalProjector {
@@ -64,57 +63,20 @@ impl ModalProjector {
                 im.ncols()
             )));
         }
-        let imt = im.slice(ndarray::s![.., ..n]).t().to_owned();
-        let g = imt.dot(&imt.t());
-        // Cholesky G = L Lᵀ, L stored row-major lower
-        let mut l = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let mut s = g[[i, j]];
-                for k in 0..j {
-                    s -= l[i * n + k] * l[j * n + k];
-                }
-                if i == j {
-                    if s <= 0.0 {
-                        return Err(ReferenceError::Data(format!(
-                            "interaction matrix columns are not independent (pivot {i})"
-                        )));
-                    }
-                    l[i * n + i] = s.sqrt();
-                } else {
-                    l[i * n + j] = s / l[j * n + j];
-                }
-            }
-        }
-        Ok(ModalProjector { n, imt, chol: l })
+        let a: Vec<f64> = im.slice(ndarray::s![.., ..n]).iter().copied().collect();
+        let ls = LeastSquares::new(&a, im.nrows(), n)
+            .map_err(|e| ReferenceError::Data(e.to_string()))?;
+        Ok(ModalProjector { ls })
     }
 
     /// Number of modes.
     pub fn n_modes(&self) -> usize {
-        self.n
+        self.ls.cols()
     }
 
     /// Modal coefficients of a slope vector.
-    #[allow(clippy::needless_range_loop)] // triangular solves read clearer with indices
     pub fn project(&self, s: &[f64]) -> Vec<f64> {
-        let n = self.n;
-        let b = self.imt.dot(&ndarray::ArrayView1::from(s));
-        let mut y = b.to_vec();
-        for i in 0..n {
-            let mut v = y[i];
-            for k in 0..i {
-                v -= self.chol[i * n + k] * y[k];
-            }
-            y[i] = v / self.chol[i * n + i];
-        }
-        for i in (0..n).rev() {
-            let mut v = y[i];
-            for k in i + 1..n {
-                v -= self.chol[k * n + i] * y[k];
-            }
-            y[i] = v / self.chol[i * n + i];
-        }
-        y
+        self.ls.solve(s)
     }
 }
 

@@ -267,3 +267,64 @@ fn same_output_bits_at_one_and_two_threads() {
     }
     assert_eq!(outs[0], outs[1]);
 }
+
+#[test]
+fn simulate_writes_a_result_file_and_rejects_bad_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run.json");
+    let r = tetrad()
+        .args([
+            "simulate",
+            "--mag",
+            "14",
+            "--iterations",
+            "12",
+            "--discard",
+            "4",
+            "--modes",
+            "30",
+            "--denoise",
+            "paper",
+        ])
+        .args(["--seed", "3", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    for key in [
+        "sr_marechal_2200nm",
+        "sr_long_exposure_k",
+        "residual_rms_nm",
+        "ms_per_iteration_median",
+        "calibration_s",
+        "photons_per_frame_mean",
+        "config",
+        "denoise",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(v["config"]["run"]["atmosphere_seed"], 3);
+    assert_eq!(v["modes"], 30);
+    assert!(v["processor"].as_str().unwrap().starts_with("paper"));
+    let p = v["photons_per_frame_mean"].as_f64().unwrap();
+    assert!((p / (35308.0 * 10f64.powf(-1.6)) - 1.0).abs() < 0.01, "{p}");
+
+    let bad_cfg = dir.path().join("bad.toml");
+    std::fs::write(&bad_cfg, "[run]\nmagnitud = 3\n").unwrap();
+    for (args, expect) in [
+        (vec!["--preset", "nope"], "unknown preset"),
+        (vec!["--iterations", "10", "--discard", "10"], "--discard"),
+        (vec!["--denoise", "magic"], "unknown processor"),
+        (vec!["--config", bad_cfg.to_str().unwrap()], "magnitud"),
+    ] {
+        let r = tetrad()
+            .arg("simulate")
+            .args(&args)
+            .args(["--out", out.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success(), "{args:?}");
+        assert!(err.contains(expect), "{args:?}: {err}");
+    }
+}

@@ -37,7 +37,8 @@ impl Dm {
         let valid: Vec<usize> = (0..n * n)
             .filter(|&k| {
                 let (i, j) = ((k / n) as f64 - c, (k % n) as f64 - c);
-                (i * i + j * j).sqrt() * pitch <= tel.diameter / 2.0 + cfg.valid_margin_pitch * pitch
+                (i * i + j * j).sqrt() * pitch
+                    <= tel.diameter / 2.0 + cfg.valid_margin_pitch * pitch
             })
             .collect();
         let res = tel.resolution;
@@ -55,7 +56,12 @@ impl Dm {
                 ifs.push((ln_c * r2).exp());
             }
         }
-        Dm { valid, res, pupil_px, ifs }
+        Dm {
+            valid,
+            res,
+            pupil_px,
+            ifs,
+        }
     }
 
     /// Controlled actuators.

@@ -34,7 +34,11 @@ impl LeastSquares {
     /// Factor `a` (`rows × cols`, row-major).
     pub fn new(a: &[f64], rows: usize, cols: usize) -> Result<Self, LinalgError> {
         if a.len() != rows * cols || cols == 0 {
-            return Err(LinalgError::Shape { len: a.len(), rows, cols });
+            return Err(LinalgError::Shape {
+                len: a.len(),
+                rows,
+                cols,
+            });
         }
         let mut at = vec![0.0; rows * cols];
         for i in 0..rows {
@@ -67,7 +71,12 @@ impl LeastSquares {
                 }
             }
         }
-        Ok(LeastSquares { rows, cols, at, chol: l })
+        Ok(LeastSquares {
+            rows,
+            cols,
+            at,
+            chol: l,
+        })
     }
 
     /// Unknowns.
@@ -76,10 +85,17 @@ impl LeastSquares {
     }
 
     /// `x = pinv(A) b` (`b` has `rows` values).
+    #[allow(clippy::needless_range_loop)] // triangular solves read clearer with indices
     pub fn solve(&self, b: &[f64]) -> Vec<f64> {
         let (n, m) = (self.cols, self.rows);
         let mut y: Vec<f64> = (0..n)
-            .map(|i| self.at[i * m..(i + 1) * m].iter().zip(b).map(|(x, y)| x * y).sum())
+            .map(|i| {
+                self.at[i * m..(i + 1) * m]
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| x * y)
+                    .sum()
+            })
             .collect();
         for i in 0..n {
             let mut v = y[i];
@@ -107,7 +123,9 @@ mod tests {
     fn recovers_an_exact_solution_and_rejects_dependent_columns() {
         let a = [1.0, 2.0, 0.0, 1.0, 3.0, -1.0, 2.0, 0.5]; // 4 x 2
         let x = [0.7, -1.3];
-        let b: Vec<f64> = (0..4).map(|i| a[2 * i] * x[0] + a[2 * i + 1] * x[1]).collect();
+        let b: Vec<f64> = (0..4)
+            .map(|i| a[2 * i] * x[0] + a[2 * i + 1] * x[1])
+            .collect();
         let ls = LeastSquares::new(&a, 4, 2).unwrap();
         let got = ls.solve(&b);
         assert!((got[0] - x[0]).abs() < 1e-12 && (got[1] - x[1]).abs() < 1e-12);

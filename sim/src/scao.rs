@@ -242,7 +242,10 @@ pub struct RunResult {
 }
 
 fn read_npy_f64(path: &PathBuf) -> Result<(Vec<usize>, Vec<f64>), SimError> {
-    let err = |reason: String| SimError::File { path: path.clone(), reason };
+    let err = |reason: String| SimError::File {
+        path: path.clone(),
+        reason,
+    };
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
     let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| err(e.to_string()))?;
     let shape: Vec<usize> = npy.shape().iter().map(|&s| s as usize).collect();
@@ -251,7 +254,12 @@ fn read_npy_f64(path: &PathBuf) -> Result<(Vec<usize>, Vec<f64>), SimError> {
         _ => 0,
     };
     let v = match size {
-        4 => npy.into_vec::<f32>().map_err(|e| err(e.to_string()))?.into_iter().map(f64::from).collect(),
+        4 => npy
+            .into_vec::<f32>()
+            .map_err(|e| err(e.to_string()))?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
         8 => npy.into_vec::<f64>().map_err(|e| err(e.to_string()))?,
         _ => return Err(err("expected a float32 or float64 array".into())),
     };
@@ -263,11 +271,24 @@ impl System {
     pub fn new(config: ScaoConfig) -> Result<Self, SimError> {
         let t0 = std::time::Instant::now();
         let tel = &config.telescope;
-        let bad = |key: &str, reason: String| Err(SimError::Config { key: key.into(), reason });
+        let bad = |key: &str, reason: String| {
+            Err(SimError::Config {
+                key: key.into(),
+                reason,
+            })
+        };
         if tel.resolution == 0 || config.pyramid.fft_size < tel.resolution {
-            return bad("pyramid.fft_size", "must be at least telescope.resolution".into());
+            return bad(
+                "pyramid.fft_size",
+                "must be at least telescope.resolution".into(),
+            );
         }
-        if config.pyramid.binning == 0 || !config.pyramid.fft_size.is_multiple_of(config.pyramid.binning) {
+        if config.pyramid.binning == 0
+            || !config
+                .pyramid
+                .fft_size
+                .is_multiple_of(config.pyramid.binning)
+        {
             return bad("pyramid.binning", "must divide pyramid.fft_size".into());
         }
         if config.control.delay == 0 {
@@ -300,22 +321,43 @@ impl System {
         let res = tel.resolution;
         let flat = vec![0.0; res * res];
         let big = Pyramid::new(
-            &PyramidConfig { modulation: config.control.valid_modulation, ..config.pyramid.clone() },
+            &PyramidConfig {
+                modulation: config.control.valid_modulation,
+                ..config.pyramid.clone()
+            },
             tel,
             config.photometry.wavelength,
         );
         let f_big = big.frame(&flat, 1.0);
         let p = res / config.pyramid.binning;
-        let (n_fft, shift, bin) = (config.pyramid.fft_size, config.pyramid.face_shift, config.pyramid.binning);
-        if shift > n_fft / 2 || (n_fft / 2 - shift) / bin < p / 2 || (n_fft / 2 + shift) / bin + p / 2 > d {
-            return bad("pyramid.face_shift", "pupil images do not fit the detector".into());
+        let (n_fft, shift, bin) = (
+            config.pyramid.fft_size,
+            config.pyramid.face_shift,
+            config.pyramid.binning,
+        );
+        if shift > n_fft / 2
+            || (n_fft / 2 - shift) / bin < p / 2
+            || (n_fft / 2 + shift) / bin + p / 2 > d
+        {
+            return bad(
+                "pyramid.face_shift",
+                "pupil images do not fit the detector".into(),
+            );
         }
-        let starts = ((n_fft / 2 - shift) / bin - p / 2, (n_fft / 2 + shift) / bin - p / 2);
+        let starts = (
+            (n_fft / 2 - shift) / bin - p / 2,
+            (n_fft / 2 + shift) / bin - p / 2,
+        );
         let (a, b) = starts;
         let quad = |f: &[f64], r: usize, c: usize| {
-            f[(a + r) * d + a + c] + f[(a + r) * d + b + c] + f[(b + r) * d + b + c] + f[(b + r) * d + a + c]
+            f[(a + r) * d + a + c]
+                + f[(a + r) * d + b + c]
+                + f[(b + r) * d + b + c]
+                + f[(b + r) * d + a + c]
         };
-        let max = (0..p * p).map(|k| quad(&f_big, k / p, k % p)).fold(0.0, f64::max);
+        let max = (0..p * p)
+            .map(|k| quad(&f_big, k / p, k % p))
+            .fold(0.0, f64::max);
         let mut mask = ndarray::Array2::from_elem((d, d), false);
         for r in 0..p {
             for c in 0..p {
@@ -342,12 +384,15 @@ impl System {
                 let mut opd = vec![0.0; res * res];
                 let mut slopes = [vec![], vec![]];
                 for (si, sign) in [1.0, -1.0].iter().enumerate() {
-                    let cmd: Vec<f64> = (0..na).map(|i| sign * amp * m2c[i * n_avail + k]).collect();
+                    let cmd: Vec<f64> =
+                        (0..na).map(|i| sign * amp * m2c[i * n_avail + k]).collect();
                     dm.opd_into(&cmd, &mut opd);
                     let f = pyramid.frame(&opd, 1.0);
                     slopes[si] = geometry.slopes_checked(frame_view(&f, d).view())?;
                 }
-                Ok((0..ns).map(|i| (slopes[0][i] - slopes[1][i]) / (2.0 * amp)).collect())
+                Ok((0..ns)
+                    .map(|i| (slopes[0][i] - slopes[1][i]) / (2.0 * amp))
+                    .collect())
             })
             .collect();
         let mut interaction = vec![0.0; ns * n_modes];
@@ -374,12 +419,18 @@ impl System {
 
     /// Photons per frame at the configured magnitude.
     pub fn photons_per_frame(&self) -> f64 {
-        self.config.photometry.photons_per_frame(self.config.run.magnitude, &self.config.telescope)
+        self.config
+            .photometry
+            .photons_per_frame(self.config.run.magnitude, &self.config.telescope)
     }
 
     /// Run the loop with a frame processor (atmosphere and noise from the run seeds, so two runs
     /// with different processors see the same turbulence: paired comparisons).
-    pub fn run(&self, processor: &mut dyn FrameProcessor, mut progress: impl FnMut(usize)) -> Result<RunResult, SimError> {
+    pub fn run(
+        &self,
+        processor: &mut dyn FrameProcessor,
+        mut progress: impl FnMut(usize),
+    ) -> Result<RunResult, SimError> {
         let cfg = &self.config;
         let tel = &cfg.telescope;
         let res = tel.resolution;
@@ -416,7 +467,11 @@ impl System {
             }
             // science: piston-removed residual
             let mean = pupil_px.iter().map(|&p| residual[p]).sum::<f64>() / pupil_px.len() as f64;
-            let var = pupil_px.iter().map(|&p| (residual[p] - mean).powi(2)).sum::<f64>() / pupil_px.len() as f64;
+            let var = pupil_px
+                .iter()
+                .map(|&p| (residual[p] - mean).powi(2))
+                .sum::<f64>()
+                / pupil_px.len() as f64;
             rms_steps.push(var.sqrt() * 1e9);
             if step >= cfg.run.discard {
                 let (mut re, mut im) = (0.0, 0.0);
@@ -439,15 +494,21 @@ impl System {
                 };
                 if cfg.detector.ron > 0.0 {
                     let r: f64 = ron.sample(&mut rng);
-                    v += if cfg.detector.round_read_noise { r.round() } else { r };
+                    v += if cfg.detector.round_read_noise {
+                        r.round()
+                    } else {
+                        r
+                    };
                 }
                 *f = v as f32;
             }
-            processor.process(frame.view_mut()).map_err(|reason| SimError::Processor {
-                name: processor.name(),
-                step,
-                reason,
-            })?;
+            processor
+                .process(frame.view_mut())
+                .map_err(|reason| SimError::Processor {
+                    name: processor.name(),
+                    step,
+                    reason,
+                })?;
             let s = self.geometry.slopes(frame.view())?;
             let modal = self.reconstructor.solve(&s);
             for (i, c) in cmd.iter_mut().enumerate() {
@@ -465,8 +526,10 @@ impl System {
             progress(step);
         }
         let recorded = &rms_steps[cfg.run.discard.min(rms_steps.len())..];
-        let rms = (recorded.iter().map(|r| r * r).sum::<f64>() / recorded.len().max(1) as f64).sqrt();
-        let sr = (-(2.0 * std::f64::consts::PI * rms * 1e-9 / cfg.science.wavelength).powi(2)).exp();
+        let rms =
+            (recorded.iter().map(|r| r * r).sum::<f64>() / recorded.len().max(1) as f64).sqrt();
+        let sr =
+            (-(2.0 * std::f64::consts::PI * rms * 1e-9 / cfg.science.wavelength).powi(2)).exp();
         times.sort_by(f64::total_cmp);
         Ok(RunResult {
             processor: processor.name(),
@@ -496,6 +559,9 @@ pub fn preset(name: &str) -> Option<&'static str> {
 impl ScaoConfig {
     /// Parse a TOML configuration (unknown keys are errors naming the key).
     pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
-        toml::from_str(text).map_err(|e| SimError::Config { key: "(toml)".into(), reason: e.to_string() })
+        toml::from_str(text).map_err(|e| SimError::Config {
+            key: "(toml)".into(),
+            reason: e.to_string(),
+        })
     }
 }

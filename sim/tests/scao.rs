@@ -7,7 +7,9 @@ use tetrad_sim::scao::{ModalBasisConfig, NoProcessing, ScaoConfig, System, prese
 fn vlt(mag: f64) -> ScaoConfig {
     let mut cfg = ScaoConfig::from_toml_str(preset("vlt-paper").unwrap()).unwrap();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    cfg.control.modal_basis = ModalBasisConfig::File { path: root.join("data/oopao-vlt/M2C_KL.npy") };
+    cfg.control.modal_basis = ModalBasisConfig::File {
+        path: root.join("data/oopao-vlt/M2C_KL.npy"),
+    };
     cfg.run.magnitude = mag;
     cfg
 }
@@ -16,7 +18,14 @@ fn read_f32(path: &Path) -> (Vec<usize>, Vec<f64>) {
     let bytes = std::fs::read(path).unwrap();
     let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
     let shape = npy.shape().iter().map(|&s| s as usize).collect();
-    (shape, npy.into_vec::<f32>().unwrap().into_iter().map(f64::from).collect())
+    (
+        shape,
+        npy.into_vec::<f32>()
+            .unwrap()
+            .into_iter()
+            .map(f64::from)
+            .collect(),
+    )
 }
 
 #[test]
@@ -28,11 +37,21 @@ fn interaction_matrix_matches_oopao_on_the_first_20_modes() {
     let (shape, im) = read_f32(&root.join("interaction_matrix_KL125.npy"));
     let (rows, cols) = (shape[0], shape[1]);
     let bytes = std::fs::read(root.join("valid_pixel_mask_48x48.npy")).unwrap();
-    let mask = npyz::NpyFile::new(&bytes[..]).unwrap().into_vec::<u8>().unwrap();
+    let mask = npyz::NpyFile::new(&bytes[..])
+        .unwrap()
+        .into_vec::<u8>()
+        .unwrap();
     let ours = &sys.geometry.valid;
-    let differ = (0..20 * 20).filter(|&k| ours[[k / 20, k % 20]] != (mask[(2 + k / 20) * 48 + 2 + k % 20] != 0)).count();
+    let differ = (0..20 * 20)
+        .filter(|&k| ours[[k / 20, k % 20]] != (mask[(2 + k / 20) * 48 + 2 + k % 20] != 0))
+        .count();
     eprintln!("valid pixels differing from OOPAO's (one pupil): {differ}");
-    assert_eq!(sys.geometry.reference.len(), rows, "valid pixels: {} slopes vs OOPAO {rows}", sys.geometry.reference.len());
+    assert_eq!(
+        sys.geometry.reference.len(),
+        rows,
+        "valid pixels: {} slopes vs OOPAO {rows}",
+        sys.geometry.reference.len()
+    );
     let n = sys.n_modes;
     for k in 0..20 {
         let a: Vec<f64> = (0..rows).map(|i| sys.interaction[i * n + k]).collect();
@@ -52,5 +71,63 @@ fn interaction_matrix_matches_oopao_on_the_first_20_modes() {
 fn mag10_loop() {
     let sys = System::new(vlt(10.0)).unwrap();
     let r = sys.run(&mut NoProcessing, |_| {}).unwrap();
-    eprintln!("SR {:.3} RMS {:.1} nm, {:.2} ms/it", r.sr_marechal_2200nm, r.residual_rms_nm, r.ms_per_iteration_median);
+    eprintln!(
+        "SR {:.3} RMS {:.1} nm, {:.2} ms/it",
+        r.sr_marechal_2200nm, r.residual_rms_nm, r.ms_per_iteration_median
+    );
+}
+
+#[test]
+fn preset_photometry_gives_the_paper_photon_count() {
+    let sys = System::new({
+        let mut c = vlt(10.0);
+        c.control.modes = Some(5);
+        c
+    })
+    .unwrap();
+    let p = sys.photons_per_frame();
+    assert!((p / 35308.0 - 1.0).abs() < 0.01, "{p}");
+    let frame = sys.pyramid.frame(&vec![0.0; 80 * 80], p);
+    let sum: f64 = frame.iter().sum();
+    assert!((sum / 35308.0 - 1.0).abs() < 0.01, "{sum}");
+}
+
+#[test]
+fn a_zero_flux_run_produces_no_nan() {
+    let mut cfg = vlt(40.0); // ~4e-8 photons per frame
+    cfg.control.modes = Some(10);
+    cfg.detector.ron = 0.0;
+    cfg.run.iterations = 12;
+    cfg.run.discard = 2;
+    let sys = System::new(cfg).unwrap();
+    let r = sys.run(&mut NoProcessing, |_| {}).unwrap();
+    assert!(
+        r.residual_rms_nm.is_finite()
+            && r.sr_marechal_2200nm.is_finite()
+            && r.sr_long_exposure_k.is_finite()
+    );
+    assert!(r.residual_rms_nm_per_step.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn same_seed_same_numbers_at_one_and_two_threads() {
+    let mut cfg = vlt(14.0);
+    cfg.run.iterations = 15;
+    cfg.run.discard = 5;
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let sys = System::new(cfg.clone()).unwrap();
+            sys.run(&mut NoProcessing, |_| {}).unwrap()
+        })
+    };
+    let (a, b) = (run(1), run(2));
+    assert_eq!(a.residual_rms_nm_per_step, b.residual_rms_nm_per_step);
+    assert_eq!(
+        a.sr_long_exposure_k.to_bits(),
+        b.sr_long_exposure_k.to_bits()
+    );
 }
