@@ -232,14 +232,37 @@ impl Atmosphere {
 
     /// OPD (m) on an `n × n` pupil grid at time `t` (s), summed over layers, into `out`.
     pub fn opd_into(&self, t: f64, n: usize, out: &mut [f64]) {
-        out.fill(0.0);
+        out[..n * n].fill(0.0);
         for (s, l) in self.screens.iter().zip(&self.config.layers) {
             let th = l.wind_direction_deg.to_radians();
             let shift = l.wind_speed * t / s.dx;
-            let (oy, ox) = (shift * th.sin(), shift * th.cos());
+            let m = s.n;
+            let (oy, ox) = (
+                (shift * th.sin()).rem_euclid(m as f64),
+                (shift * th.cos()).rem_euclid(m as f64),
+            );
+            // the same bilinear weights for every pixel of the layer
+            let (y0, x0) = (oy.floor(), ox.floor());
+            let (fy, fx) = (oy - y0, ox - x0);
+            let (y0, x0) = (y0 as usize % m, x0 as usize % m);
+            let w = [
+                (1.0 - fy) * (1.0 - fx),
+                (1.0 - fy) * fx,
+                fy * (1.0 - fx),
+                fy * fx,
+            ];
+            let mut r0 = vec![0.0; n + 1];
+            let mut r1 = vec![0.0; n + 1];
             for i in 0..n {
+                let (ya, yb) = ((y0 + i) % m, (y0 + i + 1) % m);
+                for j in 0..=n {
+                    let x = (x0 + j) % m;
+                    r0[j] = s.opd[ya * m + x];
+                    r1[j] = s.opd[yb * m + x];
+                }
+                let o = &mut out[i * n..(i + 1) * n];
                 for j in 0..n {
-                    out[i * n + j] += s.sample(i as f64 + oy, j as f64 + ox);
+                    o[j] += w[0] * r0[j] + w[1] * r0[j + 1] + w[2] * r1[j] + w[3] * r1[j + 1];
                 }
             }
         }

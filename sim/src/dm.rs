@@ -84,8 +84,16 @@ impl Dm {
         out[..self.res * self.res].fill(0.0);
         let na = self.valid.len();
         for (row, &p) in self.ifs.chunks_exact(na).zip(&self.pupil_px) {
-            let mut s = 0.0;
-            for (a, c) in row.iter().zip(cmd) {
+            // eight independent partial sums (vectorised), added in a fixed order
+            let mut acc = [0.0f64; 8];
+            let (head, tail) = row.split_at(na - na % 8);
+            for (r8, c8) in head.chunks_exact(8).zip(cmd.chunks_exact(8)) {
+                for l in 0..8 {
+                    acc[l] += r8[l] * c8[l];
+                }
+            }
+            let mut s = acc.iter().sum::<f64>();
+            for (a, c) in tail.iter().zip(&cmd[na - na % 8..]) {
                 s += a * c;
             }
             out[p] = s;

@@ -103,10 +103,11 @@ pub struct Pyramid {
     bin: usize,
     pupil: Vec<f64>,
     /// Pupil-plane phasors of the modulation points (tilt + half-pixel centring), `res²` each.
-    tilts: Vec<Vec<Complex<f64>>>,
-    mask: Vec<Complex<f64>>,
-    fwd: Arc<dyn Fft<f64>>,
-    inv: Arc<dyn Fft<f64>>,
+    tilts: Vec<Vec<Complex<f32>>>,
+    /// The pyramid mask, transposed (`[u][v]`), as the focal field is held transposed.
+    mask_t: Vec<Complex<f32>>,
+    fwd: Arc<dyn Fft<f32>>,
+    inv: Arc<dyn Fft<f32>>,
     wavelength: f64,
 }
 
@@ -139,7 +140,8 @@ impl Pyramid {
                 (0..res * res)
                     .map(|k| {
                         let (i, j) = ((k / res) as f64, (k % res) as f64);
-                        Complex::from_polar(1.0, 2.0 * PI * (sx * j + sy * i) / n as f64)
+                        let c = Complex::from_polar(1.0, 2.0 * PI * (sx * j + sy * i) / n as f64);
+                        Complex::new(c.re as f32, c.im as f32)
                     })
                     .collect()
             })
@@ -152,23 +154,25 @@ impl Pyramid {
                 k as f64 - n as f64
             }
         };
-        let mask = (0..n * n)
+        // mask at focal pixel (row v, col u), stored transposed: index u * n + v
+        let mask_t = (0..n * n)
             .map(|k| {
-                let (v, u) = (freq(k / n), freq(k % n));
-                Complex::from_polar(
+                let (u, v) = (freq(k / n), freq(k % n));
+                let c = Complex::from_polar(
                     1.0,
                     -2.0 * PI * s * ((u - 0.5).abs() + (v - 0.5).abs()) / n as f64,
-                )
+                );
+                Complex::new(c.re as f32, c.im as f32)
             })
             .collect();
-        let mut planner = FftPlanner::<f64>::new();
+        let mut planner = FftPlanner::<f32>::new();
         Pyramid {
             n,
             res,
             bin: cfg.binning,
             pupil: tel.pupil(),
             tilts,
-            mask,
+            mask_t,
             fwd: planner.plan_fft_forward(n),
             inv: planner.plan_fft_inverse(n),
             wavelength,
@@ -186,37 +190,62 @@ impl Pyramid {
         let (n, res) = (self.n, self.res);
         let off = (n - res) / 2;
         let k = 2.0 * PI / self.wavelength;
-        let field: Vec<Complex<f64>> = self
+        let field: Vec<Complex<f32>> = self
             .pupil
             .iter()
             .zip(opd)
-            .map(|(a, o)| Complex::from_polar(*a, k * o))
+            .map(|(a, o)| {
+                let c = Complex::from_polar(*a, k * o);
+                Complex::new(c.re as f32, c.im as f32)
+            })
             .collect();
+        let d = self.detector_size();
         let images: Vec<Vec<f64>> = self
             .tilts
             .par_iter()
             .map(|tilt| {
-                let mut buf = vec![Complex::new(0.0, 0.0); n * n];
+                let zero = Complex::new(0.0f32, 0.0);
+                let mut a = vec![zero; n * n];
+                let mut b = vec![zero; n * n];
+                let mut scratch = vec![
+                    zero;
+                    self.fwd
+                        .get_inplace_scratch_len()
+                        .max(self.inv.get_inplace_scratch_len())
+                ];
                 for i in 0..res {
-                    for j in 0..res {
-                        buf[(off + i) * n + off + j] = field[i * res + j] * tilt[i * res + j];
+                    let row = &mut a[(off + i) * n + off..(off + i) * n + off + res];
+                    for (j, v) in row.iter_mut().enumerate() {
+                        *v = field[i * res + j] * tilt[i * res + j];
                     }
                 }
-                fft2(&self.fwd, &mut buf, n, Some(off..off + res));
-                for (b, m) in buf.iter_mut().zip(&self.mask) {
-                    *b *= m;
+                // rows (only the pupil's rows are non-zero), transpose, rows again: b = FFT2(a)ᵀ
+                self.fwd
+                    .process_with_scratch(&mut a[off * n..(off + res) * n], &mut scratch);
+                transpose(&a, &mut b, n);
+                self.fwd.process_with_scratch(&mut b, &mut scratch);
+                for (x, m) in b.iter_mut().zip(&self.mask_t) {
+                    *x *= m;
                 }
-                fft2(&self.inv, &mut buf, n, None);
-                buf.iter().map(|c| c.norm_sqr()).collect()
+                // inverse: rows of the transposed field, transpose back, rows
+                self.inv.process_with_scratch(&mut b, &mut scratch);
+                transpose(&b, &mut a, n);
+                self.inv.process_with_scratch(&mut a, &mut scratch);
+                // intensity binned to the detector
+                let mut img = vec![0.0f64; d * d];
+                for i in 0..n {
+                    let orow = &mut img[(i / self.bin) * d..(i / self.bin + 1) * d];
+                    for (j, c) in a[i * n..(i + 1) * n].iter().enumerate() {
+                        orow[j / self.bin] += c.norm_sqr() as f64;
+                    }
+                }
+                img
             })
             .collect();
-        let d = self.detector_size();
         let mut out = vec![0.0; d * d];
         for img in &images {
-            for i in 0..n {
-                for j in 0..n {
-                    out[(i / self.bin) * d + j / self.bin] += img[i * n + j];
-                }
+            for (o, v) in out.iter_mut().zip(img) {
+                *o += v;
             }
         }
         let total: f64 = out.iter().sum();
@@ -230,24 +259,16 @@ impl Pyramid {
     }
 }
 
-/// 2D FFT in place (rows, then columns); `rows` limits the row pass to the rows that can be
-/// non-zero.
-fn fft2(
-    fft: &Arc<dyn Fft<f64>>,
-    buf: &mut [Complex<f64>],
-    n: usize,
-    rows: Option<std::ops::Range<usize>>,
-) {
-    let rows = rows.unwrap_or(0..n);
-    fft.process(&mut buf[rows.start * n..rows.end * n]);
-    let mut col = vec![Complex::new(0.0, 0.0); n];
-    for j in 0..n {
-        for i in 0..n {
-            col[i] = buf[i * n + j];
-        }
-        fft.process(&mut col);
-        for i in 0..n {
-            buf[i * n + j] = col[i];
+/// `dst = srcᵀ` for `n × n` matrices, in 16 × 16 blocks.
+fn transpose(src: &[Complex<f32>], dst: &mut [Complex<f32>], n: usize) {
+    const B: usize = 16;
+    for i0 in (0..n).step_by(B) {
+        for j0 in (0..n).step_by(B) {
+            for i in i0..(i0 + B).min(n) {
+                for j in j0..(j0 + B).min(n) {
+                    dst[j * n + i] = src[i * n + j];
+                }
+            }
         }
     }
 }
