@@ -84,8 +84,10 @@ pub fn load_config(
     let mut cfg: ScaoConfig = value
         .try_into()
         .map_err(|e: toml::de::Error| LoopConfigError::Toml(e.to_string()))?;
-    let ModalBasisConfig::File { path } = &cfg.control.modal_basis;
-    if path.is_relative() && !path.exists() {
+    if let ModalBasisConfig::File { path } = &cfg.control.modal_basis
+        && path.is_relative()
+        && !path.exists()
+    {
         let alt = repo_root().join(path);
         cfg.control.modal_basis = ModalBasisConfig::File { path: alt };
     }
@@ -108,8 +110,10 @@ pub struct RunFile<'a> {
     pub residual_rms_nm: f64,
     /// Median ms per loop step.
     pub ms_per_iteration_median: f64,
-    /// Calibration time (s).
+    /// Calibration time (s): modal basis, valid pixels, interaction matrix, reconstructor.
     pub calibration_s: f64,
+    /// Of which the push-pull interaction matrix (s).
+    pub interaction_matrix_s: f64,
     /// Photons per frame.
     pub photons_per_frame_mean: f64,
     /// Controlled modes.
@@ -128,7 +132,7 @@ impl<'a> RunFile<'a> {
     /// Assemble from a run.
     pub fn new(
         r: &'a RunResult,
-        calibration_s: f64,
+        (calibration_s, interaction_matrix_s): (f64, f64),
         config: &'a ScaoConfig,
         denoise: Option<&'a DenoiseConfig>,
     ) -> Self {
@@ -138,6 +142,7 @@ impl<'a> RunFile<'a> {
             residual_rms_nm: r.residual_rms_nm,
             ms_per_iteration_median: r.ms_per_iteration_median,
             calibration_s,
+            interaction_matrix_s,
             photons_per_frame_mean: r.photons_per_frame_mean,
             modes: r.modes,
             processor: &r.processor,

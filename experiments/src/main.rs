@@ -477,7 +477,7 @@ fn run_loop(
     cfg: &ScaoConfig,
     denoise: Option<&DenoiseConfig>,
     label: &str,
-) -> Result<(tetrad_sim::scao::RunResult, f64)> {
+) -> Result<(tetrad_sim::scao::RunResult, (f64, f64))> {
     let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
     let mut processor: Box<dyn FrameProcessor> = match denoise {
         Some(d) => Box::new(DenoiseProcessor::new(d.clone())?),
@@ -486,7 +486,7 @@ fn run_loop(
     let pb = loop_progress(cfg.run.iterations as u64, label);
     let r = sys.run(processor.as_mut(), |_| pb.inc(1))?;
     pb.finish_and_clear();
-    Ok((r, sys.calibration_s))
+    Ok((r, (sys.calibration_s, sys.interaction_matrix_s)))
 }
 
 fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
@@ -560,14 +560,15 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
     write_bytes_atomic(&a.out, serde_json::to_string_pretty(&file)?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!(
-        "mag {}: SR(2.2 µm, Maréchal) {:.3}, SR(K, long exposure) {:.3}, residual {:.1} nm RMS, {} modes, {:.2} ms/step, calibration {:.2} s -> {}",
+        "mag {}: SR(2.2 µm, Maréchal) {:.3}, SR(K, long exposure) {:.3}, residual {:.1} nm RMS, {} modes, {:.2} ms/step, calibration {:.2} s (interaction matrix {:.2} s) -> {}",
         cfg.run.magnitude,
         r.sr_marechal_2200nm,
         r.sr_long_exposure_k,
         r.residual_rms_nm,
         r.modes,
         r.ms_per_iteration_median,
-        cal,
+        cal.0,
+        cal.1,
         a.out.display()
     );
     Ok(())

@@ -52,7 +52,7 @@ pub fn gamma(x: f64) -> f64 {
 pub fn bessel_k(nu: f64, x: f64) -> f64 {
     // the integrand is below e^-700 once x cosh t > 700
     let t_max = (700.0 / x + 1.0).acosh().max(1.0);
-    let steps = 20_000;
+    let steps = 4_000;
     let h = t_max / steps as f64;
     let f = |t: f64| (-x * t.cosh()).exp() * (nu * t).cosh();
     let mut s = 0.5 * (f(0.0) + f(t_max));

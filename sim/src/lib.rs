@@ -8,6 +8,7 @@
 
 pub mod atmosphere;
 pub mod dm;
+pub mod kl;
 pub mod linalg;
 pub mod pyramid;
 pub mod scao;

@@ -77,6 +77,8 @@ pub struct DetectorConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "snake_case", tag = "kind")]
 pub enum ModalBasisConfig {
+    /// Karhunen–Loève modes of the DM from von Kármán statistics (see [`crate::kl`]).
+    Kl,
     /// Modes-to-commands matrix `[actuators, modes]` from a `.npy` file (e.g. OOPAO's M2C_KL).
     File {
         /// The `.npy` file (f32 or f64).
@@ -216,8 +218,11 @@ pub struct System {
     pub interaction: Vec<f64>,
     /// Reconstructor.
     pub reconstructor: LeastSquares,
-    /// Seconds spent calibrating (valid pixels, reference, interaction matrix, reconstructor).
+    /// Seconds spent calibrating (modal basis, valid pixels, reference, interaction matrix,
+    /// reconstructor).
     pub calibration_s: f64,
+    /// Seconds of that spent on the push-pull interaction matrix alone.
+    pub interaction_matrix_s: f64,
 }
 
 /// Per-run results.
@@ -297,6 +302,8 @@ impl System {
         let pyramid = Pyramid::new(&config.pyramid, tel, config.photometry.wavelength);
         let dm = Dm::new(&config.dm, tel);
         let (m2c, n_avail) = match &config.control.modal_basis {
+            ModalBasisConfig::Kl => crate::kl::kl_modes(&dm, tel, config.atmosphere.l0)
+                .map_err(SimError::Calibration)?,
             ModalBasisConfig::File { path } => {
                 let (shape, v) = read_npy_f64(path)?;
                 if shape.len() != 2 || shape[0] != dm.n_actuators() {
@@ -377,6 +384,7 @@ impl System {
         let na = dm.n_actuators();
         let ns = geometry.reference.len();
         let amp = config.control.push_pull;
+        let t_im = std::time::Instant::now();
         use rayon::prelude::*;
         let columns: Vec<Result<Vec<f64>, SimError>> = (0..n_modes)
             .into_par_iter()
@@ -401,6 +409,7 @@ impl System {
                 interaction[i * n_modes + k] = v;
             }
         }
+        let interaction_matrix_s = t_im.elapsed().as_secs_f64();
         let reconstructor = LeastSquares::new(&interaction, ns, n_modes)
             .map_err(|e| SimError::Calibration(e.to_string()))?;
         Ok(System {
@@ -414,6 +423,7 @@ impl System {
             interaction,
             reconstructor,
             calibration_s: t0.elapsed().as_secs_f64(),
+            interaction_matrix_s,
         })
     }
 

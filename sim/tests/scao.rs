@@ -131,3 +131,71 @@ fn same_seed_same_numbers_at_one_and_two_threads() {
         b.sr_long_exposure_k.to_bits()
     );
 }
+
+#[test]
+fn our_kl_basis_is_orthonormal_and_close_to_oopao() {
+    let mut cfg = vlt(10.0);
+    cfg.control.modal_basis = ModalBasisConfig::Kl;
+    cfg.control.modes = Some(20);
+    let t0 = std::time::Instant::now();
+    let sys = System::new(cfg).unwrap();
+    eprintln!(
+        "KL + calibration of 20 modes: {:.2} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let na = sys.dm.n_actuators();
+    let nm = sys.n_modes_available;
+    assert_eq!(nm, na - 1);
+    // mode OPDs over the pupil: 1 m RMS, zero mean, orthogonal
+    let f = sys.dm.influence();
+    let np = sys.dm.pupil_pixels().len();
+    let opd = |k: usize| -> Vec<f64> {
+        f.chunks_exact(na)
+            .map(|row| {
+                row.iter()
+                    .enumerate()
+                    .map(|(i, v)| v * sys.m2c[i * nm + k])
+                    .sum()
+            })
+            .collect()
+    };
+    let modes: Vec<Vec<f64>> = (0..10).map(opd).collect();
+    for (a, ma) in modes.iter().enumerate() {
+        let mean = ma.iter().sum::<f64>() / np as f64;
+        assert!(mean.abs() < 1e-6, "mode {a} mean {mean}");
+        for (b, mb) in modes.iter().enumerate() {
+            let dot = ma.iter().zip(mb).map(|(x, y)| x * y).sum::<f64>() / np as f64;
+            let expect = if a == b { 1.0 } else { 0.0 };
+            assert!((dot - expect).abs() < 1e-6, "modes {a},{b}: {dot}");
+        }
+    }
+    // the first 10 span the same space as OOPAO's (tip/tilt, focus, astigmatism… up to order)
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/oopao-vlt");
+    let (shape, m2c_oopao) = read_f32(&root.join("M2C_KL.npy"));
+    let no = shape[1];
+    for k in [0usize, 1, 2] {
+        let ours = &modes[k];
+        // best projection of our mode onto OOPAO's first 6 modes
+        let mut captured = 0.0;
+        for j in 0..6 {
+            let theirs: Vec<f64> = f
+                .chunks_exact(na)
+                .map(|row| {
+                    row.iter()
+                        .enumerate()
+                        .map(|(i, v)| v * m2c_oopao[i * no + j])
+                        .sum()
+                })
+                .collect();
+            let tn = theirs.iter().map(|x| x * x).sum::<f64>();
+            let c = ours.iter().zip(&theirs).map(|(x, y)| x * y).sum::<f64>();
+            captured += c * c / tn;
+        }
+        let frac = captured / ours.iter().map(|x| x * x).sum::<f64>();
+        eprintln!(
+            "our mode {k}: {:.4} of its energy in OOPAO's first 6 modes",
+            frac
+        );
+        assert!(frac > 0.95, "mode {k}: {frac}");
+    }
+}
