@@ -10,9 +10,11 @@ use ndarray::{Array3, Axis};
 use rayon::prelude::*;
 use tetrad_denoise::{BasisKind, DenoiseConfig, Denoiser, EstimatorKind};
 use tetrad_experiments::loop_run::{DenoiseProcessor, RunFile, load_config};
-use tetrad_experiments::npy::{read_frames, write_bytes_atomic, write_frames_atomic};
+use tetrad_experiments::npy::{
+    read_frames, write_bytes_atomic, write_f32_atomic, write_frames_atomic,
+};
 use tetrad_experiments::reference::{OopaoReference, default_data_dir, score_denoiser};
-use tetrad_sim::scao::{FrameProcessor, NoProcessing, ScaoConfig, System};
+use tetrad_sim::scao::{FrameProcessor, NoProcessing, Recordings, RunOptions, ScaoConfig, System};
 
 #[derive(Parser)]
 #[command(
@@ -123,6 +125,14 @@ struct SimulateArgs {
     /// Loop configuration overrides (TOML, any subset of the preset's keys).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Also save the long-exposure K-band PSF (.npy, centred, in units of the diffraction-limited
+    /// peak; λ/(4D) pixels); its peak is reported as `sr_long_exposure_k_peak`.
+    #[arg(long)]
+    psf: Option<PathBuf>,
+    /// Also save the residual's coefficients on all modes of the basis at every step
+    /// (.npy, [steps, modes], m RMS).
+    #[arg(long)]
+    kl_coefficients: Option<PathBuf>,
     /// Result file (JSON, written atomically).
     #[arg(long)]
     out: PathBuf,
@@ -472,21 +482,32 @@ fn loop_progress(n: u64, label: &str) -> ProgressBar {
     pb
 }
 
-/// One loop run; returns the result file's JSON.
-fn run_loop(
+/// One loop run with optional recordings.
+fn run_loop_with(
     cfg: &ScaoConfig,
     denoise: Option<&DenoiseConfig>,
     label: &str,
-) -> Result<(tetrad_sim::scao::RunResult, (f64, f64))> {
+    options: &RunOptions,
+) -> Result<(tetrad_sim::scao::RunResult, (f64, f64), Recordings)> {
     let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
     let mut processor: Box<dyn FrameProcessor> = match denoise {
         Some(d) => Box::new(DenoiseProcessor::new(d.clone())?),
         None => Box::new(NoProcessing),
     };
     let pb = loop_progress(cfg.run.iterations as u64, label);
-    let r = sys.run(processor.as_mut(), |_| pb.inc(1))?;
+    let (r, rec) = sys.run_with(processor.as_mut(), options, |_| pb.inc(1))?;
     pb.finish_and_clear();
-    Ok((r, (sys.calibration_s, sys.interaction_matrix_s)))
+    Ok((r, (sys.calibration_s, sys.interaction_matrix_s), rec))
+}
+
+/// One loop run.
+fn run_loop(
+    cfg: &ScaoConfig,
+    denoise: Option<&DenoiseConfig>,
+    label: &str,
+) -> Result<(tetrad_sim::scao::RunResult, (f64, f64))> {
+    let (r, c, _) = run_loop_with(cfg, denoise, label, &RunOptions::default())?;
+    Ok((r, c))
 }
 
 fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
@@ -549,15 +570,37 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
         other => bail!("--denoise: unknown processor '{other}' (none, paper)"),
     };
     let pool = pool(a.threads)?;
-    let (r, cal) = pool.install(|| {
-        run_loop(
+    let options = RunOptions {
+        psf_padding: a.psf.as_ref().map(|_| 4),
+        kl_coefficients: a.kl_coefficients.as_ref().map(|_| usize::MAX),
+    };
+    let (r, cal, rec) = pool.install(|| {
+        run_loop_with(
             &cfg,
             denoise.as_ref(),
             &format!("mag {}", cfg.run.magnitude),
+            &options,
         )
     })?;
+    let mut psf_peak = None;
+    if let (Some(path), Some((side, psf))) = (&a.psf, &rec.psf) {
+        write_f32_atomic(
+            path,
+            &[*side as u64, *side as u64],
+            psf.iter().map(|&v| v as f32),
+        )?;
+        psf_peak = Some(psf.iter().copied().fold(0.0, f64::max));
+    }
+    if let (Some(path), Some((n, c))) = (&a.kl_coefficients, &rec.kl_coefficients) {
+        let steps = c.len() / (*n).max(1);
+        write_f32_atomic(path, &[steps as u64, *n as u64], c.iter().copied())?;
+    }
     let file = RunFile::new(&r, cal, &cfg, denoise.as_ref());
-    write_bytes_atomic(&a.out, serde_json::to_string_pretty(&file)?.as_bytes())
+    let mut doc = serde_json::to_value(&file)?;
+    if let Some(p) = psf_peak {
+        doc["sr_long_exposure_k_peak"] = serde_json::json!(p);
+    }
+    write_bytes_atomic(&a.out, serde_json::to_string_pretty(&doc)?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!(
         "mag {}: SR(2.2 µm, Maréchal) {:.3}, SR(K, long exposure) {:.3}, residual {:.1} nm RMS, {} modes, {:.2} ms/step, calibration {:.2} s (interaction matrix {:.2} s) -> {}",

@@ -225,6 +225,25 @@ pub struct System {
     pub interaction_matrix_s: f64,
 }
 
+/// Optional recordings of a run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunOptions {
+    /// Accumulate the long-exposure science PSF (zero padding factor, e.g. 4 → λ/(4D) pixels).
+    pub psf_padding: Option<usize>,
+    /// Record the coefficients of the residual on the first N modes at every step.
+    pub kl_coefficients: Option<usize>,
+}
+
+/// What [`RunOptions`] asked for.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Recordings {
+    /// Long-exposure PSF at the science wavelength, centred, `side²`, in units of the
+    /// diffraction-limited peak (its maximum is the long-exposure peak Strehl ratio).
+    pub psf: Option<(usize, Vec<f64>)>,
+    /// Residual modal coefficients (m RMS), `[steps][modes]`.
+    pub kl_coefficients: Option<(usize, Vec<f32>)>,
+}
+
 /// Per-run results.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct RunResult {
@@ -439,8 +458,20 @@ impl System {
     pub fn run(
         &self,
         processor: &mut dyn FrameProcessor,
-        mut progress: impl FnMut(usize),
+        progress: impl FnMut(usize),
     ) -> Result<RunResult, SimError> {
+        Ok(self
+            .run_with(processor, &RunOptions::default(), progress)?
+            .0)
+    }
+
+    /// [`System::run`] with optional recordings (PSF, residual modal coefficients).
+    pub fn run_with(
+        &self,
+        processor: &mut dyn FrameProcessor,
+        options: &RunOptions,
+        mut progress: impl FnMut(usize),
+    ) -> Result<(RunResult, Recordings), SimError> {
         let cfg = &self.config;
         let tel = &cfg.telescope;
         let res = tel.resolution;
@@ -467,6 +498,27 @@ impl System {
         let mut times = Vec::with_capacity(cfg.run.iterations);
         let mut le_sum = 0.0;
         let k_sci = 2.0 * std::f64::consts::PI / cfg.science.wavelength;
+        // optional recordings
+        let mut psf = options
+            .psf_padding
+            .map(|pad| PsfAccumulator::new(res, pad.max(1), &pupil));
+        let n_rec = options
+            .kl_coefficients
+            .map(|n| n.min(self.n_modes_available));
+        let mode_opd: Vec<Vec<f64>> = match n_rec {
+            Some(n) => (0..n)
+                .map(|k| {
+                    let cmd: Vec<f64> = (0..na)
+                        .map(|i| self.m2c[i * self.n_modes_available + k])
+                        .collect();
+                    let mut o = vec![0.0; res * res];
+                    self.dm.opd_into(&cmd, &mut o);
+                    o
+                })
+                .collect(),
+            None => Vec::new(),
+        };
+        let mut coeffs: Vec<f32> = Vec::new();
         for step in 0..cfg.run.iterations {
             let t0 = std::time::Instant::now();
             let t = step as f64 / tel.frequency;
@@ -492,6 +544,14 @@ impl System {
                 }
                 let n = pupil_px.len() as f64;
                 le_sum += (re * re + im * im) / (n * n);
+                if let Some(acc) = psf.as_mut() {
+                    acc.add(&residual, mean, k_sci);
+                }
+            }
+            for m in &mode_opd {
+                let c: f64 = pupil_px.iter().map(|&p| residual[p] * m[p]).sum::<f64>()
+                    / pupil_px.len() as f64;
+                coeffs.push(c as f32);
             }
             // WFS frame and detector
             let expected = self.pyramid.frame(&residual, photons);
@@ -541,7 +601,7 @@ impl System {
         let sr =
             (-(2.0 * std::f64::consts::PI * rms * 1e-9 / cfg.science.wavelength).powi(2)).exp();
         times.sort_by(f64::total_cmp);
-        Ok(RunResult {
+        let result = RunResult {
             processor: processor.name(),
             sr_marechal_2200nm: sr,
             sr_long_exposure_k: le_sum / recorded.len().max(1) as f64,
@@ -550,7 +610,77 @@ impl System {
             ms_per_iteration_median: times.get(times.len() / 2).copied().unwrap_or(f64::NAN),
             photons_per_frame_mean: photons,
             modes: nm,
-        })
+        };
+        let rec = Recordings {
+            psf: psf.map(|a| a.finish()),
+            kl_coefficients: n_rec.map(|n| (n, coeffs)),
+        };
+        Ok((result, rec))
+    }
+}
+
+/// Long-exposure PSF: |FFT(pupil · exp(iφ))|² summed over steps on a zero-padded grid.
+struct PsfAccumulator {
+    res: usize,
+    side: usize,
+    pupil: Vec<f64>,
+    sum: Vec<f64>,
+    steps: usize,
+    fft: std::sync::Arc<dyn rustfft::Fft<f64>>,
+}
+
+impl PsfAccumulator {
+    fn new(res: usize, pad: usize, pupil: &[f64]) -> Self {
+        let side = res * pad;
+        let mut planner = rustfft::FftPlanner::<f64>::new();
+        PsfAccumulator {
+            res,
+            side,
+            pupil: pupil.to_vec(),
+            sum: vec![0.0; side * side],
+            steps: 0,
+            fft: planner.plan_fft_forward(side),
+        }
+    }
+
+    fn add(&mut self, residual: &[f64], mean: f64, k: f64) {
+        use rustfft::num_complex::Complex;
+        let (n, res) = (self.side, self.res);
+        let mut buf = vec![Complex::new(0.0, 0.0); n * n];
+        for i in 0..res {
+            for j in 0..res {
+                let a = self.pupil[i * res + j];
+                if a > 0.0 {
+                    buf[i * n + j] = Complex::from_polar(a, k * (residual[i * res + j] - mean));
+                }
+            }
+        }
+        self.fft.process(&mut buf[..res * n]);
+        let mut col = vec![Complex::new(0.0, 0.0); n];
+        for j in 0..n {
+            for i in 0..n {
+                col[i] = buf[i * n + j];
+            }
+            self.fft.process(&mut col);
+            for (i, c) in col.iter().enumerate() {
+                self.sum[i * n + j] += c.norm_sqr();
+            }
+        }
+        self.steps += 1;
+    }
+
+    /// Centred PSF normalised by the diffraction-limited peak (Σ pupil)² per step.
+    fn finish(self) -> (usize, Vec<f64>) {
+        let n = self.side;
+        let a: f64 = self.pupil.iter().sum();
+        let norm = 1.0 / (a * a * self.steps.max(1) as f64);
+        let mut out = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                out[((i + n / 2) % n) * n + (j + n / 2) % n] = self.sum[i * n + j] * norm;
+            }
+        }
+        (n, out)
     }
 }
 
