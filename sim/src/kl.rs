@@ -132,13 +132,27 @@ pub fn kl_modes(dm: &Dm, tel: &TelescopeConfig, l0: f64) -> Result<(Vec<f64>, us
         })
         .collect();
     // M = Fᵀ (B F)
+    // influence functions actuator-major, so the dot products below are contiguous
+    let mut ft = vec![0.0; na * np];
+    for (k, row) in f.chunks_exact(na).enumerate() {
+        for (i, v) in row.iter().enumerate() {
+            ft[i * np + k] = *v;
+        }
+    }
+    let dot = |x: &[f64], y: &[f64]| -> f64 {
+        let mut acc = [0.0f64; 8];
+        for (a, b) in x.chunks_exact(8).zip(y.chunks_exact(8)) {
+            for l in 0..8 {
+                acc[l] += a[l] * b[l];
+            }
+        }
+        let r = x.len() - x.len() % 8;
+        acc.iter().sum::<f64>() + x[r..].iter().zip(&y[r..]).map(|(a, b)| a * b).sum::<f64>()
+    };
     let mut cov = vec![0.0; na * na];
     for i in 0..na {
         for j in 0..=i {
-            let mut s = 0.0;
-            for (k, v) in bf[j].iter().enumerate() {
-                s += f[k * na + i] * v;
-            }
+            let s = dot(&ft[i * np..(i + 1) * np], &bf[j]);
             cov[i * na + j] = s;
             cov[j * na + i] = s;
         }

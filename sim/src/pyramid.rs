@@ -200,47 +200,54 @@ impl Pyramid {
             })
             .collect();
         let d = self.detector_size();
+        let zero = Complex::new(0.0f32, 0.0);
+        let scratch_len = self
+            .fwd
+            .get_inplace_scratch_len()
+            .max(self.inv.get_inplace_scratch_len());
         let images: Vec<Vec<f64>> = self
             .tilts
             .par_iter()
-            .map(|tilt| {
-                let zero = Complex::new(0.0f32, 0.0);
-                let mut a = vec![zero; n * n];
-                let mut b = vec![zero; n * n];
-                let mut scratch = vec![
-                    zero;
+            .map_init(
+                // buffers reused by each worker: `a` is cleared below, `b` is fully overwritten
+                || {
+                    (
+                        vec![zero; n * n],
+                        vec![zero; n * n],
+                        vec![zero; scratch_len],
+                    )
+                },
+                |(a, b, scratch), tilt| {
+                    a.fill(zero);
+                    for i in 0..res {
+                        let row = &mut a[(off + i) * n + off..(off + i) * n + off + res];
+                        for (j, v) in row.iter_mut().enumerate() {
+                            *v = field[i * res + j] * tilt[i * res + j];
+                        }
+                    }
+                    // rows (only the pupil's rows are non-zero), transpose, rows again: b = FFT2(a)ᵀ
                     self.fwd
-                        .get_inplace_scratch_len()
-                        .max(self.inv.get_inplace_scratch_len())
-                ];
-                for i in 0..res {
-                    let row = &mut a[(off + i) * n + off..(off + i) * n + off + res];
-                    for (j, v) in row.iter_mut().enumerate() {
-                        *v = field[i * res + j] * tilt[i * res + j];
+                        .process_with_scratch(&mut a[off * n..(off + res) * n], scratch);
+                    transpose(a, b, n);
+                    self.fwd.process_with_scratch(b, scratch);
+                    for (x, m) in b.iter_mut().zip(&self.mask_t) {
+                        *x *= m;
                     }
-                }
-                // rows (only the pupil's rows are non-zero), transpose, rows again: b = FFT2(a)ᵀ
-                self.fwd
-                    .process_with_scratch(&mut a[off * n..(off + res) * n], &mut scratch);
-                transpose(&a, &mut b, n);
-                self.fwd.process_with_scratch(&mut b, &mut scratch);
-                for (x, m) in b.iter_mut().zip(&self.mask_t) {
-                    *x *= m;
-                }
-                // inverse: rows of the transposed field, transpose back, rows
-                self.inv.process_with_scratch(&mut b, &mut scratch);
-                transpose(&b, &mut a, n);
-                self.inv.process_with_scratch(&mut a, &mut scratch);
-                // intensity binned to the detector
-                let mut img = vec![0.0f64; d * d];
-                for i in 0..n {
-                    let orow = &mut img[(i / self.bin) * d..(i / self.bin + 1) * d];
-                    for (j, c) in a[i * n..(i + 1) * n].iter().enumerate() {
-                        orow[j / self.bin] += c.norm_sqr() as f64;
+                    // inverse: rows of the transposed field, transpose back, rows
+                    self.inv.process_with_scratch(b, scratch);
+                    transpose(b, a, n);
+                    self.inv.process_with_scratch(a, scratch);
+                    // intensity binned to the detector
+                    let mut img = vec![0.0f64; d * d];
+                    for (i, row) in a.chunks_exact(n).enumerate() {
+                        let orow = &mut img[(i / self.bin) * d..(i / self.bin + 1) * d];
+                        for (o, px) in orow.iter_mut().zip(row.chunks_exact(self.bin)) {
+                            *o += px.iter().map(|c| c.norm_sqr()).sum::<f32>() as f64;
+                        }
                     }
-                }
-                img
-            })
+                    img
+                },
+            )
             .collect();
         let mut out = vec![0.0; d * d];
         for img in &images {
@@ -259,14 +266,27 @@ impl Pyramid {
     }
 }
 
-/// `dst = srcᵀ` for `n × n` matrices, in 16 × 16 blocks.
+/// `dst = srcᵀ` for `n × n` matrices, in 8 × 8 blocks.
 fn transpose(src: &[Complex<f32>], dst: &mut [Complex<f32>], n: usize) {
-    const B: usize = 16;
+    const B: usize = 8;
+    if !n.is_multiple_of(B) {
+        for i in 0..n {
+            for j in 0..n {
+                dst[j * n + i] = src[i * n + j];
+            }
+        }
+        return;
+    }
     for i0 in (0..n).step_by(B) {
         for j0 in (0..n).step_by(B) {
-            for i in i0..(i0 + B).min(n) {
-                for j in j0..(j0 + B).min(n) {
-                    dst[j * n + i] = src[i * n + j];
+            let mut blk = [[Complex::new(0.0f32, 0.0); B]; B];
+            for (r, brow) in blk.iter_mut().enumerate() {
+                brow.copy_from_slice(&src[(i0 + r) * n + j0..(i0 + r) * n + j0 + B]);
+            }
+            for c in 0..B {
+                let d = &mut dst[(j0 + c) * n + i0..(j0 + c) * n + i0 + B];
+                for (r, v) in d.iter_mut().enumerate() {
+                    *v = blk[r][c];
                 }
             }
         }

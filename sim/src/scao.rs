@@ -408,13 +408,14 @@ impl System {
         let columns: Vec<Result<Vec<f64>, SimError>> = (0..n_modes)
             .into_par_iter()
             .map(|k| {
+                // the pull is the push with the opposite sign: one DM evaluation per mode
                 let mut opd = vec![0.0; res * res];
+                let cmd: Vec<f64> = (0..na).map(|i| amp * m2c[i * n_avail + k]).collect();
+                dm.opd_into(&cmd, &mut opd);
                 let mut slopes = [vec![], vec![]];
                 for (si, sign) in [1.0, -1.0].iter().enumerate() {
-                    let cmd: Vec<f64> =
-                        (0..na).map(|i| sign * amp * m2c[i * n_avail + k]).collect();
-                    dm.opd_into(&cmd, &mut opd);
-                    let f = pyramid.frame(&opd, 1.0);
+                    let signed: Vec<f64> = opd.iter().map(|o| sign * o).collect();
+                    let f = pyramid.frame(&signed, 1.0);
                     slopes[si] = geometry.slopes_checked(frame_view(&f, d).view())?;
                 }
                 Ok((0..ns)

@@ -208,13 +208,20 @@ fn recordings_psf_and_modal_coefficients() {
     cfg.run.iterations = 10;
     cfg.run.discard = 2;
     let sys = System::new(cfg).unwrap();
-    let opts = RunOptions { psf_padding: Some(2), kl_coefficients: Some(5) };
+    let opts = RunOptions {
+        psf_padding: Some(2),
+        kl_coefficients: Some(5),
+    };
     let (r, rec) = sys.run_with(&mut NoProcessing, &opts, |_| {}).unwrap();
     let (side, psf) = rec.psf.unwrap();
     assert_eq!(side, 160);
     let peak = psf.iter().copied().fold(0.0, f64::max);
     let centre = psf[(side / 2) * side + side / 2];
-    assert!((centre - r.sr_long_exposure_k).abs() < 1e-9, "{centre} vs {}", r.sr_long_exposure_k);
+    assert!(
+        (centre - r.sr_long_exposure_k).abs() < 1e-9,
+        "{centre} vs {}",
+        r.sr_long_exposure_k
+    );
     assert!(peak >= centre && peak <= 1.0 + 1e-9);
     let (n, c) = rec.kl_coefficients.unwrap();
     assert_eq!((n, c.len()), (5, 50));
