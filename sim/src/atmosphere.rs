@@ -148,19 +148,8 @@ impl PhaseScreen {
 }
 
 fn fft2_inverse_unnormalised(buf: &mut [Complex<f64>], n: usize) {
-    let mut planner = FftPlanner::<f64>::new();
-    let fft = planner.plan_fft_inverse(n);
-    fft.process(buf);
-    let mut col = vec![Complex::new(0.0, 0.0); n];
-    for j in 0..n {
-        for i in 0..n {
-            col[i] = buf[i * n + j];
-        }
-        fft.process(&mut col);
-        for i in 0..n {
-            buf[i * n + j] = col[i];
-        }
-    }
+    let fft = FftPlanner::<f64>::new().plan_fft_inverse(n);
+    crate::fft::fft2(fft.as_ref(), buf, n, 0..n);
 }
 
 /// One frozen-flow layer.

@@ -98,17 +98,7 @@ pub fn kl_modes(dm: &Dm, tel: &TelescopeConfig, l0: f64) -> Result<(Vec<f64>, us
     let fwd = planner.plan_fft_forward(m);
     let inv = planner.plan_fft_inverse(m);
     let fft2 = |buf: &mut [Complex<f64>], fft: &std::sync::Arc<dyn rustfft::Fft<f64>>| {
-        fft.process(buf);
-        let mut col = vec![Complex::new(0.0, 0.0); m];
-        for j in 0..m {
-            for i in 0..m {
-                col[i] = buf[i * m + j];
-            }
-            fft.process(&mut col);
-            for i in 0..m {
-                buf[i * m + j] = col[i];
-            }
-        }
+        crate::fft::fft2(fft.as_ref(), buf, m, 0..m)
     };
     let mut kernel: Vec<Complex<f64>> = table.iter().map(|&v| Complex::new(v, 0.0)).collect();
     fft2(&mut kernel, &fwd);

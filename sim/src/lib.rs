@@ -8,6 +8,7 @@
 
 pub mod atmosphere;
 pub mod dm;
+mod fft;
 pub mod kl;
 pub mod linalg;
 pub mod pyramid;

@@ -656,16 +656,9 @@ impl PsfAccumulator {
                 }
             }
         }
-        self.fft.process(&mut buf[..res * n]);
-        let mut col = vec![Complex::new(0.0, 0.0); n];
-        for j in 0..n {
-            for i in 0..n {
-                col[i] = buf[i * n + j];
-            }
-            self.fft.process(&mut col);
-            for (i, c) in col.iter().enumerate() {
-                self.sum[i * n + j] += c.norm_sqr();
-            }
+        crate::fft::fft2(self.fft.as_ref(), &mut buf, n, 0..res);
+        for (s, c) in self.sum.iter_mut().zip(&buf) {
+            *s += c.norm_sqr();
         }
         self.steps += 1;
     }
