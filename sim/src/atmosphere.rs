@@ -178,6 +178,16 @@ pub struct AtmosphereConfig {
     pub layers: Vec<Layer>,
     /// Screen size (pixels per side, at the pupil sampling).
     pub screen_pixels: usize,
+    /// Screens are generated this many times finer than the pupil sampling and point-sampled at
+    /// the pupil pixels by bilinear interpolation: sub-pixel motion then smooths the turbulence
+    /// far less (at the DM pitch, 4 pupil pixels, the mean power loss of bilinear interpolation
+    /// is 33 % at 1×, 10 % at 2×).
+    #[serde(default = "one")]
+    pub oversampling: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Multi-layer frozen-flow atmosphere sampled on a pupil grid.
@@ -193,9 +203,10 @@ impl Atmosphere {
         let mut screens = Vec::with_capacity(config.layers.len());
         let mut k = 0u64;
         while screens.len() < config.layers.len() {
+            let ovs = config.oversampling.max(1);
             let (a, b) = PhaseScreen::pair(
-                config.screen_pixels,
-                dx,
+                config.screen_pixels * ovs,
+                dx / ovs as f64,
                 config.r0,
                 config.l0,
                 seed ^ (k << 32),
@@ -222,15 +233,17 @@ impl Atmosphere {
     /// OPD (m) on an `n × n` pupil grid at time `t` (s), summed over layers, into `out`.
     pub fn opd_into(&self, t: f64, n: usize, out: &mut [f64]) {
         out[..n * n].fill(0.0);
+        let ovs = self.config.oversampling.max(1);
         for (s, l) in self.screens.iter().zip(&self.config.layers) {
             let th = l.wind_direction_deg.to_radians();
-            let shift = l.wind_speed * t / s.dx;
+            let shift = l.wind_speed * t / s.dx; // in screen pixels
             let m = s.n;
             let (oy, ox) = (
                 (shift * th.sin()).rem_euclid(m as f64),
                 (shift * th.cos()).rem_euclid(m as f64),
             );
-            // the same bilinear weights for every pixel of the layer
+            // pupil pixel (i, j) sits at screen pixel (i·ovs + oy, j·ovs + ox): the same
+            // bilinear weights for every pixel of the layer
             let (y0, x0) = (oy.floor(), ox.floor());
             let (fy, fx) = (oy - y0, ox - x0);
             let (y0, x0) = (y0 as usize % m, x0 as usize % m);
@@ -240,18 +253,20 @@ impl Atmosphere {
                 fy * (1.0 - fx),
                 fy * fx,
             ];
-            let mut r0 = vec![0.0; n + 1];
-            let mut r1 = vec![0.0; n + 1];
+            let (mut a0, mut a1, mut b0, mut b1) =
+                (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
             for i in 0..n {
-                let (ya, yb) = ((y0 + i) % m, (y0 + i + 1) % m);
-                for j in 0..=n {
-                    let x = (x0 + j) % m;
-                    r0[j] = s.opd[ya * m + x];
-                    r1[j] = s.opd[yb * m + x];
+                let (ya, yb) = ((y0 + i * ovs) % m, (y0 + i * ovs + 1) % m);
+                for j in 0..n {
+                    let (xa, xb) = ((x0 + j * ovs) % m, (x0 + j * ovs + 1) % m);
+                    a0[j] = s.opd[ya * m + xa];
+                    a1[j] = s.opd[ya * m + xb];
+                    b0[j] = s.opd[yb * m + xa];
+                    b1[j] = s.opd[yb * m + xb];
                 }
                 let o = &mut out[i * n..(i + 1) * n];
                 for j in 0..n {
-                    o[j] += w[0] * r0[j] + w[1] * r0[j + 1] + w[2] * r1[j] + w[3] * r1[j + 1];
+                    o[j] += w[0] * a0[j] + w[1] * a1[j] + w[2] * b0[j] + w[3] * b1[j];
                 }
             }
         }
