@@ -318,6 +318,50 @@ impl System {
         if config.control.delay == 0 {
             return bad("control.delay", "must be ≥ 1".into());
         }
+        if config.run.iterations == 0 || config.run.discard >= config.run.iterations {
+            return bad(
+                "run.discard",
+                format!(
+                    "must be smaller than run.iterations ({} ≥ {})",
+                    config.run.discard, config.run.iterations
+                ),
+            );
+        }
+        let positive = [
+            ("telescope.diameter", tel.diameter),
+            ("telescope.frequency", tel.frequency),
+            ("atmosphere.r0", config.atmosphere.r0),
+            ("atmosphere.l0", config.atmosphere.l0),
+            ("photometry.wavelength", config.photometry.wavelength),
+            ("science.wavelength", config.science.wavelength),
+            ("control.push_pull", config.control.push_pull),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, format!("must be finite and > 0, got {v}"));
+            }
+        }
+        if !config.run.magnitude.is_finite() {
+            return bad("run.magnitude", "must be finite".into());
+        }
+        if !(config.detector.ron.is_finite() && config.detector.ron >= 0.0) {
+            return bad(
+                "detector.ron",
+                format!("must be finite and ≥ 0, got {}", config.detector.ron),
+            );
+        }
+        if config.atmosphere.screen_pixels < tel.resolution {
+            return bad(
+                "atmosphere.screen_pixels",
+                "must be at least telescope.resolution".into(),
+            );
+        }
+        if !(0.0..1.0).contains(&config.dm.coupling) || config.dm.coupling == 0.0 {
+            return bad(
+                "dm.coupling",
+                format!("must be in (0, 1), got {}", config.dm.coupling),
+            );
+        }
         let pyramid = Pyramid::new(&config.pyramid, tel, config.photometry.wavelength);
         let dm = Dm::new(&config.dm, tel);
         let (m2c, n_avail) = match &config.control.modal_basis {

@@ -227,3 +227,37 @@ fn recordings_psf_and_modal_coefficients() {
     assert_eq!((n, c.len()), (5, 50));
     assert!(c.iter().all(|v| v.is_finite()));
 }
+
+#[test]
+fn bad_configurations_are_errors_naming_the_key() {
+    for (edit, key) in [
+        (
+            Box::new(|c: &mut ScaoConfig| c.run.discard = c.run.iterations)
+                as Box<dyn Fn(&mut ScaoConfig)>,
+            "run.discard",
+        ),
+        (
+            Box::new(|c: &mut ScaoConfig| c.atmosphere.r0 = -1.0),
+            "atmosphere.r0",
+        ),
+        (
+            Box::new(|c: &mut ScaoConfig| c.detector.ron = f64::NAN),
+            "detector.ron",
+        ),
+        (
+            Box::new(|c: &mut ScaoConfig| c.dm.coupling = 1.5),
+            "dm.coupling",
+        ),
+        (
+            Box::new(|c: &mut ScaoConfig| c.control.delay = 0),
+            "control.delay",
+        ),
+    ] {
+        let mut cfg = vlt(10.0);
+        edit(&mut cfg);
+        let err = System::new(cfg).err().expect("an error");
+        assert!(err.to_string().contains(key), "{err}");
+    }
+    let bad = tetrad_sim::scao::ScaoConfig::from_toml_str("[telescope]\ndiamter = 8.0\n");
+    assert!(bad.is_err());
+}
