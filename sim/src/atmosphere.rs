@@ -130,21 +130,6 @@ impl PhaseScreen {
             PhaseScreen { n, dx, opd: im },
         )
     }
-
-    /// Bilinear sample at (row, col) in pixels, periodic.
-    #[inline]
-    pub fn sample(&self, y: f64, x: f64) -> f64 {
-        let n = self.n as f64;
-        let y = y.rem_euclid(n);
-        let x = x.rem_euclid(n);
-        let (y0, x0) = (y.floor(), x.floor());
-        let (fy, fx) = (y - y0, x - x0);
-        let (y0, x0) = (y0 as usize % self.n, x0 as usize % self.n);
-        let (y1, x1) = ((y0 + 1) % self.n, (x0 + 1) % self.n);
-        let at = |r: usize, c: usize| self.opd[r * self.n + c];
-        (1.0 - fy) * ((1.0 - fx) * at(y0, x0) + fx * at(y0, x1))
-            + fy * ((1.0 - fx) * at(y1, x0) + fx * at(y1, x1))
-    }
 }
 
 fn fft2_inverse_unnormalised(buf: &mut [Complex<f64>], n: usize) {
