@@ -97,12 +97,14 @@ impl Denoiser {
 
     /// A buffer of `len` values with arbitrary contents, from the pool.
     fn take(&self, len: usize) -> Vec<f32> {
-        let mut b = self
-            .buffers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .pop()
-            .unwrap_or_default();
+        let mut pool = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
+        // the most recently returned buffer that is large enough (no reallocation), else any
+        let pick = pool.iter().rposition(|b| b.capacity() >= len);
+        let mut b = match pick {
+            Some(i) => pool.swap_remove(i),
+            None => pool.pop().unwrap_or_default(),
+        };
+        drop(pool);
         b.resize(len, 0.0);
         b
     }
