@@ -105,8 +105,51 @@ pub enum BasisError {
         shape: VolumeShape,
     },
     /// An unknown basis name.
-    #[error("unknown basis '{0}': expected one of bior1.5, bior4.4, haar, dct")]
+    #[error(
+        "unknown basis '{0}': expected one of bior1.5, bior4.4, haar, dct, pca:FILE.npz, dict:FILE.npz"
+    )]
     UnknownBasis(String),
+    /// The transform does not offer this operation.
+    #[error("basis {basis} does not support {what}")]
+    Unsupported {
+        /// Basis (plan) name.
+        basis: String,
+        /// The operation.
+        what: String,
+    },
+}
+
+/// The noise of each coefficient, as the filter hands it to [`VolumeTransform::shrink`].
+#[derive(Clone, Copy, Debug)]
+pub enum CoefficientNoise<'a> {
+    /// White noise of standard deviation σ in the volume: coefficient `i` has
+    /// `σ · noise_gains()[i]`.
+    Uniform(f32),
+    /// The standard deviation of every coefficient, in coefficient order (e.g. the square root of
+    /// [`VolumeTransform::coefficient_variance`] for a per-pixel variance map).
+    PerCoefficient(&'a [f32]),
+}
+
+/// Hard threshold: zero every coefficient with `|c| < α·σᵢ`, where `σᵢ` is the coefficient's
+/// noise (see [`CoefficientNoise`]); coefficients with gain 0 are always kept.
+pub fn hard_threshold(coeffs: &mut [f32], gains: &[f32], noise: CoefficientNoise<'_>, alpha: f32) {
+    match noise {
+        CoefficientNoise::Uniform(sigma) => {
+            let thr = alpha * sigma;
+            for (v, g) in coeffs.iter_mut().zip(gains) {
+                if v.abs() < thr * g {
+                    *v = 0.0;
+                }
+            }
+        }
+        CoefficientNoise::PerCoefficient(sd) => {
+            for ((v, g), s) in coeffs.iter_mut().zip(gains).zip(sd) {
+                if *g != 0.0 && v.abs() < alpha * s {
+                    *v = 0.0;
+                }
+            }
+        }
+    }
 }
 
 /// A linear transform of one volume shape. Object safe; every method takes `&self`, so one plan is
@@ -123,6 +166,33 @@ pub trait VolumeTransform: Send + Sync + Debug {
     /// Noise standard deviation of each coefficient for unit white noise in the input, in
     /// coefficient order; 0 for coefficients that must never be thresholded.
     fn noise_gains(&self) -> &[f32];
+
+    /// Shrink the coefficients of a forward-transformed volume in place, given their noise and the
+    /// threshold factor α. The default is the hard threshold of [`hard_threshold`]; a learned
+    /// dictionary overrides it with sparse coding to the noise level.
+    fn shrink(&self, coeffs: &mut [f32], noise: CoefficientNoise<'_>, alpha: f32) {
+        hard_threshold(coeffs, self.noise_gains(), noise, alpha);
+    }
+
+    /// Exact noise variance of every coefficient when the voxels carry independent noise of
+    /// variance `voxel_variance` (volume order): `out[i] = Σⱼ Tᵢⱼ² · v[j]` for the analysis
+    /// matrix `T`. Both slices have the volume's length. With a constant `v = σ²` this is
+    /// `σ² · gain[i]²`.
+    ///
+    /// # Errors
+    /// [`BasisError::Unsupported`] for a transform that does not implement it (the default), and
+    /// [`BasisError::BufferLength`] for slices of the wrong length.
+    fn coefficient_variance(
+        &self,
+        voxel_variance: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), BasisError> {
+        let _ = (voxel_variance, out);
+        Err(BasisError::Unsupported {
+            basis: self.name().to_string(),
+            what: "per-coefficient variance propagation".into(),
+        })
+    }
 
     /// Scratch values the transforms use (a caller that keeps a scratch buffer of this length
     /// avoids any allocation or zeroing in [`VolumeTransform::forward_unchecked`] and
@@ -165,6 +235,18 @@ pub trait Basis: Send + Sync + Debug {
     fn spatial_multiple(&self) -> usize;
     /// Plan the transform for `shape`.
     fn plan(&self, shape: VolumeShape) -> Result<Arc<dyn VolumeTransform>, BasisError>;
+    /// Plan the transform for a volume whose pixel `(0, 0)` sits at frame pixel `origin`
+    /// (row, col): the filter's frame translations move the tile grid, and a position-aware
+    /// basis (one trained per tile position of the pupil geometry) needs to know where each
+    /// tile lies. Position-independent bases ignore `origin` (the default).
+    fn plan_at(
+        &self,
+        shape: VolumeShape,
+        origin: (usize, usize),
+    ) -> Result<Arc<dyn VolumeTransform>, BasisError> {
+        let _ = origin;
+        self.plan(shape)
+    }
 }
 
 /// The built-in bases, as named in configs and on the command line.

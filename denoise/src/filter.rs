@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use ndarray::{Array2, ArrayView2};
-use tetrad_bases::{Basis, VolumeShape, VolumeTransform};
+use tetrad_bases::{Basis, CoefficientNoise, VolumeShape, VolumeTransform};
 use tetrad_noise::NoiseModel;
 
 use crate::DenoiseError;
@@ -27,8 +27,21 @@ pub struct Denoised {
 struct FramePlan {
     rows: usize,
     cols: usize,
-    transform: Arc<dyn VolumeTransform>,
+    /// One transform per translation (in the order of `translation_pixels`), planned with the
+    /// frame position of the translated tile grid.
+    transforms: Vec<(usize, Arc<dyn VolumeTransform>)>,
     matcher: Matcher,
+}
+
+impl FramePlan {
+    fn transform(&self, t: usize) -> &Arc<dyn VolumeTransform> {
+        let i = self
+            .transforms
+            .iter()
+            .position(|(s, _)| *s == t)
+            .unwrap_or(0);
+        &self.transforms[i].1
+    }
 }
 
 /// The paper's full-frame denoiser. Build once, call per frame; `&self` methods, safe to share
@@ -244,7 +257,12 @@ impl Denoiser {
             rows: h,
             cols: w,
         };
-        let transform = self.basis.plan(shape)?;
+        let transforms = self
+            .config
+            .translation_pixels()
+            .into_iter()
+            .map(|t| Ok((t, self.basis.plan_at(shape, (t % h, t % w))?)))
+            .collect::<Result<Vec<_>, DenoiseError>>()?;
         let matcher = Matcher::new(
             h,
             w,
@@ -256,7 +274,7 @@ impl Denoiser {
         let p = Arc::new(FramePlan {
             rows: h,
             cols: w,
-            transform,
+            transforms,
             matcher,
         });
         plans.insert((h, w), p.clone());
@@ -279,7 +297,8 @@ impl Denoiser {
         let g = roll2(padded, h, w, t, t);
         let matches = plan.matcher.match_frame(&g);
         let bi = BlockIndex::new(&matches, n, h, w);
-        let shape = plan.transform.shape();
+        let transform = plan.transform(t);
+        let shape = transform.shape();
         let len = shape.len();
         // cycle spinning: the second volume is the first circularly shifted by (1, 1, 1)
         let spins: &[usize] = if self.config.cycle_spin {
@@ -295,8 +314,8 @@ impl Denoiser {
                     let mut v = self.take(len);
                     assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
                     // a scratch of the transform's own length: no re-zeroing per call
-                    let mut scratch = self.take(plan.transform.scratch_len());
-                    plan.transform.forward_unchecked(&mut v, &mut scratch);
+                    let mut scratch = self.take(transform.scratch_len());
+                    transform.forward_unchecked(&mut v, &mut scratch);
                     let mut out = Vec::with_capacity(alphas.len());
                     for (ai, &a) in alphas.iter().enumerate() {
                         let mut c = if ai + 1 == alphas.len() {
@@ -306,8 +325,8 @@ impl Denoiser {
                             c.copy_from_slice(&v);
                             c
                         };
-                        threshold(&mut c, plan.transform.noise_gains(), (a as f32) * sigma);
-                        plan.transform.inverse_unchecked(&mut c, &mut scratch);
+                        transform.shrink(&mut c, CoefficientNoise::Uniform(sigma), a as f32);
+                        transform.inverse_unchecked(&mut c, &mut scratch);
                         out.push(c);
                     }
                     self.give(scratch);
@@ -533,15 +552,6 @@ fn average_unshifted(est: &mut [f32], c: &[f32], shape: VolumeShape) {
                 *ez = (*ez + sz) * 0.5;
             }
             e[k - 1] = (e[k - 1] + s[0]) * 0.5;
-        }
-    }
-}
-
-/// Hard threshold: zero every coefficient with |c| < thr·gain (gain 0: kept).
-fn threshold(c: &mut [f32], gains: &[f32], thr: f32) {
-    for (v, g) in c.iter_mut().zip(gains) {
-        if v.abs() < thr * g {
-            *v = 0.0;
         }
     }
 }
