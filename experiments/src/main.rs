@@ -573,6 +573,7 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
     let options = RunOptions {
         psf_padding: a.psf.as_ref().map(|_| 4),
         kl_coefficients: a.kl_coefficients.as_ref().map(|_| usize::MAX),
+        frame_stride: None,
     };
     let (r, cal, rec) = pool.install(|| {
         run_loop_with(

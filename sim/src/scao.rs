@@ -232,6 +232,22 @@ pub struct RunOptions {
     pub psf_padding: Option<usize>,
     /// Record the coefficients of the residual on the first N modes at every step.
     pub kl_coefficients: Option<usize>,
+    /// Record the detector frames (noiseless expectation and the noisy frame the loop read,
+    /// before the frame processor) every `stride` steps after the discarded ones.
+    pub frame_stride: Option<usize>,
+}
+
+/// Detector frames recorded during a run ([`RunOptions::frame_stride`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RecordedFrames {
+    /// Frame side (pixels); frames are `side × side`, row-major.
+    pub side: usize,
+    /// Loop step of each recorded frame.
+    pub steps: Vec<usize>,
+    /// Noise-free expected frames (e-), `[frames][side²]` concatenated.
+    pub noiseless: Vec<f32>,
+    /// The noisy frames as read (e-), same layout.
+    pub noisy: Vec<f32>,
 }
 
 /// What [`RunOptions`] asked for.
@@ -242,6 +258,8 @@ pub struct Recordings {
     pub psf: Option<(usize, Vec<f64>)>,
     /// Residual modal coefficients (m RMS), `[steps][modes]`.
     pub kl_coefficients: Option<(usize, Vec<f32>)>,
+    /// Detector frames.
+    pub frames: Option<RecordedFrames>,
 }
 
 /// Per-run results.
@@ -564,6 +582,10 @@ impl System {
             None => Vec::new(),
         };
         let mut coeffs: Vec<f32> = Vec::new();
+        let mut frame_rec = options.frame_stride.map(|_| RecordedFrames {
+            side: d,
+            ..Default::default()
+        });
         for step in 0..cfg.run.iterations {
             let t0 = std::time::Instant::now();
             let t = step as f64 / tel.frequency;
@@ -617,6 +639,14 @@ impl System {
                 }
                 *f = v as f32;
             }
+            if let (Some(rec), Some(stride)) = (frame_rec.as_mut(), options.frame_stride)
+                && step >= cfg.run.discard
+                && (step - cfg.run.discard).is_multiple_of(stride.max(1))
+            {
+                rec.steps.push(step);
+                rec.noiseless.extend(expected.iter().map(|&e| e as f32));
+                rec.noisy.extend(frame.iter().copied());
+            }
             processor
                 .process(frame.view_mut())
                 .map_err(|reason| SimError::Processor {
@@ -659,6 +689,7 @@ impl System {
         let rec = Recordings {
             psf: psf.map(|a| a.finish()),
             kl_coefficients: n_rec.map(|n| (n, coeffs)),
+            frames: frame_rec,
         };
         Ok((result, rec))
     }

@@ -211,8 +211,21 @@ fn recordings_psf_and_modal_coefficients() {
     let opts = RunOptions {
         psf_padding: Some(2),
         kl_coefficients: Some(5),
+        frame_stride: Some(3),
     };
     let (r, rec) = sys.run_with(&mut NoProcessing, &opts, |_| {}).unwrap();
+    // frames at steps 2, 5, 8: the noisy frame scatters around its noiseless expectation
+    let frames = rec.frames.as_ref().unwrap();
+    assert_eq!(frames.steps, vec![2, 5, 8]);
+    assert_eq!(frames.noisy.len(), 3 * 48 * 48);
+    assert_eq!(frames.noiseless.len(), 3 * 48 * 48);
+    let total = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>();
+    let (sn, s0) = (total(&frames.noisy), total(&frames.noiseless));
+    assert!(frames.noisy != frames.noiseless);
+    assert!(
+        (sn - s0).abs() < 5.0 * (s0 + 3.0 * 48.0 * 48.0).sqrt(),
+        "{sn} vs {s0}"
+    );
     let (side, psf) = rec.psf.unwrap();
     assert_eq!(side, 160);
     let peak = psf.iter().copied().fold(0.0, f64::max);
