@@ -38,10 +38,12 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 mod dct;
+pub mod learned;
 mod separable;
 pub mod wavelet;
 
 pub use dct::TileDct;
+pub use learned::{BasisSpec, LearnedBasis};
 pub use separable::{SeparablePlan, SeparableWavelet};
 pub use wavelet::{AxisGains, FilterBank, Wavelet, axis_gains, wavedec_1d, waverec_1d};
 
@@ -109,6 +111,12 @@ pub enum BasisError {
         "unknown basis '{0}': expected one of bior1.5, bior4.4, haar, dct, pca:FILE.npz, dict:FILE.npz"
     )]
     UnknownBasis(String),
+    /// A basis file cannot be read (corrupt, truncated, wrong format or version).
+    #[error("basis file: {0}")]
+    File(String),
+    /// A basis does not fit the filter (block size, frame geometry, tile positions).
+    #[error("basis mismatch: {0}")]
+    Mismatch(String),
     /// The transform does not offer this operation.
     #[error("basis {basis} does not support {what}")]
     Unsupported {

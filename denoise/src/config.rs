@@ -1,7 +1,7 @@
 //! The filter's parameters: one serde struct with the paper's defaults, loadable from TOML.
 
 use serde::{Deserialize, Serialize};
-use tetrad_bases::BasisKind;
+use tetrad_bases::{BasisKind, BasisSpec};
 use tetrad_noise::EstimatorKind;
 
 use crate::DenoiseError;
@@ -40,8 +40,9 @@ pub struct DenoiseConfig {
     pub search_window: usize,
     /// Blocks per group K (the reference first), the depth of the volume.
     pub group_size: usize,
-    /// Sparse basis of the 3D transform.
-    pub basis: BasisKind,
+    /// Sparse basis of the 3D transform: `bior1.5`, `bior4.4`, `haar`, `dct`, or a learned basis
+    /// file `pca:FILE.npz` / `dict:FILE.npz` (see [`tetrad_bases::learned`]).
+    pub basis: BasisSpec,
     /// Wavelet levels along rows and columns.
     pub levels: usize,
     /// Haar levels along the group depth.
@@ -73,7 +74,7 @@ impl Default for DenoiseConfig {
             block: 8,
             search_window: 32,
             group_size: 16,
-            basis: BasisKind::Bior15,
+            basis: BasisSpec::Builtin(BasisKind::Bior15),
             levels: 3,
             depth_levels: 3,
             alpha: 1.75,

@@ -63,7 +63,7 @@ impl Denoiser {
     pub fn new(config: DenoiseConfig) -> Result<Self, DenoiseError> {
         let basis = config
             .basis
-            .build(config.block, config.levels, config.depth_levels);
+            .build(config.block, config.levels, config.depth_levels)?;
         let noise: Arc<dyn NoiseModel> = match config.sigma {
             Some(s) => Arc::new(tetrad_noise::FixedSigma { sigma: s as f32 }),
             None => Arc::from(config.estimator.build()),

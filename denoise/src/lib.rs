@@ -42,5 +42,5 @@ pub mod matching;
 pub use config::{DenoiseConfig, MatchingMethod};
 pub use error::DenoiseError;
 pub use filter::{Denoised, Denoiser};
-pub use tetrad_bases::BasisKind;
+pub use tetrad_bases::{BasisKind, BasisSpec};
 pub use tetrad_noise::EstimatorKind;

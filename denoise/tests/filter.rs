@@ -58,7 +58,7 @@ fn denoising_lowers_the_error_for_every_basis() {
         BasisKind::Dct,
     ] {
         let cfg = DenoiseConfig {
-            basis,
+            basis: basis.into(),
             alpha: 2.5,
             ..DenoiseConfig::default()
         };

@@ -8,7 +8,7 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{Array3, Axis};
 use rayon::prelude::*;
-use tetrad_denoise::{BasisKind, DenoiseConfig, Denoiser, EstimatorKind};
+use tetrad_denoise::{BasisSpec, DenoiseConfig, Denoiser, EstimatorKind};
 use tetrad_experiments::loop_run::{DenoiseProcessor, RunFile, load_config};
 use tetrad_experiments::npy::{
     read_frames, write_bytes_atomic, write_f32_atomic, write_frames_atomic,
@@ -161,7 +161,8 @@ struct FilterOpts {
     /// Reference block size N.
     #[arg(long)]
     block: Option<usize>,
-    /// Sparse basis: bior1.5, bior4.4, haar, dct.
+    /// Sparse basis: bior1.5, bior4.4, haar, dct, pca:FILE.npz (learned tile basis),
+    /// dict:FILE.npz (learned dictionary).
     #[arg(long)]
     basis: Option<String>,
     /// Noise estimator: paper, chen, mad.
@@ -196,7 +197,7 @@ impl FilterOpts {
             cfg.block = b;
         }
         if let Some(b) = &self.basis {
-            cfg.basis = b.parse::<BasisKind>()?;
+            cfg.basis = b.parse::<BasisSpec>()?;
         }
         if let Some(e) = &self.estimator {
             cfg.estimator = e
@@ -427,7 +428,7 @@ fn cmd_evaluate(
     }
     println!(
         "OOPAO VLT frames, basis {}, estimator {}, block {} ({} frames per magnitude)",
-        cfg.basis.name(),
+        cfg.basis,
         cfg.sigma
             .map(|s| format!("fixed sigma {s}"))
             .unwrap_or_else(|| cfg.estimator.name().to_string()),
