@@ -28,11 +28,24 @@ fn synthetic_tiles(count: usize, seed: u64) -> Vec<f32> {
     let mut out = Vec::with_capacity(count * dim);
     for _ in 0..count {
         let c: Vec<f64> = (0..6)
-            .map(|k| ({ let u: f64 = StandardUniform.sample(&mut rng); u } - 0.5) * 4.0 / (k + 1) as f64)
+            .map(|k| {
+                ({
+                    let u: f64 = StandardUniform.sample(&mut rng);
+                    u
+                } - 0.5)
+                    * 4.0
+                    / (k + 1) as f64
+            })
             .collect();
         for i in 0..dim {
             let v: f64 = (0..6).map(|k| c[k] * basis[k][i]).sum();
-            out.push((v + 0.01 * ({ let u: f64 = StandardUniform.sample(&mut rng); u } - 0.5)) as f32);
+            out.push(
+                (v + 0.01
+                    * ({
+                        let u: f64 = StandardUniform.sample(&mut rng);
+                        u
+                    } - 0.5)) as f32,
+            );
         }
     }
     out
@@ -71,7 +84,10 @@ fn tile_file(seed: u64, classes: TileClasses) -> LearnedBasis {
     let frames: Vec<f32> = (0..40 * 256)
         .map(|i| {
             let (y, x) = (((i % 256) / 16) as f32, (i % 16) as f32);
-            10.0 + (0.3 * y).sin() * 5.0 + (0.5 * x).cos() * 3.0 + { let u: f32 = StandardUniform.sample(&mut rng); u }
+            10.0 + (0.3 * y).sin() * 5.0 + (0.5 * x).cos() * 3.0 + {
+                let u: f32 = StandardUniform.sample(&mut rng);
+                u
+            }
         })
         .collect();
     let tiles = extract_tiles(&frames, (16, 16), 8, &[0], classes, true).unwrap();

@@ -1,5 +1,7 @@
 //! `tetrad`: denoise PyWFS frames, benchmark the denoiser, score it on the OOPAO reference frames.
 
+mod cli_learned;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -61,6 +63,47 @@ enum Command {
         #[arg(long, default_value_t = 1.75)]
         alpha: f64,
     },
+    /// Train an orthonormal tile basis (PCA, optionally refined by unitary transform learning)
+    /// from noiseless frames of the bundled loop (or --frames-from).
+    TrainPca {
+        #[command(flatten)]
+        train: cli_learned::TrainArgs,
+        /// Leading PCA components fitted by linfa (the basis is completed to N² atoms).
+        #[arg(long, default_value_t = 12)]
+        components: usize,
+        /// Tile classes: shared (one basis), quadrant (per tile position modulo the pupil
+        /// quadrant, shared by the four pupils), position (per tile position).
+        #[arg(long, default_value = "shared")]
+        classes: String,
+        /// Rounds of unitary transform learning after PCA (0: plain PCA).
+        #[arg(long, default_value_t = 0)]
+        unitary_iterations: usize,
+        /// Coefficients kept per tile in unitary learning.
+        #[arg(long, default_value_t = 8)]
+        sparsity: usize,
+    },
+    /// Train a K-SVD dictionary from noiseless frames of the bundled loop (or --frames-from).
+    TrainDict {
+        #[command(flatten)]
+        train: cli_learned::TrainArgs,
+        /// Atoms.
+        #[arg(long, default_value_t = 256)]
+        atoms: usize,
+        /// Atoms per tile in the training sparse coding.
+        #[arg(long, default_value_t = 4)]
+        sparsity: usize,
+        /// K-SVD iterations.
+        #[arg(long, default_value_t = 10)]
+        iterations: usize,
+        /// At most this many training tiles (evenly spaced subset).
+        #[arg(long, default_value_t = 10_000)]
+        max_tiles: usize,
+    },
+    /// Comparison experiments (Markdown table, JSON and PNG in --out).
+    Experiment {
+        #[command(subcommand)]
+        what: ExperimentCommand,
+    },
     /// Score the denoiser on the bundled OOPAO frames (mag 14 and 16): modal error ratio, modal
     /// gain and flux change for several α.
     Evaluate {
@@ -79,6 +122,13 @@ enum Command {
         #[command(flatten)]
         opts: FilterOpts,
     },
+}
+
+#[derive(Subcommand)]
+enum ExperimentCommand {
+    /// bior1.5, bior4.4, DCT, PCA variants, a learned unitary transform and a K-SVD dictionary
+    /// (trained on our loop's frames) on the OOPAO frames and on our loop's frames.
+    CompareBases(cli_learned::CompareBasesArgs),
 }
 
 #[derive(Args, Clone, Debug)]
@@ -250,6 +300,28 @@ fn run() -> Result<()> {
                 },
         } => cmd_bench(input.as_deref(), repeats, &opts),
         Command::Simulate(a) => cmd_simulate(&a),
+        Command::TrainPca {
+            train,
+            components,
+            classes,
+            unitary_iterations,
+            sparsity,
+        } => {
+            let classes = classes
+                .parse()
+                .map_err(|e: String| anyhow::anyhow!("--classes: {e}"))?;
+            cli_learned::cmd_train_pca(&train, components, classes, unitary_iterations, sparsity)
+        }
+        Command::TrainDict {
+            train,
+            atoms,
+            sparsity,
+            iterations,
+            max_tiles,
+        } => cli_learned::cmd_train_dict(&train, atoms, sparsity, iterations, max_tiles),
+        Command::Experiment {
+            what: ExperimentCommand::CompareBases(a),
+        } => cli_learned::cmd_compare_bases(&a),
         Command::Quickstart {
             out,
             mags,

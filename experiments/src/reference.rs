@@ -209,9 +209,55 @@ pub fn score_denoiser(
     denoiser: &Denoiser,
     alphas: &[f64],
 ) -> Result<Vec<Score>, ReferenceError> {
-    let proj = ModalProjector::new(reference.im.view(), set.n_modes)?;
-    let geo = &reference.geometry;
+    score_frames(
+        &FrameSet {
+            mag: set.mag,
+            n_modes: set.n_modes,
+            noisy: &set.noisy,
+            noiseless_slopes: &set.noiseless_slopes,
+            noiseless_valid_flux: &set.noiseless_valid_flux,
+        },
+        &reference.geometry,
+        reference.im.view(),
+        denoiser,
+        alphas,
+    )
+}
+
+/// Frames to score a denoiser on: noisy frames with the noiseless slopes and valid flux of the
+/// same frames (from OOPAO, or from our loop's recordings).
+#[derive(Clone, Copy, Debug)]
+pub struct FrameSet<'a> {
+    /// Guide-star magnitude.
+    pub mag: u32,
+    /// KL modes of the modal metric (the loop's controlled modes).
+    pub n_modes: usize,
+    /// Noisy frames `[frames, rows, cols]`.
+    pub noisy: &'a Array3<f32>,
+    /// Noiseless slopes `[frames, slopes]`.
+    pub noiseless_slopes: &'a Array2<f64>,
+    /// Noiseless flux summed over the valid pixels, per frame.
+    pub noiseless_valid_flux: &'a [f64],
+}
+
+/// Denoise every frame of `set` at each α and score it: modal error ratio with
+/// `R = pinv(im[:, :n_modes])`, modal gain, flux change.
+pub fn score_frames(
+    set: &FrameSet<'_>,
+    geo: &SlopeGeometry,
+    im: ArrayView2<'_, f64>,
+    denoiser: &Denoiser,
+    alphas: &[f64],
+) -> Result<Vec<Score>, ReferenceError> {
+    let proj = ModalProjector::new(im, set.n_modes)?;
     let nf = set.noisy.dim().0;
+    if set.noiseless_slopes.nrows() != nf || set.noiseless_valid_flux.len() != nf {
+        return Err(ReferenceError::Data(format!(
+            "{nf} noisy frames but {} noiseless slope vectors and {} flux values",
+            set.noiseless_slopes.nrows(),
+            set.noiseless_valid_flux.len()
+        )));
+    }
     type PerFrame = (f64, Vec<f64>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>);
     let per_frame: Vec<PerFrame> = (0..nf)
         .into_par_iter()

@@ -320,7 +320,8 @@ impl VolumeTransform for DictPlan {
                     }
                 };
                 let max_err2 = n2 as f32 * c * c * var;
-                self.omp.code(&y, max_err2, n2 / 2, &mut scratch, &mut approx);
+                self.omp
+                    .code(&y, max_err2, n2 / 2, &mut scratch, &mut approx);
                 for (x, &v) in approx.iter().enumerate() {
                     coeffs[idx(t, x, z)] = v;
                 }

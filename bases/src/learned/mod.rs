@@ -111,7 +111,9 @@ impl LearnedBasis {
                 label: format!(
                     "dict{}x{}",
                     m.block,
-                    self.atoms.first().map_or(0, |a| a.len() / (m.block * m.block))
+                    self.atoms
+                        .first()
+                        .map_or(0, |a| a.len() / (m.block * m.block))
                 ),
                 block: m.block,
                 frame,
@@ -177,8 +179,8 @@ impl LearnedBasis {
                 version.map_or("?".to_string(), |v| v.to_string())
             )));
         }
-        let metadata: BasisMetadata = serde_json::from_value(probe)
-            .map_err(|e| bad(format!("metadata: {e}")))?;
+        let metadata: BasisMetadata =
+            serde_json::from_value(probe).map_err(|e| bad(format!("metadata: {e}")))?;
         let n = metadata.block;
         if n == 0 || n > 64 {
             return Err(bad(format!("block size {n} out of range 1..=64")));
@@ -249,7 +251,9 @@ impl LearnedBasis {
         match self.metadata.kind {
             LearnedKind::Pca | LearnedKind::Otl => {
                 if self.atoms.iter().any(|a| a.len() != n2 * n2) {
-                    return Err(format!("an orthonormal tile basis needs {n2} atoms per class"));
+                    return Err(format!(
+                        "an orthonormal tile basis needs {n2} atoms per class"
+                    ));
                 }
                 let tb = TileBasis {
                     label: String::new(),
@@ -262,7 +266,9 @@ impl LearnedBasis {
                 };
                 let e = tb.orthonormality_error();
                 if e > 1e-3 {
-                    return Err(format!("atoms are not orthonormal (max |PPᵀ − I| = {e:.2e})"));
+                    return Err(format!(
+                        "atoms are not orthonormal (max |PPᵀ − I| = {e:.2e})"
+                    ));
                 }
             }
             LearnedKind::Dict => {

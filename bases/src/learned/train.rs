@@ -511,7 +511,10 @@ pub fn ksvd(
     for y in tiles.chunks_exact(dim) {
         let e2 = 1e-6 * y.iter().map(|v| v * v).sum::<f32>();
         omp.code(y, e2, params.sparsity, &mut scratch, &mut approx);
-        for (&a, &g) in scratch_support(&scratch).iter().zip(&scratch_gamma(&scratch)) {
+        for (&a, &g) in scratch_support(&scratch)
+            .iter()
+            .zip(&scratch_gamma(&scratch))
+        {
             energy[a] += f64::from(g) * f64::from(g);
         }
     }

@@ -1,0 +1,538 @@
+//! `tetrad train-pca`, `tetrad train-dict` and `tetrad experiment compare-bases`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use ndarray::{Array3, Axis};
+use tetrad_bases::learned::{LearnedBasis, TileClasses};
+use tetrad_denoise::{BasisKind, BasisSpec, DenoiseConfig, Denoiser};
+use tetrad_experiments::learned::{
+    EVAL_SEED_LIMIT, Trainer, TrainingFrames, record_loop_frames, train_basis, training_frames,
+};
+use tetrad_experiments::loop_run::load_config;
+use tetrad_experiments::npy::{read_frames, write_bytes_atomic};
+use tetrad_experiments::reference::{
+    FrameSet, OopaoReference, Score, default_data_dir, score_frames,
+};
+
+/// Options shared by the training commands.
+#[derive(Args, Clone, Debug)]
+pub struct TrainArgs {
+    /// Loop preset the training frames are simulated with.
+    #[arg(long, default_value = "vlt-paper")]
+    preset: String,
+    /// Guide-star magnitudes of the training loops.
+    #[arg(long, value_delimiter = ',', default_value = "12,13,14,15,16")]
+    mags: Vec<f64>,
+    /// Recorded frames per magnitude.
+    #[arg(long, default_value_t = 60)]
+    frames: usize,
+    /// Loop steps between recorded frames.
+    #[arg(long, default_value_t = 10)]
+    stride: usize,
+    /// Loop steps before the first recorded frame.
+    #[arg(long, default_value_t = 100)]
+    discard: usize,
+    /// Tile size N (the filter's block size).
+    #[arg(long, default_value_t = 8)]
+    block: usize,
+    /// First seed (≥ 1000: evaluation runs use the seeds below).
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// Train on these frames instead (.npy [N, H, W] or [H, W], noiseless, e-).
+    #[arg(long)]
+    frames_from: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output basis file (.npz, written atomically).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn bar(n: u64, msg: &str) -> ProgressBar {
+    let pb = ProgressBar::new(n);
+    pb.set_style(
+        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} {elapsed} (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be ≥ 1");
+        }
+        b = b.num_threads(t);
+    }
+    Ok(b.build()?)
+}
+
+/// Simulated (or loaded) noiseless training frames and the metadata describing them.
+fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
+    if let Some(p) = &a.frames_from {
+        let f = read_frames(p).with_context(|| format!("training frames {}", p.display()))?;
+        let data = f.data;
+        let (n, h, w) = data.dim();
+        if n == 0 {
+            bail!("{}: no frame", p.display());
+        }
+        for (i, fr) in data.axis_iter(Axis(0)).enumerate() {
+            if let Some(((r, c), v)) = fr.indexed_iter().find(|(_, v)| !v.is_finite()) {
+                bail!(
+                    "{}: frame {i} pixel ({r}, {c}) is not finite ({v})",
+                    p.display()
+                );
+            }
+        }
+        let meta = serde_json::json!({"frames_from": p.display().to_string(), "frames": n});
+        return Ok((data.iter().copied().collect(), (h, w), meta));
+    }
+    if a.mags.is_empty() || a.frames == 0 {
+        bail!("--mags and --frames must not be empty / zero");
+    }
+    let base = load_config(&a.preset, None)?;
+    let t = TrainingFrames {
+        preset: a.preset.clone(),
+        mags: a.mags.clone(),
+        frames_per_mag: a.frames,
+        stride: a.stride,
+        discard: a.discard,
+        seed: a.seed,
+    };
+    let steps = (a.discard + a.frames * a.stride) as u64;
+    let pb = bar(steps * a.mags.len() as u64, "simulating training frames");
+    let (frames, dims) = training_frames(&base, &t, |i, s| {
+        pb.set_position(i as u64 * steps + s as u64 + 1)
+    })?;
+    pb.finish_and_clear();
+    Ok((frames, dims, serde_json::to_value(&t)?))
+}
+
+fn shifts(block: usize) -> Vec<usize> {
+    DenoiseConfig {
+        block,
+        ..DenoiseConfig::default()
+    }
+    .translation_pixels()
+}
+
+fn save(lb: &LearnedBasis, out: &Path) -> Result<()> {
+    write_bytes_atomic(out, &lb.to_npz()).with_context(|| format!("writing {}", out.display()))
+}
+
+/// `tetrad train-pca`.
+pub fn cmd_train_pca(
+    a: &TrainArgs,
+    components: usize,
+    classes: TileClasses,
+    unitary_iterations: usize,
+    sparsity: usize,
+) -> Result<()> {
+    if a.block == 0 || a.block > 64 {
+        bail!("--block must be in 1..=64");
+    }
+    let pool = pool(a.threads)?;
+    let (frames, dims, meta) = pool.install(|| frames_for(a))?;
+    let trainer = Trainer::Tile {
+        classes,
+        components,
+        unitary_iterations,
+        sparsity,
+    };
+    let training =
+        serde_json::json!({"frames": meta, "trainer": trainer, "shifts": shifts(a.block)});
+    let t0 = Instant::now();
+    let pb = bar(0, "fitting");
+    let lb = train_basis(
+        &frames,
+        dims,
+        a.block,
+        &shifts(a.block),
+        &trainer,
+        training,
+        |i, n| {
+            pb.set_length(n as u64);
+            pb.set_position(i as u64);
+        },
+    )?;
+    pb.finish_and_clear();
+    let tiles = frames.len() / (dims.0 * dims.1)
+        * shifts(a.block).len()
+        * (dims.0 / a.block)
+        * (dims.1 / a.block);
+    save(&lb, &a.out)?;
+    eprintln!(
+        "{:?} basis: {} classes, {} tiles, fit in {:.2} s → {}",
+        lb.metadata.kind,
+        lb.keys.len(),
+        tiles,
+        t0.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// `tetrad train-dict`.
+pub fn cmd_train_dict(
+    a: &TrainArgs,
+    atoms: usize,
+    sparsity: usize,
+    iterations: usize,
+    max_tiles: usize,
+) -> Result<()> {
+    let pool = pool(a.threads)?;
+    let (frames, dims, meta) = pool.install(|| frames_for(a))?;
+    let trainer = Trainer::Dict {
+        atoms,
+        sparsity,
+        iterations,
+        max_tiles,
+    };
+    let training =
+        serde_json::json!({"frames": meta, "trainer": trainer, "shifts": shifts(a.block)});
+    let t0 = Instant::now();
+    let pb = bar(iterations as u64, "K-SVD iterations");
+    let lb = train_basis(
+        &frames,
+        dims,
+        a.block,
+        &shifts(a.block),
+        &trainer,
+        training,
+        |i, _| pb.set_position(i as u64),
+    )?;
+    pb.finish_and_clear();
+    save(&lb, &a.out)?;
+    eprintln!(
+        "dictionary of {atoms} atoms trained in {:.1} s → {}",
+        t0.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// One evaluation data set.
+struct Dataset {
+    name: String,
+    mag: u32,
+    n_modes: usize,
+    noisy: Array3<f32>,
+    noiseless_slopes: ndarray::Array2<f64>,
+    flux: Vec<f64>,
+    geometry: tetrad_sim::SlopeGeometry,
+    im: ndarray::Array2<f64>,
+}
+
+/// One row of the comparison.
+#[derive(serde::Serialize)]
+struct Row {
+    basis: String,
+    dataset: String,
+    score: Score,
+    ms_per_frame: f64,
+}
+
+/// Median ms per frame of `denoiser` over `frames` on the current thread pool (3 passes).
+fn time_per_frame(denoiser: &Denoiser, frames: &Array3<f32>) -> Result<f64> {
+    let mut t = Vec::new();
+    for _ in 0..3 {
+        for f in frames.outer_iter() {
+            let t0 = Instant::now();
+            denoiser.denoise(f)?;
+            t.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    t.sort_by(f64::total_cmp);
+    Ok(t[t.len() / 2])
+}
+
+/// Options of `tetrad experiment compare-bases`.
+#[derive(Args, Clone, Debug)]
+pub struct CompareBasesArgs {
+    /// Output folder (table, JSON, PNG, trained bases).
+    #[arg(long)]
+    out: PathBuf,
+    /// Frames per magnitude of the loop evaluation sets.
+    #[arg(long, default_value_t = 100)]
+    eval_frames: usize,
+    /// Magnitudes of the loop evaluation sets.
+    #[arg(long, value_delimiter = ',', default_value = "12,13,14,15,16")]
+    eval_mags: Vec<f64>,
+    /// First seed of the loop evaluation sets (< 1000; training uses seeds ≥ 1000).
+    #[arg(long, default_value_t = 1)]
+    eval_seed: u64,
+    /// Training frames per magnitude (training magnitudes 12–16, seeds ≥ 1000).
+    #[arg(long, default_value_t = 60)]
+    train_frames: usize,
+    /// Threshold factor α for every basis.
+    #[arg(long, default_value_t = 1.75)]
+    alpha: f64,
+    /// Worker threads for scoring (timings always run on 1 thread).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// `tetrad experiment compare-bases`.
+pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
+    if a.eval_seed + 10 * a.eval_mags.len() as u64 >= EVAL_SEED_LIMIT {
+        bail!("--eval-seed must leave the evaluation seeds below {EVAL_SEED_LIMIT}");
+    }
+    std::fs::create_dir_all(a.out.join("bases"))
+        .with_context(|| format!("creating {}", a.out.display()))?;
+    let pool = pool(a.threads)?;
+    let base = load_config("vlt-paper", None)?;
+    // 1. training (seeds ≥ 1000)
+    let train = TrainArgs {
+        preset: "vlt-paper".into(),
+        mags: vec![12.0, 13.0, 14.0, 15.0, 16.0],
+        frames: a.train_frames,
+        stride: 10,
+        discard: 100,
+        block: 8,
+        seed: EVAL_SEED_LIMIT,
+        frames_from: None,
+        threads: a.threads,
+        out: PathBuf::new(),
+    };
+    let (frames, dims, meta) = pool.install(|| frames_for(&train))?;
+    let sh = shifts(8);
+    let trainers: Vec<(&str, Trainer)> = vec![
+        (
+            "pca-shared",
+            Trainer::Tile {
+                classes: TileClasses::Shared,
+                components: 12,
+                unitary_iterations: 0,
+                sparsity: 8,
+            },
+        ),
+        (
+            "pca-quadrant",
+            Trainer::Tile {
+                classes: TileClasses::Quadrant,
+                components: 12,
+                unitary_iterations: 0,
+                sparsity: 8,
+            },
+        ),
+        (
+            "pca-position",
+            Trainer::Tile {
+                classes: TileClasses::Position,
+                components: 12,
+                unitary_iterations: 0,
+                sparsity: 8,
+            },
+        ),
+        (
+            "otl-shared",
+            Trainer::Tile {
+                classes: TileClasses::Shared,
+                components: 12,
+                unitary_iterations: 10,
+                sparsity: 8,
+            },
+        ),
+        (
+            "dict-ksvd",
+            Trainer::Dict {
+                atoms: 256,
+                sparsity: 4,
+                iterations: 10,
+                max_tiles: 10_000,
+            },
+        ),
+    ];
+    let mut specs: Vec<(String, BasisSpec)> = vec![
+        ("bior1.5".into(), BasisKind::Bior15.into()),
+        ("bior4.4".into(), BasisKind::Bior44.into()),
+        ("dct".into(), BasisKind::Dct.into()),
+    ];
+    for (name, trainer) in &trainers {
+        let t0 = Instant::now();
+        let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
+        let pb = bar(0, &format!("training {name}"));
+        let lb = pool.install(|| {
+            train_basis(&frames, dims, 8, &sh, trainer, training, |i, n| {
+                pb.set_length(n as u64);
+                pb.set_position(i as u64);
+            })
+        })?;
+        pb.finish_and_clear();
+        let path = a.out.join("bases").join(format!("{name}.npz"));
+        save(&lb, &path)?;
+        eprintln!("trained {name} in {:.1} s", t0.elapsed().as_secs_f64());
+        let spec = match trainer {
+            Trainer::Dict { .. } => BasisSpec::Dict(path),
+            _ => BasisSpec::Tile(path),
+        };
+        specs.push((name.to_string(), spec));
+    }
+    // 2. evaluation sets: OOPAO (independent simulator) and our loop (seeds < 1000)
+    let mut sets = Vec::new();
+    let reference = OopaoReference::load(&default_data_dir())?;
+    for mag in [14u32, 16] {
+        let s = reference.magnitude(mag)?;
+        sets.push(Dataset {
+            name: format!("OOPAO mag {mag}"),
+            mag,
+            n_modes: s.n_modes,
+            noisy: s.noisy,
+            noiseless_slopes: s.noiseless_slopes,
+            flux: s.noiseless_valid_flux,
+            geometry: reference.geometry.clone(),
+            im: reference.im.clone(),
+        });
+    }
+    for (i, &m) in a.eval_mags.iter().enumerate() {
+        let steps = 100 + a.eval_frames * 5;
+        let pb = bar(steps as u64, &format!("loop frames, mag {m}"));
+        let lf = pool.install(|| {
+            record_loop_frames(
+                &base,
+                m,
+                a.eval_seed + 10 * i as u64,
+                a.eval_frames,
+                5,
+                100,
+                |_| pb.inc(1),
+            )
+        })?;
+        pb.finish_and_clear();
+        let (slopes, flux) = lf.noiseless_slopes_and_flux()?;
+        sets.push(Dataset {
+            name: format!("loop mag {m}"),
+            mag: m.round() as u32,
+            n_modes: lf.n_modes,
+            noisy: lf.noisy,
+            noiseless_slopes: slopes,
+            flux,
+            geometry: lf.geometry,
+            im: lf.im,
+        });
+    }
+    // 3. scores and timings
+    let one = pool_one()?;
+    let mut rows = Vec::new();
+    let pb = bar((specs.len() * sets.len()) as u64, "scoring");
+    for (name, spec) in &specs {
+        let cfg = DenoiseConfig {
+            basis: spec.clone(),
+            alpha: a.alpha,
+            ..DenoiseConfig::default()
+        };
+        let denoiser = Denoiser::new(cfg).with_context(|| format!("basis {name}"))?;
+        let timing_frames = sets[0].noisy.slice(ndarray::s![..20, .., ..]).to_owned();
+        let ms = one.install(|| time_per_frame(&denoiser, &timing_frames))?;
+        for d in &sets {
+            let set = FrameSet {
+                mag: d.mag,
+                n_modes: d.n_modes,
+                noisy: &d.noisy,
+                noiseless_slopes: &d.noiseless_slopes,
+                noiseless_valid_flux: &d.flux,
+            };
+            let score = pool
+                .install(|| score_frames(&set, &d.geometry, d.im.view(), &denoiser, &[a.alpha]))
+                .with_context(|| format!("basis {name} on {}", d.name))?
+                .remove(0);
+            rows.push(Row {
+                basis: name.clone(),
+                dataset: d.name.clone(),
+                score,
+                ms_per_frame: ms,
+            });
+            pb.inc(1);
+        }
+    }
+    pb.finish_and_clear();
+    // 4. table, JSON, plot
+    let mut md = format!(
+        "# compare-bases (α = {}, defaults otherwise)\n\nModal error ratio (lower is better) / \
+         modal gain / mean flux change (denoised − noiseless, e- over the valid pixels). \
+         ms per frame: median, 1 thread, 20 OOPAO mag-14 frames.\n\n| basis | ms/frame |",
+        a.alpha
+    );
+    for d in &sets {
+        md.push_str(&format!(" {} |", d.name));
+    }
+    md.push_str("\n|---|---|");
+    md.push_str(&"---|".repeat(sets.len()));
+    md.push('\n');
+    for (name, _) in &specs {
+        let r: Vec<&Row> = rows.iter().filter(|r| &r.basis == name).collect();
+        md.push_str(&format!("| {name} | {:.2} |", r[0].ms_per_frame));
+        for x in &r {
+            md.push_str(&format!(
+                " {:.3} / {:.2} / {:+.0} |",
+                x.score.modal_error_ratio, x.score.modal_gain, x.score.flux_change_mean
+            ));
+        }
+        md.push('\n');
+    }
+    md.push_str("\nRatio relative to bior1.5 (negative = better):\n\n| basis |");
+    for d in &sets {
+        md.push_str(&format!(" {} |", d.name));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|".repeat(sets.len()));
+    md.push('\n');
+    for (name, _) in &specs {
+        md.push_str(&format!("| {name} |"));
+        for d in &sets {
+            let get = |b: &str| {
+                rows.iter()
+                    .find(|r| r.basis == b && r.dataset == d.name)
+                    .map_or(f64::NAN, |r| r.score.modal_error_ratio)
+            };
+            md.push_str(&format!(
+                " {:+.1} % |",
+                100.0 * (get(name) / get("bior1.5") - 1.0)
+            ));
+        }
+        md.push('\n');
+    }
+    print!("{md}");
+    write_bytes_atomic(&a.out.join("compare-bases.md"), md.as_bytes())?;
+    write_bytes_atomic(
+        &a.out.join("compare-bases.json"),
+        serde_json::to_string_pretty(&rows)?.as_bytes(),
+    )?;
+    let groups: Vec<String> = sets.iter().map(|d| d.name.clone()).collect();
+    let series: Vec<(String, Vec<f64>)> = specs
+        .iter()
+        .map(|(name, _)| {
+            (
+                name.clone(),
+                sets.iter()
+                    .map(|d| {
+                        rows.iter()
+                            .find(|r| &r.basis == name && r.dataset == d.name)
+                            .map_or(f64::NAN, |r| r.score.modal_error_ratio)
+                    })
+                    .collect(),
+            )
+        })
+        .collect();
+    tetrad_experiments::plot::bars(
+        &a.out.join("compare-bases.png"),
+        "Modal error ratio by basis (lower is better)",
+        "modal error ratio",
+        &groups,
+        &series,
+    )
+    .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn pool_one() -> Result<rayon::ThreadPool> {
+    Ok(rayon::ThreadPoolBuilder::new().num_threads(1).build()?)
+}
