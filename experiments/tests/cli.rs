@@ -328,3 +328,74 @@ fn simulate_writes_a_result_file_and_rejects_bad_options() {
         assert!(err.contains(expect), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("train.npy");
+    // 30 smooth 48x48 frames with varying structure
+    let mut v = Vec::with_capacity(30 * 48 * 48);
+    for f in 0..30 {
+        for i in 0..48 * 48 {
+            let (y, x) = ((i / 48) as f32, (i % 48) as f32);
+            v.push(5.0 + 3.0 * (0.2 * y + 0.05 * f as f32).sin() * (0.15 * x).cos());
+        }
+    }
+    write_f32(&frames, &[30, 48, 48], v);
+    let basis = dir.path().join("pca.npz");
+    let out = tetrad()
+        .args(["train-pca", "--frames-from"])
+        .arg(&frames)
+        .args(["--components", "6", "--out"])
+        .arg(&basis)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let input = dir.path().join("in.npy");
+    write_f32(&input, &[48, 48], frame_values(48 * 48));
+    let denoised = dir.path().join("out.npy");
+    let spec = format!("pca:{}", basis.display());
+    let out = tetrad()
+        .arg("denoise")
+        .arg(&input)
+        .arg(&denoised)
+        .args(["--basis", &spec])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let f = read_frames(&denoised).unwrap();
+    assert!(f.data.iter().all(|v| v.is_finite()));
+    // the same basis file on a frame of another geometry, a wrong block size, a corrupt file
+    let small = dir.path().join("small.npy");
+    write_f32(&small, &[32, 32], frame_values(32 * 32));
+    let target = dir.path().join("never.npy");
+    fails(
+        &["denoise", small.to_str().unwrap(), target.to_str().unwrap(), "--basis", &spec],
+        &target,
+        &["48x48"],
+    );
+    fails(
+        &[
+            "denoise",
+            input.to_str().unwrap(),
+            target.to_str().unwrap(),
+            "--basis",
+            &spec,
+            "--block",
+            "16",
+        ],
+        &target,
+        &["block"],
+    );
+    let mut bytes = std::fs::read(&basis).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x5A;
+    let corrupt = dir.path().join("corrupt.npz");
+    std::fs::write(&corrupt, &bytes).unwrap();
+    let cspec = format!("pca:{}", corrupt.display());
+    fails(
+        &["denoise", input.to_str().unwrap(), target.to_str().unwrap(), "--basis", &cspec],
+        &target,
+        &["corrupt.npz"],
+    );
+}

@@ -184,12 +184,27 @@ impl Basis for TileBasis {
             .iter()
             .map(|m| m.iter().map(|v| v * v).collect())
             .collect();
+        let n2 = n * n;
+        let transposed = self
+            .matrices
+            .iter()
+            .map(|m| {
+                let mut t = vec![0f32; n2 * n2];
+                for u in 0..n2 {
+                    for x in 0..n2 {
+                        t[x * n2 + u] = m[u * n2 + x];
+                    }
+                }
+                t
+            })
+            .collect();
         Ok(Arc::new(TilePlan {
             shape,
             name: self.name(),
             n,
             depth_levels: self.depth_levels,
             matrices: self.matrices.clone(),
+            transposed,
             squared,
             tile_class,
             gains,
@@ -205,6 +220,7 @@ pub(crate) struct TilePlan {
     pub(crate) n: usize,
     pub(crate) depth_levels: usize,
     pub(crate) matrices: Vec<Vec<f32>>,
+    pub(crate) transposed: Vec<Vec<f32>>,
     pub(crate) squared: Vec<Vec<f32>>,
     pub(crate) tile_class: Vec<usize>,
     pub(crate) gains: Vec<f32>,
@@ -236,37 +252,66 @@ impl TilePlan {
                 src[a * n * k..(a + 1) * n * k].copy_from_slice(&data[base..base + n * k]);
             }
             let p = match pass {
+                Pass::Forward => &self.matrices[class],
+                Pass::Inverse => &self.transposed[class],
                 Pass::Squared => &self.squared[class],
-                _ => &self.matrices[class],
             };
-            dst.fill(0.0);
-            match pass {
-                Pass::Forward | Pass::Squared => {
-                    for u in 0..n2 {
-                        let out = &mut dst[u * k..(u + 1) * k];
-                        let row = &p[u * n2..(u + 1) * n2];
-                        for (x, &c) in row.iter().enumerate() {
-                            for (o, v) in out.iter_mut().zip(&src[x * k..(x + 1) * k]) {
-                                *o += c * v;
-                            }
-                        }
-                    }
-                }
-                Pass::Inverse => {
-                    for u in 0..n2 {
-                        let row = &p[u * n2..(u + 1) * n2];
-                        let cu = &src[u * k..(u + 1) * k];
-                        for (x, &c) in row.iter().enumerate() {
-                            for (o, v) in dst[x * k..(x + 1) * k].iter_mut().zip(cu) {
-                                *o += c * v;
-                            }
-                        }
-                    }
-                }
+            if k == 16 {
+                matmul::<16>(p, n2, src, dst);
+            } else {
+                matmul_any(p, n2, k, src, dst);
             }
             for a in 0..n {
                 let base = ((py + a) * cols + px) * k;
                 data[base..base + n * k].copy_from_slice(&dst[a * n * k..(a + 1) * n * k]);
+            }
+        }
+    }
+}
+
+/// `dst[u] = Σ_x p[u][x] · src[x]`, each "value" a run of `K` depth samples; four output rows at
+/// a time so that eight independent accumulators hide the FMA latency.
+#[inline(always)]
+fn matmul<const K: usize>(p: &[f32], n2: usize, src: &[f32], dst: &mut [f32]) {
+    let mut u = 0;
+    while u + 4 <= n2 {
+        let mut acc = [[0f32; K]; 4];
+        let rows = [
+            &p[u * n2..(u + 1) * n2],
+            &p[(u + 1) * n2..(u + 2) * n2],
+            &p[(u + 2) * n2..(u + 3) * n2],
+            &p[(u + 3) * n2..(u + 4) * n2],
+        ];
+        for (x, s) in src.chunks_exact(K).take(n2).enumerate() {
+            for (r, a) in rows.iter().zip(acc.iter_mut()) {
+                let c = r[x];
+                for (o, v) in a.iter_mut().zip(s) {
+                    *o += c * v;
+                }
+            }
+        }
+        for (i, a) in acc.iter().enumerate() {
+            dst[(u + i) * K..(u + i + 1) * K].copy_from_slice(a);
+        }
+        u += 4;
+    }
+    if u < n2 {
+        matmul_rows(p, n2, K, src, dst, u);
+    }
+}
+
+/// [`matmul`] for any depth.
+fn matmul_any(p: &[f32], n2: usize, k: usize, src: &[f32], dst: &mut [f32]) {
+    matmul_rows(p, n2, k, src, dst, 0);
+}
+
+fn matmul_rows(p: &[f32], n2: usize, k: usize, src: &[f32], dst: &mut [f32], from: usize) {
+    for u in from..n2 {
+        let out = &mut dst[u * k..(u + 1) * k];
+        out.fill(0.0);
+        for (x, &c) in p[u * n2..(u + 1) * n2].iter().enumerate() {
+            for (o, v) in out.iter_mut().zip(&src[x * k..(x + 1) * k]) {
+                *o += c * v;
             }
         }
     }
