@@ -180,4 +180,18 @@ impl VolumeTransform for TileDctPlan {
     fn scratch_len(&self) -> usize {
         self.n * self.shape.depth + 8
     }
+    fn coefficient_variance(
+        &self,
+        voxel_variance: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), BasisError> {
+        crate::variance::tile_dct_variance(
+            self.shape,
+            self.n,
+            &self.d,
+            self.depth_levels,
+            voxel_variance,
+            out,
+        )
+    }
 }

@@ -40,6 +40,7 @@ use serde::{Deserialize, Serialize};
 mod dct;
 pub mod learned;
 mod separable;
+mod variance;
 pub mod wavelet;
 
 pub use dct::TileDct;

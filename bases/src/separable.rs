@@ -70,6 +70,9 @@ pub struct SeparablePlan {
     /// Levels 2.. run on the approximation sub-box gathered into a compact volume, so that every
     /// level works on packed rows (long contiguous runs).
     inner: Option<Box<SeparablePlan>>,
+    /// Wavelets per axis (depth, rows, cols) and the variance propagation, built on first use.
+    wavelets: [Wavelet; 3],
+    variance: std::sync::OnceLock<crate::variance::SeparableVariance>,
 }
 
 impl SeparablePlan {
@@ -133,6 +136,8 @@ impl SeparablePlan {
             levels,
             gains,
             inner,
+            wavelets: wav,
+            variance: std::sync::OnceLock::new(),
         }
     }
 
@@ -266,6 +271,18 @@ impl VolumeTransform for SeparablePlan {
 
     fn scratch_len(&self) -> usize {
         self.scratch_values()
+    }
+
+    fn coefficient_variance(
+        &self,
+        voxel_variance: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), BasisError> {
+        self.variance
+            .get_or_init(|| {
+                crate::variance::SeparableVariance::new(self.shape, self.wavelets, self.levels)
+            })
+            .propagate(voxel_variance, out)
     }
 }
 

@@ -10,7 +10,18 @@
 //! | [`Multilayer`] | `"paper"` | the paper's multilayer wavelet + PCA estimator ([`multilayer_sigma`]) |
 //! | [`FixedSigma`] | `"fixed"` | a known σ, e.g. a calibrated read noise |
 //!
-//! All estimators are global (they return a constant σ map), deterministic, allocation-light,
+//! Per-pixel models (σ maps that follow the signal, see the [`map`] docs for the formula and
+//! the pilot):
+//!
+//! | model | name | method |
+//! | --- | --- | --- |
+//! | [`PhotonReadMap`] | `"map"` | `v = g·F·(max(ŝ, 0) + dark + background) + RON² (+ Δ²/12)` on a smoothed pilot ŝ |
+//! | [`PoissonGaussianFit`] | `"fit"` | blind per-frame fit of `v = a·mean + b` ([`fit`]) |
+//!
+//! and the variance-stabilising route: the generalised Anscombe transform with its exact
+//! unbiased inverse ([`gat`], validity range documented there).
+//!
+//! The global estimators return a constant σ map; all are deterministic, allocation-light,
 //! and return a typed [`NoiseError`] instead of panicking: non-finite pixels are reported with
 //! their row and column, frames too small for an estimator are rejected, frames with negative
 //! values are valid and an all-zero frame gives `σ = 0`.
@@ -21,8 +32,11 @@
 
 pub mod chen;
 pub mod error;
+pub mod fit;
+pub mod gat;
 pub mod linalg;
 pub mod mad;
+pub mod map;
 pub mod multilayer;
 mod plane;
 
@@ -34,7 +48,10 @@ use serde::{Deserialize, Serialize};
 
 pub use chen::chen_sigma;
 pub use error::NoiseError;
+pub use fit::{PgFit, PoissonGaussianFit};
+pub use gat::{Gat, GatInverse};
 pub use mad::mad_sigma;
+pub use map::{DetectorNoise, PhotonReadMap, rounded_normal_variance, smooth_masked};
 pub use multilayer::{MultilayerParams, MultilayerReport, multilayer_sigma};
 
 /// A per-frame noise estimator.
