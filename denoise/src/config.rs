@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 use tetrad_bases::{BasisKind, BasisSpec};
-use tetrad_noise::EstimatorKind;
+use tetrad_noise::{DetectorNoise, EstimatorKind};
 
 use crate::DenoiseError;
 
@@ -17,6 +17,67 @@ pub enum MatchingMethod {
     Direct,
     /// One FFT cross-correlation per reference block over its search window.
     Fft,
+}
+
+/// Which noise model sets the thresholds (see the crate docs, "Noise models").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseKind {
+    /// One σ̂ per frame from `estimator` (or the fixed `sigma`): the paper's filter.
+    #[default]
+    Global,
+    /// Per-pixel photon + read variance map from `detector` on a pilot, propagated exactly to
+    /// every coefficient.
+    Map,
+    /// Generalised Anscombe transform with `detector`'s parameters, filter at σ = 1, exact
+    /// unbiased inverse.
+    Gat,
+    /// Per-pixel variance `a·ŝ + b` with `(a, b)` fitted blindly on each frame.
+    Fit,
+}
+
+impl NoiseKind {
+    /// Config / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            NoiseKind::Global => "global",
+            NoiseKind::Map => "map",
+            NoiseKind::Gat => "gat",
+            NoiseKind::Fit => "fit",
+        }
+    }
+}
+
+impl std::str::FromStr for NoiseKind {
+    type Err = DenoiseError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        [
+            NoiseKind::Global,
+            NoiseKind::Map,
+            NoiseKind::Gat,
+            NoiseKind::Fit,
+        ]
+        .into_iter()
+        .find(|k| k.name() == s)
+        .ok_or_else(|| DenoiseError::Parameter {
+            key: "noise".into(),
+            reason: format!("unknown noise model '{s}' (global, map, gat, fit)"),
+        })
+    }
+}
+
+/// Where the pilot signal estimate ŝ of the `map` and `fit` models comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum PilotKind {
+    /// The frame smoothed by a Gaussian of `pilot_smoothing` px (self-contained, default).
+    #[default]
+    Smooth,
+    /// The previous denoised frame (inside a loop; the caller passes it, see
+    /// [`crate::Denoiser::denoise_with_pilot`]; the first frame falls back to `smooth`).
+    Previous,
+    /// The running mean of the loop's raw frames (passed by the caller likewise).
+    Mean,
 }
 
 /// All parameters of the collaborative filter (paper §2.1, details from G-BM3D).
@@ -66,6 +127,15 @@ pub struct DenoiseConfig {
     pub estimator: EstimatorKind,
     /// Fixed noise σ (e-), bypassing the estimator.
     pub sigma: Option<f64>,
+    /// Noise model: `global` (default, the paper), `map`, `gat`, `fit`.
+    pub noise: NoiseKind,
+    /// Pilot of the `map` and `fit` models.
+    pub pilot: PilotKind,
+    /// Gaussian std (px) of the `smooth` pilot.
+    pub pilot_smoothing: f64,
+    /// Detector parameters of the `map` and `gat` models (`[detector]` table: gain,
+    /// excess_factor, ron, dark, background, quantization_step).
+    pub detector: DetectorNoise,
 }
 
 impl Default for DenoiseConfig {
@@ -86,6 +156,10 @@ impl Default for DenoiseConfig {
             matching: MatchingMethod::Auto,
             estimator: EstimatorKind::Paper,
             sigma: None,
+            noise: NoiseKind::Global,
+            pilot: PilotKind::Smooth,
+            pilot_smoothing: 1.5,
+            detector: DetectorNoise::default(),
         }
     }
 }
@@ -168,6 +242,23 @@ impl DenoiseConfig {
             && (!s.is_finite() || s < 0.0)
         {
             return bad("sigma", format!("must be finite and ≥ 0, got {s}"));
+        }
+        if !self.pilot_smoothing.is_finite()
+            || self.pilot_smoothing < 0.0
+            || self.pilot_smoothing > 64.0
+        {
+            return bad(
+                "pilot_smoothing",
+                format!(
+                    "must be finite and in 0..=64 px, got {}",
+                    self.pilot_smoothing
+                ),
+            );
+        }
+        if let Err(tetrad_noise::NoiseError::InvalidParameter { name, reason }) =
+            self.detector.validate()
+        {
+            return bad(&format!("detector.{name}"), reason);
         }
         Ok(())
     }

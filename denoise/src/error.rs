@@ -35,11 +35,14 @@ pub enum DenoiseError {
     /// The configuration text could not be parsed (unknown key, wrong type, …).
     #[error("config: {0}")]
     Config(String),
-    /// The noise model returned a non-uniform σ map (per-pixel maps are not supported yet).
-    #[error(
-        "noise model '{0}' returned a per-pixel σ map; this filter thresholds with one σ per frame"
-    )]
-    NonUniformNoise(String),
+    /// The bad-pixel map does not have the frame's shape.
+    #[error("bad-pixel map is {}x{} but the frame is {}x{}", map.0, map.1, frame.0, frame.1)]
+    BadPixelShape {
+        /// (rows, cols) of the map.
+        map: (usize, usize),
+        /// (rows, cols) of the frame.
+        frame: (usize, usize),
+    },
     /// From the basis.
     #[error(transparent)]
     Basis(#[from] BasisError),

@@ -7,18 +7,20 @@ use std::sync::{Arc, Mutex};
 
 use ndarray::{Array2, ArrayView2};
 use tetrad_bases::{Basis, CoefficientNoise, VolumeShape, VolumeTransform};
-use tetrad_noise::NoiseModel;
+use tetrad_noise::{Gat, GatInverse, NoiseModel};
 
 use crate::DenoiseError;
-use crate::config::DenoiseConfig;
+use crate::config::{DenoiseConfig, NoiseKind};
 use crate::matching::{Matcher, Matches};
+use crate::noise::{FrameNoise, check_pilot, inpaint};
 
 /// A denoised frame and the σ̂ it was filtered with.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Denoised {
     /// The filtered frame, same shape as the input.
     pub frame: Array2<f32>,
-    /// Noise σ̂ used (e-), before multiplication by α.
+    /// Noise σ̂ used (e-), before multiplication by α: the global σ̂, or for a per-pixel
+    /// model the RMS σ̂ over the frame (√ of the mean variance); 1 for `gat` (stabilised).
     pub sigma: f32,
 }
 
@@ -56,6 +58,10 @@ pub struct Denoiser {
     plans: Mutex<HashMap<(usize, usize), Arc<FramePlan>>>,
     /// Reused volume-sized buffers (their contents are always overwritten before use).
     buffers: Mutex<Vec<Vec<f32>>>,
+    /// Bad pixels (true = not trusted), checked against every frame's shape.
+    bad_pixels: Option<Array2<bool>>,
+    /// The planned GAT of the `gat` noise model.
+    gat: Option<Gat>,
 }
 
 impl Denoiser {
@@ -98,6 +104,20 @@ impl Denoiser {
                 }
             })
             .collect();
+        let gat = match config.noise {
+            NoiseKind::Gat => {
+                let d = &config.detector;
+                // x = g·F·Poisson + N(−g·F·(dark + background), RON² + Δ²/12): the subtracted
+                // dark and background are Poisson counts too, hence the negative offset
+                let floor = d.ron * d.ron + d.quantization_step * d.quantization_step / 12.0;
+                Some(Gat::new(
+                    d.signal_factor(),
+                    floor.sqrt(),
+                    -d.signal_factor() * (d.dark + d.background),
+                )?)
+            }
+            _ => None,
+        };
         Ok(Denoiser {
             config,
             basis,
@@ -105,7 +125,23 @@ impl Denoiser {
             window,
             plans: Mutex::new(HashMap::new()),
             buffers: Mutex::new(Vec::new()),
+            bad_pixels: None,
+            gat,
         })
+    }
+
+    /// Mark bad (hot, dead) pixels: `true` = not trusted. Their values are replaced, before
+    /// noise estimation, block matching and filtering, by the Gaussian-weighted mean of their
+    /// good neighbours (σ = 1 px), and they are left out of the blind noise fit; the output
+    /// at a bad pixel is the filter's estimate there. Every frame must have the map's shape.
+    pub fn with_bad_pixels(mut self, bad: Array2<bool>) -> Self {
+        self.bad_pixels = bad.iter().any(|&b| b).then_some(bad);
+        self
+    }
+
+    /// The bad-pixel map, if any pixel is marked.
+    pub fn bad_pixels(&self) -> Option<&Array2<bool>> {
+        self.bad_pixels.as_ref()
     }
 
     /// A buffer of `len` values with arbitrary contents, from the pool.
@@ -140,27 +176,87 @@ impl Denoiser {
         self.noise.as_ref()
     }
 
-    /// Estimate σ̂ of a frame with the configured noise model.
+    /// Estimate σ̂ of a frame with the configured noise model: the global σ̂, or for a
+    /// per-pixel model the RMS σ̂ (√ of the mean variance over the frame); 1 for `gat`.
     pub fn estimate_sigma(&self, frame: ArrayView2<'_, f32>) -> Result<f32, DenoiseError> {
         check_frame(frame, self.config.block)?;
-        self.estimate_sigma_checked(frame)
+        let work = self.trusted(frame)?;
+        let frame: ArrayView2<'_, f32> = match &work {
+            Some(w) => w.view(),
+            None => frame.reborrow(),
+        };
+        Ok(self.frame_noise(frame, None)?.sigma())
     }
 
-    /// σ̂ of a frame already validated by [`check_frame`].
-    fn estimate_sigma_checked(&self, frame: ArrayView2<'_, f32>) -> Result<f32, DenoiseError> {
-        let est = self.noise.estimate(frame)?;
-        est.uniform_sigma()
-            .ok_or_else(|| DenoiseError::NonUniformNoise(self.noise.name().to_string()))
+    /// The frame with bad pixels replaced (None when there are none).
+    fn trusted(&self, frame: ArrayView2<'_, f32>) -> Result<Option<Array2<f32>>, DenoiseError> {
+        match &self.bad_pixels {
+            None => Ok(None),
+            Some(bad) => {
+                if bad.dim() != frame.dim() {
+                    return Err(DenoiseError::BadPixelShape {
+                        map: bad.dim(),
+                        frame: frame.dim(),
+                    });
+                }
+                Ok(Some(inpaint(frame, bad.view())))
+            }
+        }
+    }
+
+    /// The noise of a (checked, bad pixels replaced) frame under the configured model.
+    fn frame_noise(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        pilot: Option<ArrayView2<'_, f32>>,
+    ) -> Result<FrameNoise, DenoiseError> {
+        let good = self.bad_pixels.as_ref().map(|b| b.mapv(|x| !x));
+        FrameNoise::estimate(
+            &self.config,
+            self.noise.as_ref(),
+            frame,
+            pilot,
+            good.as_ref().map(|g| g.view()),
+        )
     }
 
     /// Denoise one frame with σ̂ from the noise model and the configured α.
     pub fn denoise(&self, frame: ArrayView2<'_, f32>) -> Result<Denoised, DenoiseError> {
+        self.denoise_with_pilot(frame, None)
+    }
+
+    /// Denoise one frame; `pilot` is the signal estimate ŝ of the `map` and `fit` models (e.g.
+    /// the previous denoised frame or the running mean frame of a loop, same shape as the
+    /// frame); None (or another noise model) uses the configured default (the smoothed frame).
+    pub fn denoise_with_pilot(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        pilot: Option<ArrayView2<'_, f32>>,
+    ) -> Result<Denoised, DenoiseError> {
         let (h0, w0) = check_frame(frame, self.config.block)?;
-        let sigma = self.estimate_sigma_checked(frame)?;
-        let mut out = self.filter_checked(frame, (h0, w0), sigma, &[self.config.alpha])?;
+        if let Some(p) = pilot {
+            check_pilot(p, (h0, w0))?;
+        }
+        let work = self.trusted(frame)?;
+        let frame: ArrayView2<'_, f32> = match &work {
+            Some(w) => w.view(),
+            None => frame.reborrow(),
+        };
+        if let Some(gat) = &self.gat {
+            let z = frame.mapv(|x| gat.forward(f64::from(x)) as f32);
+            let noise = FrameNoise::Uniform(1.0);
+            let mut out = self.filter_checked(z.view(), (h0, w0), &noise, &[self.config.alpha])?;
+            let d = out.pop().unwrap_or_default();
+            return Ok(Denoised {
+                frame: d.mapv(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32),
+                sigma: 1.0,
+            });
+        }
+        let noise = self.frame_noise(frame, pilot)?;
+        let mut out = self.filter_checked(frame, (h0, w0), &noise, &[self.config.alpha])?;
         Ok(Denoised {
             frame: out.pop().unwrap_or_default(),
-            sigma,
+            sigma: noise.sigma(),
         })
     }
 
@@ -184,7 +280,7 @@ impl Denoiser {
         alphas: &[f64],
     ) -> Result<Vec<Array2<f32>>, DenoiseError> {
         let dims = check_frame(frame, self.config.block)?;
-        self.filter_checked(frame, dims, sigma, alphas)
+        self.filter_checked(frame, dims, &FrameNoise::Uniform(sigma), alphas)
     }
 
     /// [`Denoiser::denoise_alphas`] on a frame already validated by [`check_frame`].
@@ -192,9 +288,10 @@ impl Denoiser {
         &self,
         frame: ArrayView2<'_, f32>,
         (h0, w0): (usize, usize),
-        sigma: f32,
+        noise: &FrameNoise,
         alphas: &[f64],
     ) -> Result<Vec<Array2<f32>>, DenoiseError> {
+        let sigma = noise.sigma();
         if !sigma.is_finite() || sigma < 0.0 {
             return Err(DenoiseError::Parameter {
                 key: "sigma".into(),
@@ -211,13 +308,31 @@ impl Denoiser {
         let (h, w) = (plan.rows, plan.cols);
         let padded = pad_reflect(frame, h, w);
         let shifts = self.config.translation_pixels();
+        // per-pixel variance, padded like the frame
+        let variance = match noise {
+            FrameNoise::Uniform(_) => None,
+            FrameNoise::Map { variance, .. } => {
+                if variance.dim() != (h0, w0) {
+                    return Err(DenoiseError::Parameter {
+                        key: "noise".into(),
+                        reason: format!(
+                            "variance map is {:?} for a {h0}x{w0} frame",
+                            variance.dim()
+                        ),
+                    });
+                }
+                Some(pad_reflect(variance.view(), h, w))
+            }
+        };
 
         let per_shift: Vec<Vec<(Vec<f32>, Vec<f32>)>> = {
             use rayon::prelude::*;
             shifts
                 .par_iter()
-                .map(|&t| self.one_translation(&plan, &padded, t, sigma, alphas))
-                .collect()
+                .map(|&t| {
+                    self.one_translation(&plan, &padded, variance.as_deref(), t, sigma, alphas)
+                })
+                .collect::<Result<_, _>>()?
         };
 
         let mut outs = Vec::with_capacity(alphas.len());
@@ -282,19 +397,24 @@ impl Denoiser {
     }
 
     /// One translation: returns (numerator, weight) images in padded-frame coordinates, per α.
+    /// With a per-pixel `variance` (padded frame), each coefficient is thresholded at α times
+    /// its own σ (the variance volume assembled like the data, propagated exactly); `sigma`
+    /// (then the RMS σ̂) only sets the aggregation ε.
     fn one_translation(
         &self,
         plan: &FramePlan,
         padded: &[f32],
+        variance: Option<&[f32]>,
         t: usize,
         sigma: f32,
         alphas: &[f64],
-    ) -> Vec<(Vec<f32>, Vec<f32>)> {
+    ) -> Result<Vec<(Vec<f32>, Vec<f32>)>, DenoiseError> {
         let (h, w) = (plan.rows, plan.cols);
         let n = self.config.block;
         let k = self.config.group_size;
         // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
         let g = roll2(padded, h, w, t, t);
+        let gv = variance.map(|v| roll2(v, h, w, t, t));
         let matches = plan.matcher.match_frame(&g);
         let bi = BlockIndex::new(&matches, n, h, w);
         let transform = plan.transform(t);
@@ -310,9 +430,24 @@ impl Denoiser {
             use rayon::prelude::*;
             spins
                 .par_iter()
-                .map(|&spin| {
+                .map(|&spin| -> Result<Vec<Vec<f32>>, DenoiseError> {
                     let mut v = self.take(len);
                     assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
+                    // per-coefficient σ: the variance volume with the same matches and shift
+                    let sd = match &gv {
+                        None => None,
+                        Some(gv) => {
+                            let mut vv = self.take(len);
+                            assemble(gv, h, w, n, &matches, &bi, &mut vv, spin);
+                            let mut cv = self.take(len);
+                            transform.coefficient_variance(&vv, &mut cv)?;
+                            self.give(vv);
+                            for c in cv.iter_mut() {
+                                *c = c.max(0.0).sqrt();
+                            }
+                            Some(cv)
+                        }
+                    };
                     // a scratch of the transform's own length: no re-zeroing per call
                     let mut scratch = self.take(transform.scratch_len());
                     transform.forward_unchecked(&mut v, &mut scratch);
@@ -325,14 +460,21 @@ impl Denoiser {
                             c.copy_from_slice(&v);
                             c
                         };
-                        transform.shrink(&mut c, CoefficientNoise::Uniform(sigma), a as f32);
+                        let noise = match &sd {
+                            None => CoefficientNoise::Uniform(sigma),
+                            Some(sd) => CoefficientNoise::PerCoefficient(sd),
+                        };
+                        transform.shrink(&mut c, noise, a as f32);
                         transform.inverse_unchecked(&mut c, &mut scratch);
                         out.push(c);
                     }
                     self.give(scratch);
-                    out
+                    if let Some(sd) = sd {
+                        self.give(sd);
+                    }
+                    Ok(out)
                 })
-                .collect()
+                .collect::<Result<_, _>>()?
         };
         let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
         let mut result = Vec::with_capacity(alphas.len());
@@ -355,7 +497,7 @@ impl Denoiser {
         for f in filtered.into_iter().flatten() {
             self.give(f);
         }
-        result
+        Ok(result)
     }
 }
 

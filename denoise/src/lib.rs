@@ -19,6 +19,36 @@
 //! 6. **Translations** 0, N/4, N/2 of the frame (in parallel); numerators and weights are summed
 //!    over translations, then divided.
 //!
+//! ## Noise models (`noise` key)
+//!
+//! - `global` (default, the paper): one σ̂ per frame from `estimator` (or `sigma`); the
+//!   threshold of coefficient `c` is α·σ̂·(subband gain). Bit-identical to the filter before
+//!   per-pixel models existed.
+//! - `map`: per-pixel variance `v = g·F·(max(ŝ, 0) + dark + background) + RON² (+ Δ²/12)`
+//!   from the `[detector]` table on a pilot ŝ (`pilot = "smooth"`: the frame smoothed by a
+//!   Gaussian of `pilot_smoothing` px; `previous` / `mean`: passed by the caller through
+//!   [`Denoiser::denoise_with_pilot`], e.g. the loop's previous denoised frame or running mean
+//!   frame). The variance map is assembled into a variance volume with the same matches and
+//!   cycle-spin shift as the data and propagated exactly to every coefficient
+//!   (`VolumeTransform::coefficient_variance`, `Var(c) = Σ ψ² v`); each coefficient is
+//!   thresholded at α times its own σ.
+//! - `fit`: as `map`, with `v = a·max(ŝ, 0) + b` fitted blindly on each frame
+//!   (`tetrad_noise::fit`).
+//! - `gat`: generalised Anscombe transform with the `[detector]` parameters, the filter at
+//!   σ = 1, exact unbiased inverse (`tetrad_noise::gat`, validity range there: unbiased to 1 %
+//!   from 2 counts per pixel, stabilisation itself poor below ≈ 1 count).
+//!
+//! **ε of the aggregation weight** with a per-pixel model: `tv_epsilon · σ_rms`, σ_rms = √(mean
+//! of v over the frame), the per-pixel counterpart of the global σ̂ (ε only regularises the
+//! inverse-TV weight; a per-group ε from the group's own variance would change the relative
+//! weights of bright and dark groups, which the TV already does).
+//!
+//! **Bad pixels** ([`Denoiser::with_bad_pixels`]): marked pixels are not trusted. Before noise
+//! estimation, block matching and filtering they are replaced by the Gaussian-weighted mean
+//! (σ = 1 px) of their good neighbours, and they are left out of the blind fit and of the
+//! smoothed pilot; the output there is the filter's estimate. A map of another shape than the
+//! frame is an error.
+//!
 //! Frames of any size ≥ one block are accepted: they are padded by mirror reflection (bottom,
 //! right) to a multiple of lcm(N, 2^levels) and cropped back.
 //!
@@ -38,8 +68,9 @@ mod config;
 mod error;
 mod filter;
 pub mod matching;
+mod noise;
 
-pub use config::{DenoiseConfig, MatchingMethod};
+pub use config::{DenoiseConfig, MatchingMethod, NoiseKind, PilotKind};
 pub use error::DenoiseError;
 pub use filter::{Denoised, Denoiser};
 pub use tetrad_bases::{BasisKind, BasisSpec};

@@ -6,6 +6,8 @@
 //!   function;
 //! - [`pyramid`]: telescope pupil, photometry and the modulated pyramid WFS (FFT optics);
 //! - [`dm`]: Gaussian-influence DM on a Fried grid; [`kl`]: its Karhunen–Loève modes;
+//! - [`detector`]: EMCCD gain and excess noise, dark, background, hot and dead pixels, ADC
+//!   (all off by default);
 //! - [`slopes`]: OOPAO's quad-cell slope convention with the zero-flux guard;
 //! - [`scao`]: calibration (valid pixels, reference slopes, push-pull interaction matrix,
 //!   reconstructor), the loop with its [`scao::FrameProcessor`] hook, science metrics, presets.
@@ -25,6 +27,7 @@
 #![warn(missing_docs)]
 
 pub mod atmosphere;
+pub mod detector;
 pub mod dm;
 mod fft;
 pub mod kl;

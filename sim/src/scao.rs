@@ -14,7 +14,7 @@ use std::path::PathBuf;
 
 use ndarray::ArrayViewMut2;
 use rand::SeedableRng;
-use rand_distr::{Distribution, Normal, Poisson};
+use rand_distr::Normal;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
@@ -71,6 +71,40 @@ pub struct DetectorConfig {
     pub round_read_noise: bool,
     /// Poisson photon noise.
     pub photon_noise: bool,
+    /// EMCCD multiplication gain G (1 = no EM register; see [`crate::detector`]).
+    #[serde(default = "one")]
+    pub em_gain: f64,
+    /// Dark current (e- per pixel per frame); its mean is subtracted, its shot noise stays.
+    #[serde(default)]
+    pub dark_current: f64,
+    /// Sky background (e- per pixel per frame); subtracted like the dark.
+    #[serde(default)]
+    pub background: f64,
+    /// Number of hot pixels (positions drawn from the noise seed).
+    #[serde(default)]
+    pub hot_pixels: usize,
+    /// Extra dark current of a hot pixel (e- per frame, not subtracted).
+    #[serde(default = "default_hot_rate")]
+    pub hot_pixel_rate: f64,
+    /// Number of dead pixels (read 0).
+    #[serde(default)]
+    pub dead_pixels: usize,
+    /// ADC step in e- per ADU at the amplifier (0 = no quantisation).
+    #[serde(default)]
+    pub adc_step: f64,
+    /// ADC bits (signed range).
+    #[serde(default = "default_adc_bits")]
+    pub adc_bits: u32,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn default_hot_rate() -> f64 {
+    200.0
+}
+fn default_adc_bits() -> u32 {
+    16
 }
 
 /// Where the modal basis comes from.
@@ -309,6 +343,16 @@ fn read_npy_f64(path: &PathBuf) -> Result<(Vec<usize>, Vec<f64>), SimError> {
 }
 
 impl System {
+    /// The detector's bad pixels (hot or dead) of a run with this system's seeds, `[d, d]`
+    /// (`true` = bad), e.g. for the denoiser's bad-pixel map.
+    pub fn bad_pixel_map(&self) -> ndarray::Array2<bool> {
+        let d = self.pyramid.detector_size();
+        let map = crate::detector::defect_map(&self.config.detector, d, self.config.run.noise_seed);
+        ndarray::Array2::from_shape_fn((d, d), |(r, c)| {
+            map[r * d + c] != crate::detector::Defect::Good
+        })
+    }
+
     /// Build and calibrate.
     pub fn new(config: ScaoConfig) -> Result<Self, SimError> {
         let t0 = std::time::Instant::now();
@@ -368,6 +412,9 @@ impl System {
                 format!("must be finite and ≥ 0, got {}", config.detector.ron),
             );
         }
+        if let Err((key, reason)) = crate::detector::validate(&config.detector, usize::MAX) {
+            return bad(&key, reason);
+        }
         if config.atmosphere.screen_pixels < tel.resolution {
             return bad(
                 "atmosphere.screen_pixels",
@@ -406,6 +453,9 @@ impl System {
         }
         // valid pixels: the 4-pupil sum of a frame at large modulation, above a light ratio
         let d = pyramid.detector_size();
+        if let Err((key, reason)) = crate::detector::validate(&config.detector, d * d) {
+            return bad(&key, reason);
+        }
         let res = tel.resolution;
         let flat = vec![0.0; res * res];
         let big = Pyramid::new(
@@ -586,6 +636,7 @@ impl System {
             side: d,
             ..Default::default()
         });
+        let defects = crate::detector::defect_map(&cfg.detector, d, cfg.run.noise_seed);
         for step in 0..cfg.run.iterations {
             let t0 = std::time::Instant::now();
             let t = step as f64 / tel.frequency;
@@ -623,20 +674,8 @@ impl System {
             // WFS frame and detector
             let expected = self.pyramid.frame(&residual, photons);
             let mut frame = ndarray::Array2::<f32>::zeros((d, d));
-            for (f, &e) in frame.iter_mut().zip(&expected) {
-                let mut v = if cfg.detector.photon_noise && e > 0.0 {
-                    Poisson::new(e).map(|p| p.sample(&mut rng)).unwrap_or(e)
-                } else {
-                    e
-                };
-                if cfg.detector.ron > 0.0 {
-                    let r: f64 = ron.sample(&mut rng);
-                    v += if cfg.detector.round_read_noise {
-                        r.round()
-                    } else {
-                        r
-                    };
-                }
+            for ((f, &e), &defect) in frame.iter_mut().zip(&expected).zip(&defects) {
+                let v = crate::detector::read_pixel(&cfg.detector, e, defect, &mut rng, &ron);
                 *f = v as f32;
             }
             if let (Some(rec), Some(stride)) = (frame_rec.as_mut(), options.frame_stride)
