@@ -4,6 +4,7 @@
 //! OOPAO reference frames and the modal scores of a denoiser ([`reference`]).
 #![warn(missing_docs)]
 
+pub mod compare_noise;
 pub mod learned;
 pub mod loop_run;
 pub mod npy;
