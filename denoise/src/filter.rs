@@ -24,6 +24,9 @@ pub struct Denoised {
     pub sigma: f32,
 }
 
+/// Numerator and weight images of one translation, for one α.
+type NumWeight = (Vec<f32>, Vec<f32>);
+
 /// Everything that depends only on the (padded) frame size.
 #[derive(Debug)]
 struct FramePlan {
@@ -408,7 +411,7 @@ impl Denoiser {
         t: usize,
         sigma: f32,
         alphas: &[f64],
-    ) -> Result<Vec<(Vec<f32>, Vec<f32>)>, DenoiseError> {
+    ) -> Result<Vec<NumWeight>, DenoiseError> {
         let (h, w) = (plan.rows, plan.cols);
         let n = self.config.block;
         let k = self.config.group_size;

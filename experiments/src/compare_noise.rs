@@ -67,13 +67,24 @@ fn build(model: &str, config: &DenoiseConfig) -> Result<Denoiser, CompareError> 
     })
 }
 
+/// (noisy frames, noiseless frames, interaction matrix `[slopes, modes]`, slope geometry).
+pub type LoopFrames = (
+    Vec<Array2<f32>>,
+    Vec<Array2<f32>>,
+    Array2<f64>,
+    SlopeGeometry,
+);
+
+/// A denoised sequence (frame, σ̂ per frame), or the index of the failing frame and why.
+pub type SequenceResult = Result<Vec<(Array2<f32>, f32)>, (usize, tetrad_denoise::DenoiseError)>;
+
 /// Frames of our own loop: the noisy loop (no processor) with frames and their noiseless
 /// expectation recorded after `discard`; returns (noisy, noiseless, interaction matrix
 /// `[slopes, modes]`, slope geometry).
 pub fn loop_frames(
     cfg: &tetrad_sim::scao::ScaoConfig,
     mut progress: impl FnMut(usize),
-) -> Result<(Vec<Array2<f32>>, Vec<Array2<f32>>, Array2<f64>, SlopeGeometry), CompareError> {
+) -> Result<LoopFrames, CompareError> {
     let sys = tetrad_sim::scao::System::new(cfg.clone())?;
     let opts = tetrad_sim::scao::RunOptions {
         frame_stride: Some(1),
@@ -141,10 +152,7 @@ pub fn oopao_detector() -> DetectorNoise {
 /// Denoise a sequence in order, feeding the configured pilot (`previous`: the last denoised
 /// frame; `mean`: the running mean of the raw frames including the current one; `smooth`:
 /// none). Returns the denoised frames and the σ̂ of each.
-pub fn denoise_sequence(
-    denoiser: &Denoiser,
-    frames: &[ArrayView2<'_, f32>],
-) -> Result<Vec<(Array2<f32>, f32)>, (usize, tetrad_denoise::DenoiseError)> {
+pub fn denoise_sequence(denoiser: &Denoiser, frames: &[ArrayView2<'_, f32>]) -> SequenceResult {
     let pilot_kind = denoiser.config().pilot;
     let mut out: Vec<(Array2<f32>, f32)> = Vec::with_capacity(frames.len());
     let mut sum: Option<Array2<f64>> = None;
@@ -223,7 +231,11 @@ pub fn score(
         }
         dflux += truth.geometry.valid_flux(d.view()) - truth.flux[i];
     }
-    Ok((e_den / e_noisy, dot / norm, dflux / noisy.len().max(1) as f64))
+    Ok((
+        e_den / e_noisy,
+        dot / norm,
+        dflux / noisy.len().max(1) as f64,
+    ))
 }
 
 /// Run every model on one case.
@@ -288,13 +300,14 @@ pub fn hot_pixel_check(
     let hot_views: Vec<ArrayView2<'_, f32>> = hot.iter().map(|f| f.view()).collect();
     let plain = build("hot-pixel check", config)?;
     let masked = build("hot-pixel check", config)?.with_bad_pixels(bad);
-    let run = |d: &Denoiser, frames: &[ArrayView2<'_, f32>]| -> Result<Vec<Array2<f32>>, CompareError> {
-        Ok(denoise_sequence(d, frames)
-            .map_err(model_err("hot-pixel check"))?
-            .into_iter()
-            .map(|(f, _)| f)
-            .collect())
-    };
+    let run =
+        |d: &Denoiser, frames: &[ArrayView2<'_, f32>]| -> Result<Vec<Array2<f32>>, CompareError> {
+            Ok(denoise_sequence(d, frames)
+                .map_err(model_err("hot-pixel check"))?
+                .into_iter()
+                .map(|(f, _)| f)
+                .collect())
+        };
     let clean = run(&plain, noisy)?;
     let with_map = run(&masked, &hot_views)?;
     let without = run(&plain, &hot_views)?;

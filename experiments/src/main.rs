@@ -563,8 +563,10 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
     let total = ((2 + loop_cases.len()) * n_models) as u64;
     let pb = ProgressBar::new(total);
     pb.set_style(
-        ProgressStyle::with_template("{msg:30} {bar:40} {pos}/{len} model runs {elapsed} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "{msg:30} {bar:40} {pos}/{len} model runs {elapsed} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut rows = Vec::new();
     let reference = OopaoReference::load(&default_data_dir())?;
@@ -584,13 +586,29 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
         };
         let views: Vec<_> = set.noisy.axis_iter(Axis(0)).take(nf).collect();
         let specs = models(&base, oopao_detector());
-        rows.extend(run_case(&format!("OOPAO mag {mag}"), &truth, &views, &specs, || pb.inc(1))?);
+        rows.extend(run_case(
+            &format!("OOPAO mag {mag}"),
+            &truth,
+            &views,
+            &specs,
+            || pb.inc(1),
+        )?);
         if mag == 14 {
             // 5 hot pixels (+300 e-) inside the valid pupils, the map model, 50 frames
             let positions = [(8, 8), (12, 35), (30, 30), (36, 10), (15, 14)];
             let cfg = specs[1].config.clone();
             let k = nf.min(50);
-            hot = Some(hot_pixel_check(&Truth { modal: truth.modal[..k].to_vec(), flux: truth.flux[..k].to_vec(), ..truth }, &views[..k], &cfg, &positions, 300.0)?);
+            hot = Some(hot_pixel_check(
+                &Truth {
+                    modal: truth.modal[..k].to_vec(),
+                    flux: truth.flux[..k].to_vec(),
+                    ..truth
+                },
+                &views[..k],
+                &cfg,
+                &positions,
+                300.0,
+            )?);
         }
     }
     let base_loop = load_config("vlt-paper", None)?;
@@ -611,7 +629,10 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
                 .iter()
                 .map(|f| geometry.slopes(f.view()).map(|s| proj.project(&s)))
                 .collect::<Result<_, _>>()?,
-            flux: noiseless.iter().map(|f| geometry.valid_flux(f.view())).collect(),
+            flux: noiseless
+                .iter()
+                .map(|f| geometry.valid_flux(f.view()))
+                .collect(),
         };
         // the filter side knows the detector: rounded read noise, EM excess factor
         let det = tetrad_noise::DetectorNoise {
@@ -621,7 +642,13 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
         };
         pb.set_message(label.clone());
         let views: Vec<_> = noisy.iter().map(|f| f.view()).collect();
-        rows.extend(run_case(label, &truth, &views, &models(&base, det), || pb.inc(1))?);
+        rows.extend(run_case(
+            label,
+            &truth,
+            &views,
+            &models(&base, det),
+            || pb.inc(1),
+        )?);
     }
     pb.finish_and_clear();
     let mut md = format!(
@@ -640,7 +667,10 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
     print!("{md}");
     write_bytes_atomic(&out.join("compare_noise.md"), md.as_bytes())?;
     let doc = serde_json::json!({"rows": rows, "hot_pixels": hot.map(|h| serde_json::json!({"clean": h.0, "with_map": h.1, "without_map": h.2, "finite": h.3})), "config": base, "iterations": iterations, "oopao_frames": n_frames});
-    write_bytes_atomic(&out.join("compare_noise.json"), serde_json::to_string_pretty(&doc)?.as_bytes())?;
+    write_bytes_atomic(
+        &out.join("compare_noise.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
     // PNG: modal error ratio per case (x = case index), one line per model
     let cases: Vec<String> = rows.iter().fold(Vec::new(), |mut v, r| {
         if !v.contains(&r.case) {
@@ -648,23 +678,39 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
         }
         v
     });
-    let labels: Vec<String> = rows.iter().take(n_models).map(|r| r.model.clone()).collect();
+    let labels: Vec<String> = rows
+        .iter()
+        .take(n_models)
+        .map(|r| r.model.clone())
+        .collect();
     let series: Vec<(String, Vec<(f64, f64)>)> = labels
         .iter()
         .map(|m| {
             let pts = rows
                 .iter()
                 .filter(|r| &r.model == m)
-                .map(|r| (cases.iter().position(|c| c == &r.case).unwrap_or(0) as f64, r.modal_error_ratio))
+                .map(|r| {
+                    (
+                        cases.iter().position(|c| c == &r.case).unwrap_or(0) as f64,
+                        r.modal_error_ratio,
+                    )
+                })
                 .collect();
             (m.clone(), pts)
         })
         .collect();
-    let series_ref: Vec<(&str, Vec<(f64, f64)>)> = series.iter().map(|(m, p)| (m.as_str(), p.clone())).collect();
+    let series_ref: Vec<(&str, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|(m, p)| (m.as_str(), p.clone()))
+        .collect();
     let tmp = out.join(".compare_noise.tmp.png");
     tetrad_experiments::plot::lines(
         &tmp,
-        &format!("modal error ratio by noise model (cases 0..{}: {})", cases.len() - 1, cases.join(", ")),
+        &format!(
+            "modal error ratio by noise model (cases 0..{}: {})",
+            cases.len() - 1,
+            cases.join(", ")
+        ),
         "case",
         "modal error ratio",
         &series_ref,

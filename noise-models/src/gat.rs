@@ -124,7 +124,7 @@ impl Gat {
     /// λ with `E[f_1 | λ] = d` (0 below `E[f_1 | 0]`).
     fn exact_counts(&self, d: f64) -> f64 {
         let t = &self.table;
-        if !(d > t[0].1) {
+        if d.is_nan() || d <= t[0].1 {
             return 0.0;
         }
         let last = t[t.len() - 1];
@@ -141,7 +141,7 @@ impl Gat {
 
 /// Mäkitalo & Foi's closed-form approximation of the exact unbiased inverse (counts).
 pub fn closed_form(d: f64, sigma_counts: f64) -> f64 {
-    if !(d > 0.0) {
+    if d.is_nan() || d <= 0.0 {
         return 0.0;
     }
     let s = 1.5f64.sqrt();

@@ -110,7 +110,7 @@ impl DetectorNoise {
 /// Variance of `round(N(0, σ²))` (read noise rounded to whole electrons, as OOPAO applies it):
 /// `Σₖ k² P(k)`; 1.0833 at σ = 1.
 pub fn rounded_normal_variance(sigma: f64) -> f64 {
-    if !(sigma > 0.0) {
+    if sigma.is_nan() || sigma <= 0.0 {
         return 0.0;
     }
     let cdf = |x: f64| 0.5 * erfc(-x / (sigma * std::f64::consts::SQRT_2));
