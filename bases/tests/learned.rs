@@ -1,4 +1,5 @@
 //! Learned bases: PCA (linfa vs faer), orthonormal tile transforms, files, OMP and K-SVD.
+#![allow(clippy::needless_range_loop)]
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal, StandardUniform};

@@ -350,7 +350,11 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
         .arg(&basis)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let input = dir.path().join("in.npy");
     write_f32(&input, &[48, 48], frame_values(48 * 48));
     let denoised = dir.path().join("out.npy");
@@ -362,7 +366,11 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
         .args(["--basis", &spec])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let f = read_frames(&denoised).unwrap();
     assert!(f.data.iter().all(|v| v.is_finite()));
     // the same basis file on a frame of another geometry, a wrong block size, a corrupt file
@@ -370,7 +378,13 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
     write_f32(&small, &[32, 32], frame_values(32 * 32));
     let target = dir.path().join("never.npy");
     fails(
-        &["denoise", small.to_str().unwrap(), target.to_str().unwrap(), "--basis", &spec],
+        &[
+            "denoise",
+            small.to_str().unwrap(),
+            target.to_str().unwrap(),
+            "--basis",
+            &spec,
+        ],
         &target,
         &["48x48"],
     );
@@ -394,7 +408,13 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
     std::fs::write(&corrupt, &bytes).unwrap();
     let cspec = format!("pca:{}", corrupt.display());
     fails(
-        &["denoise", input.to_str().unwrap(), target.to_str().unwrap(), "--basis", &cspec],
+        &[
+            "denoise",
+            input.to_str().unwrap(),
+            target.to_str().unwrap(),
+            "--basis",
+            &cspec,
+        ],
         &target,
         &["corrupt.npz"],
     );

@@ -90,7 +90,12 @@ pub fn extract_tiles(
 ) -> Result<TrainingTiles, BasisError> {
     let n = block;
     let px = rows * cols;
-    if n == 0 || rows % n != 0 || cols % n != 0 || px == 0 || frames.len() % px != 0 {
+    if n == 0
+        || !rows.is_multiple_of(n)
+        || !cols.is_multiple_of(n)
+        || px == 0
+        || !frames.len().is_multiple_of(px)
+    {
         return Err(BasisError::Mismatch(format!(
             "frames of {rows}x{cols} ({} values) cannot be cut into {n}x{n} tiles",
             frames.len()
