@@ -75,6 +75,7 @@ fn linfa_pca_agrees_with_a_faer_svd() {
         keys: vec![(0, 0)],
         matrices: vec![atoms],
         depth_levels: 1,
+        keep: 64,
     };
     assert!(basis.orthonormality_error() < 1e-4);
 }
@@ -109,6 +110,7 @@ fn tile_file(seed: u64, classes: TileClasses) -> LearnedBasis {
             frame_cols: 16,
             classes,
             training: serde_json::json!({"seed": seed}),
+            keep: None,
         },
         keys,
         atoms,
@@ -319,6 +321,7 @@ fn unitary_learning_keeps_orthonormality_and_sparsifies() {
         keys: vec![(0, 0)],
         matrices: vec![w.clone()],
         depth_levels: 0,
+        keep: 64,
     };
     assert!(basis.orthonormality_error() < 1e-4);
     // 4-term approximation error does not grow

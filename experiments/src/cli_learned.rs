@@ -134,9 +134,15 @@ pub fn cmd_train_pca(
     classes: TileClasses,
     unitary_iterations: usize,
     sparsity: usize,
+    keep: Option<usize>,
 ) -> Result<()> {
     if a.block == 0 || a.block > 64 {
         bail!("--block must be in 1..=64");
+    }
+    if let Some(k) = keep
+        && (k == 0 || k > a.block * a.block)
+    {
+        bail!("--keep must be in 1..={}", a.block * a.block);
     }
     let pool = pool(a.threads)?;
     let (frames, dims, meta) = pool.install(|| frames_for(a))?;

@@ -265,6 +265,7 @@ pub fn train_basis(
             frame_cols: dims.1,
             classes,
             training,
+            keep: None,
         },
         keys,
         atoms,

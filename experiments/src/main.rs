@@ -81,6 +81,10 @@ enum Command {
         /// Coefficients kept per tile in unitary learning.
         #[arg(long, default_value_t = 8)]
         sparsity: usize,
+        /// Atoms the filter keeps (the others are always zeroed: a projection on the leading
+        /// atoms); default all N².
+        #[arg(long)]
+        keep: Option<usize>,
     },
     /// Train a K-SVD dictionary from noiseless frames of the bundled loop (or --frames-from).
     TrainDict {
@@ -378,11 +382,19 @@ fn run() -> Result<()> {
             classes,
             unitary_iterations,
             sparsity,
+            keep,
         } => {
             let classes = classes
                 .parse()
                 .map_err(|e: String| anyhow::anyhow!("--classes: {e}"))?;
-            cli_learned::cmd_train_pca(&train, components, classes, unitary_iterations, sparsity)
+            cli_learned::cmd_train_pca(
+                &train,
+                components,
+                classes,
+                unitary_iterations,
+                sparsity,
+                keep,
+            )
         }
         Command::TrainDict {
             train,

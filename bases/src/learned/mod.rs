@@ -68,6 +68,10 @@ pub struct BasisMetadata {
     pub classes: TileClasses,
     /// Training configuration (preset, magnitudes, frames, seed, …), free form.
     pub training: serde_json::Value,
+    /// Orthonormal tile bases: atoms kept by the filter (the rest are always zeroed, a
+    /// projection on the leading atoms); absent = all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keep: Option<usize>,
 }
 
 /// A learned basis with its metadata.
@@ -106,6 +110,7 @@ impl LearnedBasis {
                 keys: self.keys.clone(),
                 matrices: self.atoms.clone(),
                 depth_levels,
+                keep: m.keep.unwrap_or(m.block * m.block),
             }),
             LearnedKind::Dict => Arc::new(Dictionary {
                 label: format!(
@@ -248,6 +253,11 @@ impl LearnedBasis {
     /// Consistency of the atoms with the kind.
     fn check(&self) -> Result<(), String> {
         let n2 = self.metadata.block * self.metadata.block;
+        if let Some(k) = self.metadata.keep
+            && (k == 0 || k > n2)
+        {
+            return Err(format!("metadata.keep = {k} is outside 1..={n2}"));
+        }
         match self.metadata.kind {
             LearnedKind::Pca | LearnedKind::Otl => {
                 if self.atoms.iter().any(|a| a.len() != n2 * n2) {
@@ -263,6 +273,7 @@ impl LearnedBasis {
                     keys: self.keys.clone(),
                     matrices: self.atoms.clone(),
                     depth_levels: 0,
+                    keep: n2,
                 };
                 let e = tb.orthonormality_error();
                 if e > 1e-3 {

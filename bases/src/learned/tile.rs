@@ -19,7 +19,7 @@
 use std::sync::Arc;
 
 use crate::wavelet::lifting_lines;
-use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
+use crate::{Basis, BasisError, CoefficientNoise, VolumeShape, VolumeTransform};
 
 /// How tiles are assigned to the basis' matrices.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -85,6 +85,9 @@ pub struct TileBasis {
     pub matrices: Vec<Vec<f32>>,
     /// Haar levels along depth.
     pub depth_levels: usize,
+    /// Atoms kept: coefficients of atoms `keep..N²` are always set to zero (a projection on the
+    /// leading `keep` atoms of each class); `N²` keeps all.
+    pub keep: usize,
 }
 
 impl TileBasis {
@@ -208,6 +211,7 @@ impl Basis for TileBasis {
             squared,
             tile_class,
             gains,
+            keep: self.keep.min(n2),
         }))
     }
 }
@@ -224,6 +228,7 @@ pub(crate) struct TilePlan {
     pub(crate) squared: Vec<Vec<f32>>,
     pub(crate) tile_class: Vec<usize>,
     pub(crate) gains: Vec<f32>,
+    pub(crate) keep: usize,
 }
 
 /// Which product a tile pass computes.
@@ -369,6 +374,22 @@ impl VolumeTransform for TilePlan {
     }
     fn scratch_len(&self) -> usize {
         2 * self.n * self.n * self.shape.depth + 8
+    }
+    fn shrink(&self, coeffs: &mut [f32], noise: CoefficientNoise<'_>, alpha: f32) {
+        crate::hard_threshold(coeffs, &self.gains, noise, alpha);
+        let n = self.n;
+        if self.keep >= n * n {
+            return;
+        }
+        let (cols, k) = (self.shape.cols, self.shape.depth);
+        let tx = cols / n;
+        for t in 0..self.tile_class.len() {
+            let (py, px) = ((t / tx) * n, (t % tx) * n);
+            for u in self.keep..n * n {
+                let i = ((py + u / n) * cols + px + u % n) * k;
+                coeffs[i..i + k].fill(0.0);
+            }
+        }
     }
     fn coefficient_variance(
         &self,
