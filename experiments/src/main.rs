@@ -854,7 +854,8 @@ fn cmd_evaluate(
     Ok(())
 }
 
-fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+/// A rayon pool with `threads` workers (default: all cores).
+pub(crate) fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(t) = threads {
         if t == 0 {

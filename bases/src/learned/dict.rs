@@ -11,7 +11,7 @@
 
 use std::sync::Arc;
 
-use crate::wavelet::lifting_lines;
+use crate::learned::tile::haar_depth;
 use crate::{Basis, BasisError, CoefficientNoise, VolumeShape, VolumeTransform};
 
 /// Elad & Aharon's error factor at the default α = 1.75.
@@ -277,17 +277,11 @@ impl VolumeTransform for DictPlan {
     }
     fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_len(), 0.0);
-        let (k, px) = (self.shape.depth, self.shape.rows * self.shape.cols);
-        for l in 0..self.depth_levels {
-            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, true);
-        }
+        haar_depth(data, self.shape, self.depth_levels, scratch, true);
     }
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_len(), 0.0);
-        let (k, px) = (self.shape.depth, self.shape.rows * self.shape.cols);
-        for l in (0..self.depth_levels).rev() {
-            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, false);
-        }
+        haar_depth(data, self.shape, self.depth_levels, scratch, false);
     }
     fn noise_gains(&self) -> &[f32] {
         &self.gains

@@ -322,6 +322,27 @@ fn matmul_rows(p: &[f32], n2: usize, k: usize, src: &[f32], dst: &mut [f32], fro
     }
 }
 
+/// The orthonormal multi-level Haar along the depth of a volume (forward or inverse), in the
+/// packing of [`lifting_lines`].
+pub(crate) fn haar_depth(
+    data: &mut [f32],
+    shape: VolumeShape,
+    levels: usize,
+    scratch: &mut [f32],
+    forward: bool,
+) {
+    let (k, px) = (shape.depth, shape.rows * shape.cols);
+    if forward {
+        for l in 0..levels {
+            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, true);
+        }
+    } else {
+        for l in (0..levels).rev() {
+            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, false);
+        }
+    }
+}
+
 /// The squared multi-level Haar along depth: the variance of the orthonormal Haar coefficients
 /// of independent values with variances `v` (each approximation and detail pair gets the mean
 /// of its two inputs' variances), in the packing of [`lifting_lines`].
@@ -356,17 +377,11 @@ impl VolumeTransform for TilePlan {
     fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_len(), 0.0);
         self.tiles(data, Pass::Forward, scratch);
-        let (k, px) = (self.shape.depth, self.shape.rows * self.shape.cols);
-        for l in 0..self.depth_levels {
-            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, true);
-        }
+        haar_depth(data, self.shape, self.depth_levels, scratch, true);
     }
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_len(), 0.0);
-        let (k, px) = (self.shape.depth, self.shape.rows * self.shape.cols);
-        for l in (0..self.depth_levels).rev() {
-            lifting_lines((0.0, 0.0), data, k >> l, px, k, scratch, false);
-        }
+        haar_depth(data, self.shape, self.depth_levels, scratch, false);
         self.tiles(data, Pass::Inverse, scratch);
     }
     fn noise_gains(&self) -> &[f32] {
