@@ -57,6 +57,8 @@ fn linfa_pca_agrees_with_a_faer_svd() {
     let tiles = synthetic_tiles(3000, 1);
     let (atoms, energy) = fit_pca(&tiles, 64, 6).unwrap();
     let (fa, fe) = pca_faer(&tiles, 64, 6).unwrap();
+    // reproducible: the same tiles give the same bits
+    assert_eq!(fit_pca(&tiles, 64, 6).unwrap().0, atoms);
     for k in 0..6 {
         let dot: f64 = (0..64)
             .map(|i| f64::from(atoms[k * 64 + i]) * f64::from(fa[k * 64 + i]))

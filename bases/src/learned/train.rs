@@ -168,6 +168,36 @@ fn symmetric_eigen(a: &[f64], n: usize) -> Result<(Vec<f64>, Vec<f64>), BasisErr
     ))
 }
 
+/// Thin SVD `(U, V)` of a square matrix (faer, sequential: the same bits at any thread count).
+fn svd_seq(a: &Mat<f64>) -> Result<(Mat<f64>, Mat<f64>), BasisError> {
+    use faer::linalg::svd::{self, ComputeSvdVectors};
+    let n = a.nrows();
+    let mut s = faer::diag::Diag::<f64>::zeros(n);
+    let mut u = Mat::<f64>::zeros(n, n);
+    let mut v = Mat::<f64>::zeros(n, n);
+    let req = svd::svd_scratch::<f64>(
+        n,
+        n,
+        ComputeSvdVectors::Thin,
+        ComputeSvdVectors::Thin,
+        Par::Seq,
+        Default::default(),
+    );
+    let mut buf = faer::dyn_stack::MemBuffer::new(req);
+    let stack = faer::dyn_stack::MemStack::new(&mut buf);
+    svd::svd(
+        a.as_ref(),
+        s.as_mut(),
+        Some(u.as_mut()),
+        Some(v.as_mut()),
+        Par::Seq,
+        stack,
+        Default::default(),
+    )
+    .map_err(|e| BasisError::Mismatch(format!("faer SVD failed: {e:?}")))?;
+    Ok((u, v))
+}
+
 /// Second-moment matrix `XᵀX / count` of `count` rows of `dim` values.
 fn second_moment(x: &[f32], dim: usize) -> Vec<f64> {
     let count = x.len() / dim;
@@ -202,9 +232,24 @@ fn canonical_sign(v: &mut [f64]) {
     }
 }
 
+/// Whether LOBPCG can be trusted with `k` components: the second-moment matrix must have at
+/// least `k + 1` eigenvalues clearly above zero (degenerate classes — e.g. tiles of the dark
+/// inter-pupil background — go to the faer eigenbasis).
+fn linfa_can_fit(m: &[f64], dim: usize, k: usize) -> Result<bool, BasisError> {
+    let (vals, _) = symmetric_eigen(m, dim)?;
+    let top = vals.iter().copied().fold(0f64, f64::max);
+    if !top.is_finite() || top <= 0.0 {
+        return Ok(false);
+    }
+    let significant = vals.iter().filter(|&&v| v > 1e-8 * top).count();
+    Ok(significant > k)
+}
+
 /// An orthonormal PCA basis of `tiles` (`[count][dim]`): `dim` atoms `[dim][dim]` by decreasing
 /// second moment, and each atom's mean squared coefficient. The first `components` atoms come
-/// from linfa-reduction (see the module docs), the rest complete the basis.
+/// from linfa-reduction (see the module docs), the rest complete the basis. A class whose
+/// second-moment matrix has rank ≤ `components` (LOBPCG breaks down there) gets its whole basis
+/// from the faer eigen-decomposition.
 pub fn fit_pca(
     tiles: &[f32],
     dim: usize,
@@ -217,34 +262,46 @@ pub fn fit_pca(
         )));
     }
     let k = components.clamp(1, dim);
-    // {x} ∪ {−x}: zero mean, covariance = the second-moment matrix
-    let sym = Array2::from_shape_fn((2 * count, dim), |(r, c)| {
-        let v = f64::from(tiles[(r % count) * dim + c]);
-        if r < count { v } else { -v }
-    });
-    let ds = DatasetBase::from(sym);
-    let pca = Pca::params(k)
-        .fit(&ds)
-        .map_err(|e| BasisError::Mismatch(format!("linfa PCA with {k} components: {e}")))?;
-    let comps = pca.components();
+    let m = second_moment(tiles, dim);
     let mut atoms: Vec<Vec<f64>> = Vec::with_capacity(dim);
-    for r in 0..comps.nrows().min(k) {
-        let mut v: Vec<f64> = comps.row(r).to_vec();
-        // re-orthonormalise against the previous atoms (LOBPCG tolerance)
-        for a in &atoms {
-            let d: f64 = a.iter().zip(&v).map(|(x, y)| x * y).sum();
-            v.iter_mut().zip(a).for_each(|(y, x)| *y -= d * x);
+    if linfa_can_fit(&m, dim, k)? {
+        // {x} ∪ {−x}: zero mean, covariance = the second-moment matrix
+        let sym = Array2::from_shape_fn((2 * count, dim), |(r, c)| {
+            let v = f64::from(tiles[(r % count) * dim + c]);
+            if r < count { v } else { -v }
+        });
+        let ds = DatasetBase::from(sym);
+        // linfa-linalg's LOBPCG panics on some degenerate inputs instead of returning an error;
+        // a panic or an error leaves the class to the faer eigenbasis below
+        // (the panic message is silenced while it runs: the panic hook is process-wide)
+        let hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {}));
+        let fitted =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| Pca::params(k).fit(&ds)));
+        std::panic::set_hook(hook);
+        if let Ok(Ok(pca)) = fitted {
+            let comps = pca.components();
+            for r in 0..comps.nrows().min(k) {
+                let mut v: Vec<f64> = comps.row(r).to_vec();
+                if v.iter().any(|x| !x.is_finite()) {
+                    break;
+                }
+                // re-orthonormalise against the previous atoms (LOBPCG tolerance)
+                for a in &atoms {
+                    let d: f64 = a.iter().zip(&v).map(|(x, y)| x * y).sum();
+                    v.iter_mut().zip(a).for_each(|(y, x)| *y -= d * x);
+                }
+                let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                if norm < 1e-6 {
+                    break;
+                }
+                v.iter_mut().for_each(|x| *x /= norm);
+                canonical_sign(&mut v);
+                atoms.push(v);
+            }
         }
-        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if norm < 1e-6 {
-            break;
-        }
-        v.iter_mut().for_each(|x| *x /= norm);
-        canonical_sign(&mut v);
-        atoms.push(v);
     }
     // completion: eigenvectors of Q M Q, Q = I − Σ aaᵀ, keeping those orthogonal to the atoms
-    let m = second_moment(tiles, dim);
     if atoms.len() < dim {
         let mut q = vec![0f64; dim * dim];
         for i in 0..dim {
@@ -576,10 +633,7 @@ pub fn learn_unitary(
         }
         // W = V Uᵀ with M = U Σ Vᵀ
         let mm = Mat::<f64>::from_fn(dim, dim, |i, j| m[i * dim + j] / count.max(1) as f64);
-        let svd = mm
-            .thin_svd()
-            .map_err(|e| BasisError::Mismatch(format!("faer SVD failed: {e:?}")))?;
-        let (u, v) = (svd.U(), svd.V());
+        let (u, v) = svd_seq(&mm)?;
         for r in 0..dim {
             for c in 0..dim {
                 w[r * dim + c] = (0..dim).map(|l| v[(r, l)] * u[(c, l)]).sum();
