@@ -66,6 +66,9 @@ fn bar(n: u64, msg: &str) -> ProgressBar {
 
 /// Simulated (or loaded) noiseless training frames and the metadata describing them.
 fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
+    if a.block == 0 || a.block > 64 {
+        bail!("--block must be in 1..=64");
+    }
     if let Some(p) = &a.frames_from {
         let f = read_frames(p).with_context(|| format!("training frames {}", p.display()))?;
         let data = f.data;
@@ -82,7 +85,22 @@ fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
             }
         }
         let meta = serde_json::json!({"frames_from": p.display().to_string(), "frames": n});
-        return Ok((data.iter().copied().collect(), (h, w), meta));
+        // pad as the filter does (mirror at the bottom and right, to a multiple of the block),
+        // so the basis is trained on the geometry the filter will plan for
+        let (hp, wp) = (h.div_ceil(a.block) * a.block, w.div_ceil(a.block) * a.block);
+        let reflect = |i: usize, n: usize| {
+            let m = i % (2 * n);
+            if m < n { m } else { 2 * n - 1 - m }
+        };
+        let mut out = Vec::with_capacity(n * hp * wp);
+        for fr in data.axis_iter(Axis(0)) {
+            for y in 0..hp {
+                for x in 0..wp {
+                    out.push(fr[[reflect(y, h), reflect(x, w)]]);
+                }
+            }
+        }
+        return Ok((out, (hp, wp), meta));
     }
     if a.mags.is_empty() || a.frames == 0 {
         bail!("--mags and --frames must not be empty / zero");
