@@ -74,12 +74,19 @@ impl Basis for TileDct {
                 }
             }
         }
+        let mut dt = vec![0f32; n * n];
+        for u in 0..n {
+            for x in 0..n {
+                dt[x * n + u] = d[u * n + x];
+            }
+        }
         Ok(Arc::new(TileDctPlan {
             shape,
             name: self.name(),
             n,
             depth_levels: self.depth_levels,
             d,
+            dt,
             gains,
         }))
     }
@@ -92,6 +99,8 @@ struct TileDctPlan {
     n: usize,
     depth_levels: usize,
     d: Vec<f32>,
+    /// Dᵀ, row-major.
+    dt: Vec<f32>,
     gains: Vec<f32>,
 }
 
@@ -101,53 +110,69 @@ impl TileDctPlan {
     fn tiles(&self, data: &mut [f32], transpose: bool, tmp: &mut [f32]) {
         let n = self.n;
         let (rows, cols, k) = (self.shape.rows, self.shape.cols, self.shape.depth);
-        let m = |u: usize, x: usize| {
-            if transpose {
-                self.d[x * n + u]
-            } else {
-                self.d[u * n + x]
-            }
-        };
+        let m = if transpose { &self.dt } else { &self.d };
         let tmp = &mut tmp[..n * k];
+        // the default geometry (8×8 tiles, depth 16) with constant bounds: the 8 input runs and
+        // the output accumulator stay in registers
+        let fixed = n == 8 && k == 16;
         for ty in (0..rows).step_by(n) {
             for tx in (0..cols).step_by(n) {
                 // along cols, one tile row at a time
                 for a in 0..n {
                     let base = ((ty + a) * cols + tx) * k;
-                    self.apply(&m, &mut data[base..base + n * k], k, k, tmp);
+                    if fixed {
+                        apply_fixed::<8, 16>(m, &mut data[base..], k);
+                    } else {
+                        apply(m, n, &mut data[base..base + n * k], k, k, tmp);
+                    }
                 }
                 // along rows, one tile column at a time (stride cols·k)
                 for b in 0..n {
                     let base = (ty * cols + tx + b) * k;
-                    self.apply(&m, &mut data[base..], cols * k, k, tmp);
+                    if fixed {
+                        apply_fixed::<8, 16>(m, &mut data[base..], cols * k);
+                    } else {
+                        apply(m, n, &mut data[base..], cols * k, k, tmp);
+                    }
                 }
             }
         }
     }
+}
 
-    /// `out[u] = Σ_x M(u, x) · in[x]` over `n` runs of `k` values spaced by `stride`.
-    fn apply(
-        &self,
-        m: &impl Fn(usize, usize) -> f32,
-        data: &mut [f32],
-        stride: usize,
-        k: usize,
-        tmp: &mut [f32],
-    ) {
-        let n = self.n;
-        tmp.fill(0.0);
-        for u in 0..n {
-            let out = &mut tmp[u * k..(u + 1) * k];
-            for x in 0..n {
-                let c = m(u, x);
-                for (o, v) in out.iter_mut().zip(&data[x * stride..x * stride + k]) {
-                    *o += c * v;
-                }
+/// `out[u] = Σ_x m[u][x] · in[x]` over `n` runs of `k` values spaced by `stride` (in place).
+fn apply(m: &[f32], n: usize, data: &mut [f32], stride: usize, k: usize, tmp: &mut [f32]) {
+    tmp.fill(0.0);
+    for u in 0..n {
+        let out = &mut tmp[u * k..(u + 1) * k];
+        for x in 0..n {
+            let c = m[u * n + x];
+            for (o, v) in out.iter_mut().zip(&data[x * stride..x * stride + k]) {
+                *o += c * v;
             }
         }
-        for u in 0..n {
-            data[u * stride..u * stride + k].copy_from_slice(&tmp[u * k..(u + 1) * k]);
+    }
+    for u in 0..n {
+        data[u * stride..u * stride + k].copy_from_slice(&tmp[u * k..(u + 1) * k]);
+    }
+}
+
+/// [`apply`] with the tile size and depth fixed at compile time (same arithmetic, same order).
+#[inline(always)]
+fn apply_fixed<const N: usize, const K: usize>(m: &[f32], data: &mut [f32], stride: usize) {
+    let mut inp = [[0f32; K]; N];
+    for (x, v) in inp.iter_mut().enumerate() {
+        v.copy_from_slice(&data[x * stride..x * stride + K]);
+    }
+    for u in 0..N {
+        let mut acc = [0f32; K];
+        for (x, v) in inp.iter().enumerate() {
+            let c = m[u * N + x];
+            for (o, w) in acc.iter_mut().zip(v) {
+                *o += c * w;
+            }
         }
+        data[u * stride..u * stride + K].copy_from_slice(&acc);
     }
 }
 
