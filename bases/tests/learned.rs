@@ -377,6 +377,21 @@ fn dictionary_shrink_codes_tiles_to_the_noise_level() {
     let err: f32 = v.iter().zip(&exact).map(|(a, b)| (a - b).powi(2)).sum();
     let tot: f32 = v.iter().map(|a| a * a).sum();
     assert!(err < 0.05 * tot, "{err} of {tot}");
+    let before = c.clone();
     plan.shrink(&mut c, CoefficientNoise::Uniform(1e6), 1.75);
-    assert!(c.iter().all(|&x| x == 0.0));
+    // depth details (slice 1 of 2 with one Haar level) are zeroed; the approximation slice keeps
+    // each tile's mean and nothing else
+    let (k, cols) = (shape.depth, shape.cols);
+    for ty in 0..2 {
+        for tx in 0..2 {
+            let at = |v: &[f32], a: usize, b: usize, z: usize| {
+                v[((ty * 8 + a) * cols + tx * 8 + b) * k + z]
+            };
+            let mean: f32 = (0..64).map(|i| at(&before, i / 8, i % 8, 0)).sum::<f32>() / 64.0;
+            for i in 0..64 {
+                assert_eq!(at(&c, i / 8, i % 8, 1), 0.0);
+                assert!((at(&c, i / 8, i % 8, 0) - mean).abs() < 1e-4);
+            }
+        }
+    }
 }

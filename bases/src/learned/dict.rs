@@ -7,7 +7,9 @@
 //! noise of the input σ and the error target is `‖y − Dγ‖² ≤ N²·(C·σ)²` with
 //! `C = α · 1.15 / 1.75`: the default α = 1.75 gives Elad & Aharon's C = 1.15, and α keeps its role
 //! of a threshold in units of σ. With a per-coefficient noise the tile uses the mean variance of its
-//! coefficients. At most N²/2 atoms are used per tile.
+//! coefficients. At most N²/2 atoms are used per tile. As the approximation band of the other
+//! bases, the tile mean of the depth-approximation slices is never shrunk: those slices are
+//! coded mean-removed and get their mean back.
 
 use std::sync::Arc;
 
@@ -302,11 +304,21 @@ impl VolumeTransform for DictPlan {
             let (py, px) = ((t / (cols / n)) * n, (t % (cols / n)) * n);
             ((py + x / n) * cols + px + x % n) * k + z
         };
+        let approx_depth = k >> self.depth_levels;
         for t in 0..tiles {
             for z in 0..k {
                 for (x, v) in y.iter_mut().enumerate() {
                     *v = coeffs[idx(t, x, z)];
                 }
+                // the approximation band is never shrunk: at the depth-approximation slices the
+                // tile mean is kept and only the mean-removed tile is coded
+                let mean = if z < approx_depth {
+                    let m = y.iter().sum::<f32>() / n2 as f32;
+                    y.iter_mut().for_each(|v| *v -= m);
+                    m
+                } else {
+                    0.0
+                };
                 let var = match noise {
                     CoefficientNoise::Uniform(s) => s * s,
                     CoefficientNoise::PerCoefficient(sd) => {
@@ -317,7 +329,7 @@ impl VolumeTransform for DictPlan {
                 self.omp
                     .code(&y, max_err2, n2 / 2, &mut scratch, &mut approx);
                 for (x, &v) in approx.iter().enumerate() {
-                    coeffs[idx(t, x, z)] = v;
+                    coeffs[idx(t, x, z)] = v + mean;
                 }
             }
         }
