@@ -204,7 +204,6 @@ impl Matcher {
         let mut dist = vec![0f32; my * mx];
         let mut reference = vec![0f32; n * n];
         let mut fft_buf = FftBuffers::default();
-        let mut sample: Vec<f32> = Vec::with_capacity(my * mx);
         let mut keys: Vec<u64> = Vec::with_capacity(my * mx);
         let (mut rowpos, mut colpos) = (Vec::with_capacity(my), Vec::with_capacity(mx));
         for tyi in 0..ty {
@@ -268,16 +267,7 @@ impl Matcher {
                     }
                 }
                 dist[centre] = f32::INFINITY;
-                select_nearest(
-                    &dist,
-                    mx,
-                    centre,
-                    keep,
-                    &rowpos,
-                    &colpos,
-                    &mut sample,
-                    &mut keys,
-                );
+                select_nearest(&dist, mx, centre, keep, &rowpos, &colpos, &mut keys);
                 positions.push((py as u32, px as u32));
                 for &kk in &keys {
                     let pos = (kk & 0xffff_ffff) as usize;
@@ -414,11 +404,15 @@ fn dot_block<const L: usize>(
 
 /// The `keep` nearest candidates by (distance, position), ascending, as keys in `keys`.
 ///
-/// A threshold T is first taken as the `keep`-th smallest distance of a sample of the
-/// candidates (the window rows around the centre): at least `keep` candidates lie at or below it,
-/// so every one of the `keep` nearest does too. Only those are then keyed and sorted. The result is
-/// exactly that of sorting all candidates.
-#[allow(clippy::too_many_arguments)]
+/// `dist[centre]` must be +∞ (the centre is never selected). Two passes:
+/// 1. a bound `T` on the `keep`-th smallest distance: each of 8 lanes (candidate index mod 8)
+///    keeps its 4 smallest values by a branch-free min/max insertion (vectorised), and `T` is the
+///    `keep`-th smallest of those 32 distinct candidates. At least `keep` candidates are ≤ `T`,
+///    so the `keep` nearest all are; `T` is exact unless one lane holds more than 4 of them.
+/// 2. every candidate with a distance ≤ `T` (tested 8 at a time) is keyed by (distance,
+///    position); the keys are sorted and the first `keep` kept.
+///
+/// The result is exactly that of sorting all candidates by (distance, position).
 fn select_nearest(
     dist: &[f32],
     mx: usize,
@@ -426,35 +420,36 @@ fn select_nearest(
     keep: usize,
     rowpos: &[u32],
     colpos: &[u32],
-    sample: &mut Vec<f32>,
     keys: &mut Vec<u64>,
 ) {
     keys.clear();
     if keep == 0 {
         return;
     }
-    let finite = |d: &f32| d.is_finite();
-    // sample: a band of rows around the centre holding at least `keep` + 1 finite candidates
-    let band = (keep + 1).max(96);
-    let lo = centre.saturating_sub(band / 2);
-    let hi = (lo + band).min(dist.len());
-    sample.clear();
-    sample.extend(dist[lo..hi].iter().copied().filter(finite));
-    if sample.len() < keep {
-        sample.clear();
-        sample.extend(dist.iter().copied().filter(finite));
-    }
-    let t = if sample.len() >= keep {
-        let (_, kth, _) = sample.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
-        *kth
+    let bound = if keep <= LANES * DEPTH {
+        lane_bound(dist, keep)
     } else {
         f32::INFINITY
     };
+    // pass 2, row by row (positions without divisions)
     for (i, (drow, &rp)) in dist.chunks_exact(mx).zip(rowpos).enumerate() {
-        for (j, (&d, &cp)) in drow.iter().zip(colpos).enumerate() {
-            if d <= t && i * mx + j != centre {
-                keys.push(key(d, rp + cp));
+        let mut push = |j: usize, d: f32| {
+            if d <= bound && i * mx + j != centre {
+                keys.push(key(d, rp + colpos[j]));
             }
+        };
+        let mut chunks = drow.chunks_exact(LANES);
+        for (c, chunk) in chunks.by_ref().enumerate() {
+            // one vector compare and test for the (usual) chunk without a hit
+            if chunk.iter().fold(false, |any, &d| any | (d <= bound)) {
+                for (l, &d) in chunk.iter().enumerate() {
+                    push(c * LANES + l, d);
+                }
+            }
+        }
+        let tail = drow.len() - chunks.remainder().len();
+        for (l, &d) in chunks.remainder().iter().enumerate() {
+            push(tail + l, d);
         }
     }
     if keys.len() > keep {
@@ -462,6 +457,44 @@ fn select_nearest(
         keys.truncate(keep);
     }
     keys.sort_unstable();
+}
+
+/// Lanes of the bound pass of [`select_nearest`].
+const LANES: usize = 8;
+/// Smallest values kept per lane.
+const DEPTH: usize = 4;
+
+/// The `keep`-th smallest (`keep` ≤ `LANES·DEPTH`) of the per-lane smallest values of `dist`
+/// (+∞ when fewer values are finite). NaN never enters.
+fn lane_bound(dist: &[f32], keep: usize) -> f32 {
+    let mut top = [[f32::INFINITY; LANES]; DEPTH];
+    let mut offer = |c: &[f32; LANES]| {
+        let mut x = *c;
+        // insertion into each lane's ascending list: the smaller stays, the larger moves on
+        // (a NaN compares false and moves on, out of the list)
+        for level in top.iter_mut() {
+            for (a, v) in level.iter_mut().zip(x.iter_mut()) {
+                let (lo, hi) = if *v < *a { (*v, *a) } else { (*a, *v) };
+                *a = lo;
+                *v = hi;
+            }
+        }
+    };
+    let mut chunks = dist.chunks_exact(LANES);
+    for c in chunks.by_ref() {
+        offer(c.try_into().expect("LANES values"));
+    }
+    if !chunks.remainder().is_empty() {
+        let mut c = [f32::INFINITY; LANES];
+        c[..chunks.remainder().len()].copy_from_slice(chunks.remainder());
+        offer(&c);
+    }
+    let mut all = [0f32; LANES * DEPTH];
+    for (dst, level) in all.chunks_exact_mut(LANES).zip(&top) {
+        dst.copy_from_slice(level);
+    }
+    let (_, kth, _) = all.select_nth_unstable_by(keep - 1, f32::total_cmp);
+    *kth
 }
 
 /// Sort key of (distance, position): the f32 total order mapped to u32, then the position.
@@ -563,6 +596,68 @@ impl FftBuffers {
             col_fft.process(&mut self.col);
             for u in 0..ph {
                 buf[u * pw + v] = self.col[u];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The keys of the `keep` smallest (distance, position) pairs by a full sort.
+    fn brute(
+        dist: &[f32],
+        mx: usize,
+        centre: usize,
+        keep: usize,
+        rp: &[u32],
+        cp: &[u32],
+    ) -> Vec<u64> {
+        let mut all: Vec<u64> = (0..dist.len())
+            .filter(|&i| i != centre && !dist[i].is_nan())
+            .map(|i| key(dist[i], rp[i / mx] + cp[i % mx]))
+            .collect();
+        all.sort_unstable();
+        all.truncate(keep);
+        all
+    }
+
+    #[test]
+    fn selection_equals_a_full_sort_with_ties() {
+        let mut state = 12345u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        let mut keys = Vec::new();
+        for case in 0..400 {
+            let (my, mx) = [(32, 32), (5, 7), (1, 3), (32, 13)][case % 4];
+            let len = my * mx;
+            let centre = (my / 2) * mx + mx / 2;
+            // few distinct values (many ties), ±0, some +∞, shifted positions (wrapped window)
+            let levels = 1 + rnd() % 12;
+            let mut dist: Vec<f32> = (0..len)
+                .map(|_| match rnd() % 20 {
+                    0 => f32::INFINITY,
+                    1 => -0.0,
+                    _ => (rnd() % levels) as f32 - 1.0,
+                })
+                .collect();
+            dist[centre] = f32::INFINITY;
+            let rp: Vec<u32> = (0..my as u32)
+                .map(|i| ((i + 7) % my as u32) * 100)
+                .collect();
+            let cp: Vec<u32> = (0..mx as u32).map(|j| (j + 3) % mx as u32).collect();
+            for keep in [0, 1, 15.min(len - 1), len - 1] {
+                select_nearest(&dist, mx, centre, keep, &rp, &cp, &mut keys);
+                assert_eq!(
+                    keys,
+                    brute(&dist, mx, centre, keep, &rp, &cp),
+                    "case {case} keep {keep}"
+                );
             }
         }
     }
