@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use crate::wavelet::{
     AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lifting_lines,
-    synthesize_rows,
+    lifting_rows_into, synthesize_rows,
 };
 use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
 
@@ -289,6 +289,11 @@ impl VolumeTransform for SeparablePlan {
 impl SeparablePlan {
     /// One level on the sub-box `[dz, dy, dx]` (depth, rows, cols), axes in the order depth,
     /// rows, cols (reversed for the inverse).
+    ///
+    /// `scratch` holds at least a volume plus 8 values. A lifting pass along rows or cols that
+    /// covers the whole volume writes its result into the other of `data` / `scratch` (no copy
+    /// back); the result is copied back to `data` only if it ends in `scratch`, or before a pass
+    /// that works in place.
     fn level_pass(
         &self,
         l: usize,
@@ -298,54 +303,81 @@ impl SeparablePlan {
         forward: bool,
     ) {
         let [kk, _, cc] = self.shape.dims();
+        let len = self.shape.len();
         let row = cc * kk; // stride between rows
         let axes: [usize; 3] = if forward { [0, 1, 2] } else { [2, 1, 0] };
+        // whether the current values are in scratch[..len] rather than in data
+        let mut in_scratch = false;
         for a in axes {
             if l > self.levels[a] {
                 continue;
             }
             let f = &self.filters[a];
-            match a {
+            let lines = match a {
                 0 => {
+                    if in_scratch {
+                        data.copy_from_slice(&scratch[..len]);
+                        in_scratch = false;
+                    }
                     // depth: contiguous lines of dz values, one per (row, col) of the sub-box
                     for y in 0..dy {
                         let slab = &mut data[y * row..];
                         line_pass(f, slab, dz, dx, kk, scratch, forward);
                     }
+                    continue;
                 }
-                1 => {
-                    // rows: each sample is the run of (col, depth) values of one row
-                    let lines = if dz == kk {
-                        Lines {
-                            n: dy,
-                            stride: row,
-                            width: dx * kk,
-                            groups: 1,
-                            group_stride: 0,
-                        }
+                // rows: each sample is the run of (col, depth) values of one row
+                1 if dz == kk => Lines {
+                    n: dy,
+                    stride: row,
+                    width: dx * kk,
+                    groups: 1,
+                    group_stride: 0,
+                },
+                1 => Lines {
+                    n: dy,
+                    stride: row,
+                    width: dz,
+                    groups: dx,
+                    group_stride: kk,
+                },
+                // cols: each sample is the depth run at one (row, col)
+                _ => Lines {
+                    n: dx,
+                    stride: kk,
+                    width: dz,
+                    groups: dy,
+                    group_stride: row,
+                },
+            };
+            let packed = lines.stride == lines.width;
+            let whole = if lines.groups == 1 {
+                lines.n * lines.width == len
+            } else {
+                lines.group_stride == lines.n * lines.width
+                    && lines.groups * lines.group_stride == len
+            };
+            match f.lifting {
+                Some(c) if packed && whole => {
+                    let other = &mut scratch[..len];
+                    if in_scratch {
+                        lifting_rows_into(c, other, data, lines, forward);
                     } else {
-                        Lines {
-                            n: dy,
-                            stride: row,
-                            width: dz,
-                            groups: dx,
-                            group_stride: kk,
-                        }
-                    };
-                    row_pass(f, data, lines, scratch, forward);
+                        lifting_rows_into(c, data, other, lines, forward);
+                    }
+                    in_scratch = !in_scratch;
                 }
                 _ => {
-                    // cols: each sample is the depth run at one (row, col)
-                    let lines = Lines {
-                        n: dx,
-                        stride: kk,
-                        width: dz,
-                        groups: dy,
-                        group_stride: row,
-                    };
+                    if in_scratch {
+                        data.copy_from_slice(&scratch[..len]);
+                        in_scratch = false;
+                    }
                     row_pass(f, data, lines, scratch, forward);
                 }
             }
+        }
+        if in_scratch {
+            data.copy_from_slice(&scratch[..len]);
         }
     }
 }

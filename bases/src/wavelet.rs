@@ -307,6 +307,63 @@ fn lifting_rows(
     }
 }
 
+/// [`lifting_rows`] on packed lines (`stride == width`), from `src` into `dst` (same geometry),
+/// without the copy through a scratch: the caller alternates the two buffers between passes.
+/// Forward leaves `src` unchanged; the inverse first undoes the update in place in the low half of
+/// each group of `src`, then synthesises into `dst`. Same arithmetic as [`lifting_rows`].
+pub(crate) fn lifting_rows_into(
+    (c1, c2): (f32, f32),
+    src: &mut [f32],
+    dst: &mut [f32],
+    l: Lines,
+    forward: bool,
+) {
+    let (n, w) = (l.n, l.width);
+    debug_assert_eq!(l.stride, w);
+    let m = n / 2;
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let lifted = c1 != 0.0 || c2 != 0.0;
+    for g in 0..l.groups {
+        let base = g * l.group_stride;
+        let s = &mut src[base..base + n * w];
+        let d = &mut dst[base..base + n * w];
+        if forward {
+            let (lo, hi) = d.split_at_mut(m * w);
+            for ((pair, sl), dl) in s
+                .chunks_exact(2 * w)
+                .zip(lo.chunks_exact_mut(w))
+                .zip(hi.chunks_exact_mut(w))
+            {
+                let (ra, rb) = pair.split_at(w);
+                for i in 0..w {
+                    let (a, b) = (ra[i], rb[i]);
+                    sl[i] = h * (a + b);
+                    dl[i] = h * (a - b);
+                }
+            }
+            if lifted {
+                lift_update(lo, hi, m, w, (c1, c2), 1.0);
+            }
+        } else {
+            let (lo, hi) = s.split_at_mut(m * w);
+            if lifted {
+                lift_update(lo, hi, m, w, (c1, c2), -1.0);
+            }
+            for ((pair, sl), dl) in d
+                .chunks_exact_mut(2 * w)
+                .zip(lo.chunks_exact(w))
+                .zip(hi.chunks_exact(w))
+            {
+                let (de, dd) = pair.split_at_mut(w);
+                for i in 0..w {
+                    de[i] = h * (sl[i] + dl[i]);
+                    dd[i] = h * (sl[i] - dl[i]);
+                }
+            }
+        }
+    }
+}
+
 /// Haar level along contiguous lines (the lifting form with no update).
 fn haar_lines(
     data: &mut [f32],
