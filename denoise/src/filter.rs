@@ -482,16 +482,24 @@ impl Denoiser {
         let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
         let mut result = Vec::with_capacity(alphas.len());
         for ai in 0..alphas.len() {
-            let mut est = std::mem::take(&mut filtered[0][ai]);
-            if filtered.len() > 1 {
-                average_unshifted(&mut est, &filtered[1][ai], shape);
-            }
-            if self.config.clip_negative {
-                for e in est.iter_mut() {
-                    *e = e.max(0.0);
-                }
-            }
-            let (num, wgt) = aggregate(&est, h, w, n, k, &matches, &bi, &self.window, eps);
+            let est = std::mem::take(&mut filtered[0][ai]);
+            // the un-shifted average of the two spins and the clip are applied per group, as
+            // aggregation reads it
+            let spun = filtered.get(1).map(|f| &f[ai][..]);
+            let clip = self.config.clip_negative;
+            let (num, wgt) = aggregate(
+                &est,
+                spun,
+                clip,
+                h,
+                w,
+                n,
+                k,
+                &matches,
+                &bi,
+                &self.window,
+                eps,
+            );
             self.give(est);
             // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
             let back = |v: &[f32]| roll2(v, h, w, h - t % h, w - t % w);
@@ -557,38 +565,20 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
 struct BlockIndex {
     ys: Vec<usize>,
     xs: Vec<usize>,
-    /// Per tile, `[a][z]`: frame offset of row a of block z (`ys · w`).
-    row_off: Vec<usize>,
-    /// Per tile, `[b][z]`: column b of block z.
-    col: Vec<usize>,
 }
 
 impl BlockIndex {
     fn new(m: &Matches, n: usize, h: usize, w: usize) -> Self {
-        let k = m.k;
         let mut ys = Vec::with_capacity(m.positions.len() * n);
         let mut xs = Vec::with_capacity(m.positions.len() * n);
+        // positions are inside the frame and n ≤ h, w: one conditional subtraction wraps
+        let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
         for &(my, mx) in &m.positions {
             let (my, mx) = (my as usize, mx as usize);
-            ys.extend((0..n).map(|a| (my + a) % h));
-            xs.extend((0..n).map(|b| (mx + b) % w));
+            ys.extend((0..n).map(|a| wrap(my + a, h)));
+            xs.extend((0..n).map(|b| wrap(mx + b, w)));
         }
-        let mut row_off = vec![0; ys.len()];
-        let mut col = vec![0; xs.len()];
-        for t in 0..m.positions.len() / k {
-            for z in 0..k {
-                for a in 0..n {
-                    row_off[t * n * k + a * k + z] = ys[(t * k + z) * n + a] * w;
-                    col[t * n * k + a * k + z] = xs[(t * k + z) * n + a];
-                }
-            }
-        }
-        BlockIndex {
-            ys,
-            xs,
-            row_off,
-            col,
-        }
+        BlockIndex { ys, xs }
     }
 
     /// Rows and cols of the blocks of tile `t` (`k·n` each, block-major).
@@ -596,14 +586,6 @@ impl BlockIndex {
         (
             &self.ys[t * kn..(t + 1) * kn],
             &self.xs[t * kn..(t + 1) * kn],
-        )
-    }
-
-    /// Row offsets and cols of the blocks of tile `t`, pixel-major (`[a][z]`, `[b][z]`).
-    fn tile_t(&self, t: usize, kn: usize) -> (&[usize], &[usize]) {
-        (
-            &self.row_off[t * kn..(t + 1) * kn],
-            &self.col[t * kn..(t + 1) * kn],
         )
     }
 }
@@ -636,10 +618,64 @@ fn assemble(
     shift: usize,
 ) {
     // the default geometry gets constant loop bounds (unrolled, vectorised)
-    if n == 8 && m.k == 16 {
-        assemble_impl(g, h, w, 8, 16, m, bi, vol, shift)
+    if n == 8 && m.k == 16 && h >= n && w >= n {
+        assemble_fixed::<8, 16>(g, h, w, m, vol, shift)
     } else {
         assemble_impl(g, h, w, n, m.k, m, bi, vol, shift)
+    }
+}
+
+/// [`assemble_impl`] for `N × N` blocks and `K` per group: the frame is first extended
+/// periodically by `N − 1` rows and cols, so that every row of every block is one plain slice of
+/// `N` values, read once per tile row and transposed into the `N` pixels' depth runs.
+// a transposition: both indices address arrays
+#[allow(clippy::needless_range_loop)]
+fn assemble_fixed<const N: usize, const K: usize>(
+    g: &[f32],
+    h: usize,
+    w: usize,
+    m: &Matches,
+    vol: &mut [f32],
+    shift: usize,
+) {
+    let ew = w + N - 1;
+    let mut ext = vec![0f32; (h + N - 1) * ew];
+    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
+        let src = &g[(u % h) * w..(u % h + 1) * w];
+        row[..w].copy_from_slice(src);
+        row[w..].copy_from_slice(&src[..N - 1]);
+    }
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    let (ty, tx) = m.tiles;
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        let group = m.group(t);
+        let offs: [usize; K] = std::array::from_fn(|z| {
+            let (my, mx) = group[z];
+            my as usize * ew + mx as usize
+        });
+        for a in 0..N {
+            let rows: [&[f32; N]; K] =
+                std::array::from_fn(|z| ext[offs[z] + a * ew..][..N].try_into().expect("N values"));
+            let y = wrap(py + a + shift, h);
+            for b in 0..N {
+                let x = wrap(px + b + shift, w);
+                let dst: &mut [f32; K] = (&mut vol[(y * w + x) * K..][..K])
+                    .try_into()
+                    .expect("K values");
+                // with shift 1 the depth index moves by one too
+                if shift == 0 {
+                    for z in 0..K {
+                        dst[z] = rows[z][b];
+                    }
+                } else {
+                    for z in 0..K - 1 {
+                        dst[z + 1] = rows[z][b];
+                    }
+                    dst[0] = rows[K - 1][b];
+                }
+            }
+        }
     }
 }
 
@@ -657,9 +693,17 @@ fn assemble_impl(
     shift: usize,
 ) {
     let (ty, tx) = m.tiles;
+    // per tile, pixel-major: `roff[a][z]` frame offset of row a of block z, `col[b][z]` col b
+    let (mut roff, mut col) = (vec![0; n * k], vec![0; n * k]);
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
-        let (roff, col) = bi.tile_t(t, k * n);
+        let (ys, xs) = bi.tile(t, k * n);
+        for z in 0..k {
+            for a in 0..n {
+                roff[a * k + z] = ys[z * n + a] * w;
+                col[a * k + z] = xs[z * n + a];
+            }
+        }
         for a in 0..n {
             let y = (py + a + shift) % h;
             let ra = &roff[a * k..(a + 1) * k];
@@ -684,7 +728,9 @@ fn assemble_impl(
     }
 }
 
-/// `est = (est + unshift(c)) / 2`, where `c` is a volume shifted by (1, 1, 1).
+/// `est = (est + unshift(c)) / 2`, where `c` is a volume shifted by (1, 1, 1) (what aggregation
+/// does per group, as a whole-volume pass).
+#[cfg(test)]
 fn average_unshifted(est: &mut [f32], c: &[f32], shape: VolumeShape) {
     let [k, h, w] = shape.dims();
     for y in 0..h {
@@ -693,10 +739,26 @@ fn average_unshifted(est: &mut [f32], c: &[f32], shape: VolumeShape) {
             let xs = (x + 1) % w;
             let e = &mut est[(y * w + x) * k..(y * w + x + 1) * k];
             let s = &c[(ys * w + xs) * k..(ys * w + xs + 1) * k];
-            for (ez, sz) in e[..k - 1].iter_mut().zip(&s[1..]) {
-                *ez = (*ez + sz) * 0.5;
-            }
-            e[k - 1] = (e[k - 1] + s[0]) * 0.5;
+            let mut out = vec![0f32; k];
+            unshift_average_pixel(e, s, false, &mut out);
+            e.copy_from_slice(&out);
+        }
+    }
+}
+
+/// One pixel's depth run of the filtered estimate: `out = (e + unshift(s)) / 2` (`s` the run
+/// of the (1, 1, 1)-shifted volume at the pixel (y + 1, x + 1), whose depth index is one
+/// ahead), then clipped to ≥ 0 if `clip`.
+#[inline(always)]
+fn unshift_average_pixel(e: &[f32], s: &[f32], clip: bool, out: &mut [f32]) {
+    let k = e.len();
+    for ((o, ez), sz) in out[..k - 1].iter_mut().zip(&e[..k - 1]).zip(&s[1..]) {
+        *o = (*ez + sz) * 0.5;
+    }
+    out[k - 1] = (e[k - 1] + s[0]) * 0.5;
+    if clip {
+        for o in out.iter_mut() {
+            *o = o.max(0.0);
         }
     }
 }
@@ -730,10 +792,14 @@ fn tv3d(group: &[f32], n: usize, k: usize, acc: &mut [f32]) -> f32 {
     0.25 * acc_xy.iter().sum::<f32>() + acc_z.iter().sum::<f32>()
 }
 
-/// Inverse-TV weighted aggregation of every group at its matched positions.
+/// Inverse-TV weighted aggregation of every group at its matched positions. The group is read
+/// from `est`, averaged with the un-shifted `spun` volume (the cycle-spinning pass) when given,
+/// and clipped to ≥ 0 when `clip`.
 #[allow(clippy::too_many_arguments)]
 fn aggregate(
     est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
     h: usize,
     w: usize,
     n: usize,
@@ -744,9 +810,9 @@ fn aggregate(
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
     if n == 8 && k == 16 {
-        aggregate_impl(est, h, w, 8, 16, m, bi, window, eps)
+        aggregate_impl(est, spun, clip, h, w, 8, 16, m, bi, window, eps)
     } else {
-        aggregate_impl(est, h, w, n, k, m, bi, window, eps)
+        aggregate_impl(est, spun, clip, h, w, n, k, m, bi, window, eps)
     }
 }
 
@@ -754,6 +820,8 @@ fn aggregate(
 #[inline(always)]
 fn aggregate_impl(
     est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
     h: usize,
     w: usize,
     n: usize,
@@ -773,8 +841,28 @@ fn aggregate_impl(
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
         for a in 0..n {
-            let src = &est[((py + a) * w + px) * k..((py + a) * w + px + n) * k];
-            group[a * n * k..(a + 1) * n * k].copy_from_slice(src);
+            let y = py + a;
+            let src = &est[(y * w + px) * k..(y * w + px + n) * k];
+            let dst = &mut group[a * n * k..(a + 1) * n * k];
+            match spun {
+                Some(c) => {
+                    let ys = if y + 1 == h { 0 } else { y + 1 };
+                    for (b, (e, o)) in src.chunks_exact(k).zip(dst.chunks_exact_mut(k)).enumerate()
+                    {
+                        let xs = if px + b + 1 == w { 0 } else { px + b + 1 };
+                        let s = &c[(ys * w + xs) * k..(ys * w + xs + 1) * k];
+                        unshift_average_pixel(e, s, clip, o);
+                    }
+                }
+                None => {
+                    dst.copy_from_slice(src);
+                    if clip {
+                        for o in dst.iter_mut() {
+                            *o = o.max(0.0);
+                        }
+                    }
+                }
+            }
         }
         let wt = 1.0 / (tv3d(&group, n, k, &mut acc) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
@@ -857,6 +945,29 @@ mod tests {
             &mut acc,
         );
         assert!((s - (n * n) as f32).abs() < 1e-4);
+    }
+
+    #[test]
+    fn fixed_size_assembly_equals_the_generic_one() {
+        // 16 blocks per tile, many wrapping at the bottom and right edges
+        let (h, w, n, k) = (16, 24, 8, 16);
+        let g: Vec<f32> = (0..h * w).map(|i| (i * 7 % 23) as f32 - 3.5).collect();
+        let positions = (0..(h / n) * (w / n) * k)
+            .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
+            .collect();
+        let m = Matches {
+            k,
+            tiles: (h / n, w / n),
+            positions,
+        };
+        let bi = BlockIndex::new(&m, n, h, w);
+        for shift in [0, 1] {
+            let mut fast = vec![0f32; h * w * k];
+            let mut generic = vec![1f32; h * w * k];
+            assemble(&g, h, w, n, &m, &bi, &mut fast, shift);
+            assemble_impl(&g, h, w, n, k, &m, &bi, &mut generic, shift);
+            assert_eq!(fast, generic, "shift {shift}");
+        }
     }
 
     #[test]
