@@ -312,6 +312,30 @@ fn direct_inner_products(
     mx: usize,
     ip: &mut [f32],
 ) {
+    // the default block size gets constant loop bounds (fully unrolled tap loop)
+    if n == 8 {
+        inner_products_impl::<8>(r, 8, ext, ew, py, px, my, mx, ip)
+    } else {
+        inner_products_impl::<0>(r, n, ext, ew, py, px, my, mx, ip)
+    }
+}
+
+/// [`direct_inner_products`] with the block size `N` fixed at compile time (`N` = 0: `n` given
+/// at run time).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn inner_products_impl<const N: usize>(
+    r: &[f32],
+    n: usize,
+    ext: &[f32],
+    ew: usize,
+    py: usize,
+    px: usize,
+    my: usize,
+    mx: usize,
+    ip: &mut [f32],
+) {
+    let n = if N > 0 { N } else { n };
     let mut i = 0;
     // two rows at a time: 8 independent FMA chains hide the FMA latency
     while i + 2 <= my {
