@@ -429,9 +429,10 @@ fn haar_line(line: &[f32], tmp: &mut [f32], forward: bool) {
 /// `lo[o] += sign · (c1 (hi[o+1] − hi[o−1]) + c2 (hi[o−2] − hi[o+2]))` on rows of `w` values
 /// (indices mod `m`); `sign` = 1 analyses, −1 undoes it exactly.
 fn lift_update(lo: &mut [f32], hi: &[f32], m: usize, w: usize, (c1, c2): (f32, f32), sign: f32) {
+    // equal-length zipped slices: no bounds checks, one vectorised loop
     let update = |sl: &mut [f32], r1: &[f32], r2: &[f32], r3: &[f32], r4: &[f32]| {
-        for i in 0..sl.len() {
-            sl[i] += sign * (c1 * (r1[i] - r2[i]) + c2 * (r3[i] - r4[i]));
+        for ((((s, a), b), c), d) in sl.iter_mut().zip(r1).zip(r2).zip(r3).zip(r4) {
+            *s += sign * (c1 * (a - b) + c2 * (c - d));
         }
     };
     // rows 2..m−2 have no periodic wrap: one long loop over all of them
@@ -447,7 +448,13 @@ fn lift_update(lo: &mut [f32], hi: &[f32], m: usize, w: usize, (c1, c2): (f32, f
         );
     }
     let wrap = |i: usize| i % m;
-    for o in (0..m).filter(|&o| o < a || o >= b) {
+    // the rows with a periodic wrap: 0..a and b..m (all of them when m < 5)
+    let wrapped = if b > a {
+        (0..a).chain(b..m)
+    } else {
+        (0..m).chain(m..m)
+    };
+    for o in wrapped {
         let (p1, m1) = (wrap(o + 1), wrap(o + m - 1));
         let (p2, m2) = (wrap(o + 2), wrap(o + 2 * m - 2));
         update(
