@@ -199,14 +199,16 @@ impl Matcher {
         let (my, mx) = self.win;
         let keep = (k - 1).min(my * mx - 1);
         let centre = (my / 2) * mx + mx / 2;
-        let mut positions = Vec::with_capacity(ty * tx * k);
-        let mut ip = vec![0f32; my * mx];
-        let mut dist = vec![0f32; my * mx];
-        let mut reference = vec![0f32; n * n];
-        let mut fft_buf = FftBuffers::default();
-        let mut keys: Vec<u64> = Vec::with_capacity(my * mx);
-        let (mut rowpos, mut colpos) = (Vec::with_capacity(my), Vec::with_capacity(mx));
-        for tyi in 0..ty {
+        // tile rows are independent: matched in parallel (on the current rayon pool), each with
+        // its own buffers, and concatenated in order (identical for any number of threads)
+        let match_row = |tyi: usize| -> Vec<(u32, u32)> {
+            let mut positions = Vec::with_capacity(tx * k);
+            let mut ip = vec![0f32; my * mx];
+            let mut dist = vec![0f32; my * mx];
+            let mut reference = vec![0f32; n * n];
+            let mut fft_buf = FftBuffers::default();
+            let mut keys: Vec<u64> = Vec::with_capacity(my * mx);
+            let (mut rowpos, mut colpos) = (Vec::with_capacity(my), Vec::with_capacity(mx));
             for txi in 0..tx {
                 let (py, px) = (tyi * n, txi * n);
                 for a in 0..n {
@@ -278,11 +280,16 @@ impl Matcher {
                     positions.push((py as u32, px as u32));
                 }
             }
-        }
+            positions
+        };
+        let rows: Vec<Vec<(u32, u32)>> = {
+            use rayon::prelude::*;
+            (0..ty).into_par_iter().map(match_row).collect()
+        };
         Matches {
             k,
             tiles: (ty, tx),
-            positions,
+            positions: rows.concat(),
         }
     }
 }
