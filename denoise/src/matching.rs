@@ -197,6 +197,9 @@ impl Matcher {
         let (norms_ext, _) = self.extend(&norms);
         let (ty, tx) = (h / n, w / n);
         let (my, mx) = self.win;
+        // bits of a column index (the frame holds fewer than 2^31 pixels, as the u32 keys assume)
+        let col_bits = usize::BITS - (w.max(2) - 1).leading_zeros();
+        let col_mask = (1u32 << col_bits) - 1;
         let keep = (k - 1).min(my * mx - 1);
         let centre = (my / 2) * mx + mx / 2;
         // tile rows are independent: matched in parallel (on the current rayon pool), each with
@@ -218,10 +221,21 @@ impl Matcher {
                 let nr = norms[py * w + px];
                 // candidate (i, j) of the window has its top-left at ext (py + i, px + j), which is
                 // frame pixel ((py + i − My/2) mod H, (px + j − Mx/2) mod W)
+                // positions are keyed as (row << col_bits) | col: the same order as the
+                // row-major index (col < 2^col_bits), decoded without a division
+                let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
                 rowpos.clear();
-                rowpos.extend((0..my).map(|i| (((py + h * 4 + i - my / 2) % h) * w) as u32));
+                let mut y = (py + h * 4 - my / 2) % h;
+                for _ in 0..my {
+                    rowpos.push((y as u32) << col_bits);
+                    y = wrap(y + 1, h);
+                }
                 colpos.clear();
-                colpos.extend((0..mx).map(|j| ((px + w * 4 + j - mx / 2) % w) as u32));
+                let mut x = (px + w * 4 - mx / 2) % w;
+                for _ in 0..mx {
+                    colpos.push(x as u32);
+                    x = wrap(x + 1, w);
+                }
                 match &self.fft {
                     None => {
                         direct_inner_products(&reference, n, &ext, ew, py, px, my, mx, &mut ip);
@@ -272,8 +286,8 @@ impl Matcher {
                 select_nearest(&dist, mx, centre, keep, &rowpos, &colpos, &mut keys);
                 positions.push((py as u32, px as u32));
                 for &kk in &keys {
-                    let pos = (kk & 0xffff_ffff) as usize;
-                    positions.push(((pos / w) as u32, (pos % w) as u32));
+                    let pos = kk as u32;
+                    positions.push((pos >> col_bits, pos & col_mask));
                 }
                 // fewer candidates than K − 1 (tiny frames): pad with the reference
                 for _ in keys.len()..k - 1 {
