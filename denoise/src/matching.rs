@@ -406,10 +406,11 @@ fn dot_block2<const L: usize>(
     let mut acc0 = [0f32; L];
     let mut acc1 = [0f32; L];
     for a in 0..n {
-        let row0 = &ext[(y + a) * ew + x..];
-        let row1 = &ext[(y + 1 + a) * ew + x..];
-        for b in 0..n {
-            let c = r[a * n + b];
+        // slices of exactly the length read: the per-tap bounds checks fold away
+        let ra = &r[a * n..(a + 1) * n];
+        let row0 = &ext[(y + a) * ew + x..][..L + n - 1];
+        let row1 = &ext[(y + 1 + a) * ew + x..][..L + n - 1];
+        for (b, &c) in ra.iter().enumerate() {
             let e0: &[f32; L] = row0[b..b + L].try_into().expect("L values");
             let e1: &[f32; L] = row1[b..b + L].try_into().expect("L values");
             for l in 0..L {
@@ -435,9 +436,9 @@ fn dot_block<const L: usize>(
 ) {
     let mut acc = [0f32; L];
     for a in 0..n {
-        let row = &ext[(y + a) * ew + x..];
-        for b in 0..n {
-            let c = r[a * n + b];
+        let ra = &r[a * n..(a + 1) * n];
+        let row = &ext[(y + a) * ew + x..][..L + n - 1];
+        for (b, &c) in ra.iter().enumerate() {
             let e: &[f32; L] = row[b..b + L].try_into().expect("L values");
             for l in 0..L {
                 acc[l] = c.mul_add(e[l], acc[l]);
