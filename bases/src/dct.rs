@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use crate::wavelet::lifting_lines;
-use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
+use crate::{Basis, BasisError, VolumeShape, VolumeTransform, check_tile_volume};
 
 /// 2D DCT on N×N tiles ⊗ Haar along depth.
 #[derive(Clone, Debug, PartialEq)]
@@ -27,30 +27,7 @@ impl Basis for TileDct {
 
     fn plan(&self, shape: VolumeShape) -> Result<Arc<dyn VolumeTransform>, BasisError> {
         let n = self.block;
-        let err = |reason: String| BasisError::Shape {
-            basis: self.name(),
-            shape,
-            reason,
-        };
-        if n == 0
-            || !shape.rows.is_multiple_of(n)
-            || !shape.cols.is_multiple_of(n)
-            || shape.rows == 0
-            || shape.cols == 0
-        {
-            return Err(err(format!(
-                "rows and cols must be positive multiples of the tile size {n}"
-            )));
-        }
-        if self.depth_levels >= 32
-            || shape.depth == 0
-            || !shape.depth.is_multiple_of(1 << self.depth_levels)
-        {
-            return Err(err(format!(
-                "depth {} is not a positive multiple of 2^{}",
-                shape.depth, self.depth_levels
-            )));
-        }
+        check_tile_volume(&self.name(), shape, n, self.depth_levels)?;
         // Orthonormal DCT-II matrix: D[u][x] = s(u) cos(π (2x+1) u / 2N).
         let mut d = vec![0f32; n * n];
         for u in 0..n {

@@ -139,6 +139,38 @@ pub enum CoefficientNoise<'a> {
     PerCoefficient(&'a [f32]),
 }
 
+/// Error unless `shape` can be cut into `n × n` tiles and its depth takes `depth_levels` Haar
+/// levels (the tile bases: DCT, learned tile bases, dictionaries).
+pub(crate) fn check_tile_volume(
+    basis: &str,
+    shape: VolumeShape,
+    n: usize,
+    depth_levels: usize,
+) -> Result<(), BasisError> {
+    let err = |reason: String| BasisError::Shape {
+        basis: basis.to_string(),
+        shape,
+        reason,
+    };
+    if n == 0
+        || !shape.rows.is_multiple_of(n)
+        || !shape.cols.is_multiple_of(n)
+        || shape.rows == 0
+        || shape.cols == 0
+    {
+        return Err(err(format!(
+            "rows and cols must be positive multiples of the tile size {n}"
+        )));
+    }
+    if depth_levels >= 32 || shape.depth == 0 || !shape.depth.is_multiple_of(1 << depth_levels) {
+        return Err(err(format!(
+            "depth {} is not a positive multiple of 2^{depth_levels}",
+            shape.depth
+        )));
+    }
+    Ok(())
+}
+
 /// Hard threshold: zero every coefficient with `|c| < α·σᵢ`, where `σᵢ` is the coefficient's
 /// noise (see [`CoefficientNoise`]); coefficients with gain 0 are always kept.
 pub fn hard_threshold(coeffs: &mut [f32], gains: &[f32], noise: CoefficientNoise<'_>, alpha: f32) {

@@ -3,10 +3,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::pool;
+use crate::{check_frames, pool, progress_bar};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{Array3, Axis};
 use tetrad_bases::learned::{LearnedBasis, TileClasses};
 use tetrad_denoise::{BasisKind, BasisSpec, DenoiseConfig, Denoiser};
@@ -54,16 +53,6 @@ pub struct TrainArgs {
     out: PathBuf,
 }
 
-fn bar(n: u64, msg: &str) -> ProgressBar {
-    let pb = ProgressBar::new(n);
-    pb.set_style(
-        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} {elapsed} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb.set_message(msg.to_string());
-    pb
-}
-
 /// Simulated (or loaded) noiseless training frames and the metadata describing them.
 fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
     if a.block == 0 || a.block > 64 {
@@ -76,14 +65,7 @@ fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
         if n == 0 {
             bail!("{}: no frame", p.display());
         }
-        for (i, fr) in data.axis_iter(Axis(0)).enumerate() {
-            if let Some(((r, c), v)) = fr.indexed_iter().find(|(_, v)| !v.is_finite()) {
-                bail!(
-                    "{}: frame {i} pixel ({r}, {c}) is not finite ({v})",
-                    p.display()
-                );
-            }
-        }
+        check_frames(&data, p)?;
         let meta = serde_json::json!({"frames_from": p.display().to_string(), "frames": n});
         // pad as the filter does (mirror at the bottom and right, to a multiple of the block),
         // so the basis is trained on the geometry the filter will plan for
@@ -115,7 +97,11 @@ fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
         seed: a.seed,
     };
     let steps = (a.discard + a.frames * a.stride) as u64;
-    let pb = bar(steps * a.mags.len() as u64, "simulating training frames");
+    let pb = progress_bar(
+        steps * a.mags.len() as u64,
+        "simulating training frames",
+        "",
+    );
     let (frames, dims) = training_frames(&base, &t, |i, s| {
         pb.set_position(i as u64 * steps + s as u64 + 1)
     })?;
@@ -133,6 +119,28 @@ fn shifts(block: usize) -> Vec<usize> {
 
 fn save(lb: &LearnedBasis, out: &Path) -> Result<()> {
     write_bytes_atomic(out, &lb.to_npz()).with_context(|| format!("writing {}", out.display()))
+}
+
+/// Fit `trainer` on `frames` with a progress bar labelled `label`; the training metadata records
+/// `meta`, the trainer and the tile shifts. Returns the basis and the fit time (s).
+fn fit(
+    frames: &[f32],
+    dims: (usize, usize),
+    block: usize,
+    meta: &serde_json::Value,
+    trainer: &Trainer,
+    label: &str,
+) -> Result<(LearnedBasis, f64)> {
+    let sh = shifts(block);
+    let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
+    let t0 = Instant::now();
+    let pb = progress_bar(0, label, "");
+    let lb = train_basis(frames, dims, block, &sh, trainer, training, |i, n| {
+        pb.set_length(n as u64);
+        pb.set_position(i as u64);
+    })?;
+    pb.finish_and_clear();
+    Ok((lb, t0.elapsed().as_secs_f64()))
 }
 
 /// `tetrad train-pca`.
@@ -160,23 +168,9 @@ pub fn cmd_train_pca(
         unitary_iterations,
         sparsity,
     };
-    let training =
-        serde_json::json!({"frames": meta, "trainer": trainer, "shifts": shifts(a.block)});
-    let t0 = Instant::now();
-    let pb = bar(0, "fitting");
-    let lb = train_basis(
-        &frames,
-        dims,
-        a.block,
-        &shifts(a.block),
-        &trainer,
-        training,
-        |i, n| {
-            pb.set_length(n as u64);
-            pb.set_position(i as u64);
-        },
-    )?;
-    pb.finish_and_clear();
+    let (mut lb, secs) =
+        pool.install(|| fit(&frames, dims, a.block, &meta, &trainer, "fitting"))?;
+    lb.metadata.keep = keep;
     let tiles = frames.len() / (dims.0 * dims.1)
         * shifts(a.block).len()
         * (dims.0 / a.block)
@@ -187,7 +181,7 @@ pub fn cmd_train_pca(
         lb.metadata.kind,
         lb.keys.len(),
         tiles,
-        t0.elapsed().as_secs_f64(),
+        secs,
         a.out.display()
     );
     Ok(())
@@ -209,24 +203,11 @@ pub fn cmd_train_dict(
         iterations,
         max_tiles,
     };
-    let training =
-        serde_json::json!({"frames": meta, "trainer": trainer, "shifts": shifts(a.block)});
-    let t0 = Instant::now();
-    let pb = bar(iterations as u64, "K-SVD iterations");
-    let lb = train_basis(
-        &frames,
-        dims,
-        a.block,
-        &shifts(a.block),
-        &trainer,
-        training,
-        |i, _| pb.set_position(i as u64),
-    )?;
-    pb.finish_and_clear();
+    let (lb, secs) =
+        pool.install(|| fit(&frames, dims, a.block, &meta, &trainer, "K-SVD iterations"))?;
     save(&lb, &a.out)?;
     eprintln!(
-        "dictionary of {atoms} atoms trained in {:.1} s → {}",
-        t0.elapsed().as_secs_f64(),
+        "dictionary of {atoms} atoms trained in {secs:.1} s → {}",
         a.out.display()
     );
     Ok(())
@@ -316,44 +297,18 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         out: PathBuf::new(),
     };
     let (frames, dims, meta) = pool.install(|| frames_for(&train))?;
-    let sh = shifts(8);
+    // the train-pca / train-dict defaults: 12 linfa components, unitary sparsity 8
+    let tile = |classes, unitary_iterations| Trainer::Tile {
+        classes,
+        components: 12,
+        unitary_iterations,
+        sparsity: 8,
+    };
     let trainers: Vec<(&str, Trainer)> = vec![
-        (
-            "pca-shared",
-            Trainer::Tile {
-                classes: TileClasses::Shared,
-                components: 12,
-                unitary_iterations: 0,
-                sparsity: 8,
-            },
-        ),
-        (
-            "pca-quadrant",
-            Trainer::Tile {
-                classes: TileClasses::Quadrant,
-                components: 12,
-                unitary_iterations: 0,
-                sparsity: 8,
-            },
-        ),
-        (
-            "pca-position",
-            Trainer::Tile {
-                classes: TileClasses::Position,
-                components: 12,
-                unitary_iterations: 0,
-                sparsity: 8,
-            },
-        ),
-        (
-            "otl-shared",
-            Trainer::Tile {
-                classes: TileClasses::Shared,
-                components: 12,
-                unitary_iterations: 10,
-                sparsity: 8,
-            },
-        ),
+        ("pca-shared", tile(TileClasses::Shared, 0)),
+        ("pca-quadrant", tile(TileClasses::Quadrant, 0)),
+        ("pca-position", tile(TileClasses::Position, 0)),
+        ("otl-shared", tile(TileClasses::Shared, 10)),
         (
             "dict-ksvd",
             Trainer::Dict {
@@ -370,19 +325,11 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         ("dct".into(), BasisKind::Dct.into()),
     ];
     for (name, trainer) in &trainers {
-        let t0 = Instant::now();
-        let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
-        let pb = bar(0, &format!("training {name}"));
-        let lb = pool.install(|| {
-            train_basis(&frames, dims, 8, &sh, trainer, training, |i, n| {
-                pb.set_length(n as u64);
-                pb.set_position(i as u64);
-            })
-        })?;
-        pb.finish_and_clear();
+        let label = format!("training {name}");
+        let (lb, secs) = pool.install(|| fit(&frames, dims, 8, &meta, trainer, &label))?;
         let path = a.out.join("bases").join(format!("{name}.npz"));
         save(&lb, &path)?;
-        eprintln!("trained {name} in {:.1} s", t0.elapsed().as_secs_f64());
+        eprintln!("trained {name} in {secs:.1} s");
         let spec = match trainer {
             Trainer::Dict { .. } => BasisSpec::Dict(path),
             _ => BasisSpec::Tile(path),
@@ -407,7 +354,7 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
     }
     for (i, &m) in a.eval_mags.iter().enumerate() {
         let steps = 100 + a.eval_frames * 5;
-        let pb = bar(steps as u64, &format!("loop frames, mag {m}"));
+        let pb = progress_bar(steps as u64, &format!("loop frames, mag {m}"), "");
         let lf = pool.install(|| {
             record_loop_frames(
                 &base,
@@ -433,9 +380,9 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         });
     }
     // 3. scores and timings
-    let one = pool_one()?;
+    let one = crate::pool(Some(1))?;
     let mut rows = Vec::new();
-    let pb = bar((specs.len() * sets.len()) as u64, "scoring");
+    let pb = progress_bar((specs.len() * sets.len()) as u64, "scoring", "");
     for (name, spec) in &specs {
         let cfg = DenoiseConfig {
             basis: spec.clone(),
@@ -545,8 +492,4 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
     .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     eprintln!("wrote {}", a.out.display());
     Ok(())
-}
-
-fn pool_one() -> Result<rayon::ThreadPool> {
-    Ok(rayon::ThreadPoolBuilder::new().num_threads(1).build()?)
 }

@@ -28,7 +28,7 @@ use tetrad_denoise::{DenoiseConfig, Denoiser, NoiseKind, PilotKind};
 use tetrad_noise::{DetectorNoise, rounded_normal_variance};
 use tetrad_sim::SlopeGeometry;
 
-use crate::reference::{ModalProjector, ReferenceError};
+use crate::reference::{ModalProjector, ModalTally, ReferenceError};
 
 /// Errors of the comparison.
 #[derive(Debug, thiserror::Error)]
@@ -83,32 +83,16 @@ pub type SequenceResult = Result<Vec<(Array2<f32>, f32)>, (usize, tetrad_denoise
 /// `[slopes, modes]`, slope geometry).
 pub fn loop_frames(
     cfg: &tetrad_sim::scao::ScaoConfig,
-    mut progress: impl FnMut(usize),
+    progress: impl FnMut(usize),
 ) -> Result<LoopFrames, CompareError> {
-    let sys = tetrad_sim::scao::System::new(cfg.clone())?;
-    let opts = tetrad_sim::scao::RunOptions {
-        frame_stride: Some(1),
-        ..Default::default()
+    let lf = crate::learned::record_frames(cfg, 1, progress).map_err(|e| match e {
+        crate::learned::RecordError::Sim(e) => CompareError::Sim(e),
+        crate::learned::RecordError::Shape(e) => ReferenceError::Data(e.to_string()).into(),
+    })?;
+    let split = |v: &ndarray::Array3<f32>| -> Vec<Array2<f32>> {
+        v.outer_iter().map(|f| f.to_owned()).collect()
     };
-    let (_, rec) = sys.run_with(&mut tetrad_sim::scao::NoProcessing, &opts, &mut progress)?;
-    let frames = rec.frames.unwrap_or_default();
-    let im = Array2::from_shape_vec(
-        (sys.interaction.len() / sys.n_modes, sys.n_modes),
-        sys.interaction.clone(),
-    )
-    .map_err(|e| ReferenceError::Data(e.to_string()))?;
-    let side = frames.side;
-    let split = |v: &[f32]| -> Vec<Array2<f32>> {
-        v.chunks_exact((side * side).max(1))
-            .map(|c| Array2::from_shape_vec((side, side), c.to_vec()).unwrap_or_default())
-            .collect()
-    };
-    Ok((
-        split(&frames.noisy),
-        split(&frames.noiseless),
-        im,
-        sys.geometry.clone(),
-    ))
+    Ok((split(&lf.noisy), split(&lf.noiseless), lf.im, lf.geometry))
 }
 
 /// One model of the comparison.
@@ -218,24 +202,19 @@ pub fn score(
     noisy: &[ArrayView2<'_, f32>],
     denoised: &[ArrayView2<'_, f32>],
 ) -> Result<(f64, f64, f64), ReferenceError> {
-    let (mut e_den, mut e_noisy, mut dot, mut norm, mut dflux) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut tally = ModalTally::default();
     for (i, (n, d)) in noisy.iter().zip(denoised).enumerate() {
         let m0 = &truth.modal[i];
         let mn = truth.projector.project(&truth.geometry.slopes(n.view())?);
         let md = truth.projector.project(&truth.geometry.slopes(d.view())?);
-        for j in 0..m0.len() {
-            e_den += (md[j] - m0[j]).powi(2);
-            e_noisy += (mn[j] - m0[j]).powi(2);
-            dot += md[j] * m0[j];
-            norm += m0[j] * m0[j];
-        }
-        dflux += truth.geometry.valid_flux(d.view()) - truth.flux[i];
+        tally.add(
+            m0,
+            &mn,
+            &md,
+            truth.geometry.valid_flux(d.view()) - truth.flux[i],
+        );
     }
-    Ok((
-        e_den / e_noisy,
-        dot / norm,
-        dflux / noisy.len().max(1) as f64,
-    ))
+    Ok((tally.error_ratio(), tally.gain(), tally.flux_change_mean()))
 }
 
 /// Run every model on one case.

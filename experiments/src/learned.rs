@@ -17,7 +17,7 @@ use tetrad_bases::learned::{
     BasisMetadata, FORMAT, LearnedBasis, LearnedKind, TileClasses, VERSION,
 };
 use tetrad_sim::SlopeGeometry;
-use tetrad_sim::scao::{NoProcessing, RunOptions, ScaoConfig, System};
+use tetrad_sim::scao::{NoProcessing, RunOptions, ScaoConfig, SimError, System};
 
 /// Evaluation runs use seeds below this; training seeds start at or above it.
 pub const EVAL_SEED_LIMIT: u64 = 1000;
@@ -57,6 +57,48 @@ impl LoopFrames {
     }
 }
 
+/// Errors recording the frames of a loop.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The loop could not be built or run.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The recorded frames do not have the loop's frame size.
+    #[error("recorded frames: {0}")]
+    Shape(#[from] ndarray::ShapeError),
+}
+
+/// Run the noisy loop of `cfg` (no frame processor) and record its frames, one every `stride`
+/// steps after the discarded ones, with their noiseless expectations, the loop's geometry and
+/// its interaction matrix.
+pub fn record_frames(
+    cfg: &ScaoConfig,
+    stride: usize,
+    progress: impl FnMut(usize),
+) -> Result<LoopFrames, RecordError> {
+    let sys = System::new(cfg.clone())?;
+    let opts = RunOptions {
+        frame_stride: Some(stride.max(1)),
+        ..Default::default()
+    };
+    let (_, rec) = sys.run_with(&mut NoProcessing, &opts, progress)?;
+    let f = rec.frames.unwrap_or_default();
+    let side = f.side;
+    let nf = f.steps.len();
+    let noisy = Array3::from_shape_vec((nf, side, side), f.noisy)?;
+    let noiseless = Array3::from_shape_vec((nf, side, side), f.noiseless)?;
+    let im = Array2::from_shape_vec((sys.geometry.reference.len(), sys.n_modes), sys.interaction)?;
+    Ok(LoopFrames {
+        mag: cfg.run.magnitude,
+        seed: cfg.run.atmosphere_seed,
+        n_modes: sys.n_modes,
+        noisy,
+        noiseless,
+        geometry: sys.geometry,
+        im,
+    })
+}
+
 /// Run the loop of `base` at `mag` with atmosphere seed `seed` (noise seed `seed + 1`) and record
 /// `frames` frames, one every `stride` steps after `discard` steps.
 pub fn record_loop_frames(
@@ -66,7 +108,7 @@ pub fn record_loop_frames(
     frames: usize,
     stride: usize,
     discard: usize,
-    mut progress: impl FnMut(usize),
+    progress: impl FnMut(usize),
 ) -> Result<LoopFrames> {
     if frames == 0 || stride == 0 {
         bail!("frames and stride must be ≥ 1");
@@ -77,27 +119,11 @@ pub fn record_loop_frames(
     cfg.run.noise_seed = seed + 1;
     cfg.run.discard = discard;
     cfg.run.iterations = discard + frames * stride;
-    let sys = System::new(cfg).context("building and calibrating the loop")?;
-    let opts = RunOptions {
-        frame_stride: Some(stride),
-        ..Default::default()
-    };
-    let (_, rec) = sys.run_with(&mut NoProcessing, &opts, &mut progress)?;
-    let f = rec.frames.context("the loop recorded no frames")?;
-    let side = f.side;
-    let nf = f.steps.len();
-    let noisy = Array3::from_shape_vec((nf, side, side), f.noisy)?;
-    let noiseless = Array3::from_shape_vec((nf, side, side), f.noiseless)?;
-    let im = Array2::from_shape_vec((sys.geometry.reference.len(), sys.n_modes), sys.interaction)?;
-    Ok(LoopFrames {
-        mag,
-        seed,
-        n_modes: sys.n_modes,
-        noisy,
-        noiseless,
-        geometry: sys.geometry,
-        im,
-    })
+    let lf = record_frames(&cfg, stride, progress).context("recording the loop's frames")?;
+    if lf.noisy.dim().0 == 0 {
+        bail!("the loop recorded no frames");
+    }
+    Ok(lf)
 }
 
 /// How training frames are made.

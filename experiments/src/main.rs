@@ -436,7 +436,7 @@ fn run() -> Result<()> {
 }
 
 /// Check every pixel of every frame before any work, so errors name the frame.
-fn check_frames(frames: &Array3<f32>, path: &Path) -> Result<()> {
+pub(crate) fn check_frames(frames: &Array3<f32>, path: &Path) -> Result<()> {
     for (i, f) in frames.axis_iter(Axis(0)).enumerate() {
         if let Some(((r, c), v)) = f.indexed_iter().find(|(_, v)| !v.is_finite()) {
             bail!(
@@ -448,12 +448,22 @@ fn check_frames(frames: &Array3<f32>, path: &Path) -> Result<()> {
     Ok(())
 }
 
-fn progress(n: u64) -> ProgressBar {
+/// A progress bar of `n` items counted in `unit`, labelled `msg` (either may be empty).
+pub(crate) fn progress_bar(n: u64, msg: &str, unit: &str) -> ProgressBar {
+    let label = if msg.is_empty() { "" } else { "{msg} " };
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
     let pb = ProgressBar::new(n);
     pb.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(&format!(
+            "{label}{{bar:40}} {{pos}}/{{len}}{unit} {{elapsed}} (eta {{eta}})"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    pb.set_message(msg.to_string());
     pb
 }
 
@@ -476,7 +486,7 @@ fn cmd_denoise(input: &Path, output: &Path, opts: &FilterOpts) -> Result<()> {
         denoiser = denoiser.with_bad_pixels(read_bad_pixels(path, (h, w))?);
     }
     let pool = opts.pool()?;
-    let pb = progress(n as u64);
+    let pb = progress_bar(n as u64, "", "frames");
     let t0 = Instant::now();
     let results: Vec<_> = if sequential {
         // the previous / mean pilots follow the stack in order
@@ -866,16 +876,6 @@ pub(crate) fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     Ok(b.build()?)
 }
 
-fn loop_progress(n: u64, label: &str) -> ProgressBar {
-    let pb = ProgressBar::new(n);
-    pb.set_style(
-        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} steps {elapsed} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb.set_message(label.to_string());
-    pb
-}
-
 /// One loop run with optional recordings.
 fn run_loop_with(
     cfg: &ScaoConfig,
@@ -888,7 +888,7 @@ fn run_loop_with(
         Some(d) => Box::new(DenoiseProcessor::new(d.clone())?),
         None => Box::new(NoProcessing),
     };
-    let pb = loop_progress(cfg.run.iterations as u64, label);
+    let pb = progress_bar(cfg.run.iterations as u64, label, "steps");
     let (r, rec) = sys.run_with(processor.as_mut(), options, |_| pb.inc(1))?;
     pb.finish_and_clear();
     Ok((r, (sys.calibration_s, sys.interaction_matrix_s), rec))

@@ -282,31 +282,68 @@ pub fn score_frames(
         .collect::<Result<_, _>>()?;
     let mut scores = Vec::with_capacity(alphas.len());
     for (ai, &alpha) in alphas.iter().enumerate() {
-        let (mut e_den, mut e_noisy, mut dot_den, mut dot_noisy, mut norm0, mut dflux, mut sig) =
-            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut tally = ModalTally::default();
+        let mut sig = 0.0;
         for (i, (sigma, m0, md, mn, flux)) in per_frame.iter().enumerate() {
-            for j in 0..m0.len() {
-                e_den += (md[ai][j] - m0[j]).powi(2);
-                e_noisy += (mn[j] - m0[j]).powi(2);
-                dot_den += md[ai][j] * m0[j];
-                dot_noisy += mn[j] * m0[j];
-                norm0 += m0[j] * m0[j];
-            }
-            dflux += flux[ai] - set.noiseless_valid_flux[i];
+            tally.add(m0, mn, &md[ai], flux[ai] - set.noiseless_valid_flux[i]);
             sig += sigma;
         }
         scores.push(Score {
             mag: set.mag,
             n_modes: set.n_modes,
             alpha,
-            modal_error_ratio: e_den / e_noisy,
-            modal_gain: dot_den / norm0,
-            modal_gain_noisy: dot_noisy / norm0,
-            flux_change_mean: dflux / nf as f64,
+            modal_error_ratio: tally.error_ratio(),
+            modal_gain: tally.gain(),
+            modal_gain_noisy: tally.gain_noisy(),
+            flux_change_mean: tally.flux_change_mean(),
             noiseless_flux_mean: set.noiseless_valid_flux.iter().sum::<f64>() / nf as f64,
             sigma_mean: sig / nf as f64,
             frames: nf,
         });
     }
     Ok(scores)
+}
+
+/// Running sums of the modal scores over frames (see the module docs).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ModalTally {
+    e_den: f64,
+    e_noisy: f64,
+    dot_den: f64,
+    dot_noisy: f64,
+    norm0: f64,
+    dflux: f64,
+    frames: usize,
+}
+
+impl ModalTally {
+    /// Add one frame: noiseless, noisy and denoised modal coefficients, and the denoised minus
+    /// noiseless valid flux.
+    pub fn add(&mut self, m0: &[f64], mn: &[f64], md: &[f64], flux_change: f64) {
+        for j in 0..m0.len() {
+            self.e_den += (md[j] - m0[j]).powi(2);
+            self.e_noisy += (mn[j] - m0[j]).powi(2);
+            self.dot_den += md[j] * m0[j];
+            self.dot_noisy += mn[j] * m0[j];
+            self.norm0 += m0[j] * m0[j];
+        }
+        self.dflux += flux_change;
+        self.frames += 1;
+    }
+    /// Modal error ratio, denoised over noisy (lower is better).
+    pub fn error_ratio(&self) -> f64 {
+        self.e_den / self.e_noisy
+    }
+    /// Modal gain of the denoised coefficients on the noiseless ones.
+    pub fn gain(&self) -> f64 {
+        self.dot_den / self.norm0
+    }
+    /// Modal gain of the noisy coefficients.
+    pub fn gain_noisy(&self) -> f64 {
+        self.dot_noisy / self.norm0
+    }
+    /// Mean flux change per frame.
+    pub fn flux_change_mean(&self) -> f64 {
+        self.dflux / self.frames.max(1) as f64
+    }
 }

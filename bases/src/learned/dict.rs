@@ -13,8 +13,9 @@
 
 use std::sync::Arc;
 
+use crate::learned::check_trained_frame;
 use crate::learned::tile::haar_depth;
-use crate::{Basis, BasisError, CoefficientNoise, VolumeShape, VolumeTransform};
+use crate::{Basis, BasisError, CoefficientNoise, VolumeShape, VolumeTransform, check_tile_volume};
 
 /// Elad & Aharon's error factor at the default α = 1.75.
 pub const ERROR_FACTOR_AT_DEFAULT_ALPHA: f32 = 1.15 / 1.75;
@@ -55,32 +56,9 @@ impl Basis for Dictionary {
     }
     fn plan(&self, shape: VolumeShape) -> Result<Arc<dyn VolumeTransform>, BasisError> {
         let n = self.block;
-        if (shape.rows, shape.cols) != self.frame {
-            return Err(BasisError::Mismatch(format!(
-                "dictionary {} was trained for {}x{} frames, the filter's frame is {}x{}",
-                self.name(),
-                self.frame.0,
-                self.frame.1,
-                shape.rows,
-                shape.cols
-            )));
-        }
-        if n == 0
-            || !shape.rows.is_multiple_of(n)
-            || !shape.cols.is_multiple_of(n)
-            || self.depth_levels >= 32
-            || shape.depth == 0
-            || !shape.depth.is_multiple_of(1 << self.depth_levels)
-        {
-            return Err(BasisError::Shape {
-                basis: self.name(),
-                shape,
-                reason: format!(
-                    "rows and cols must be multiples of {n} and depth of 2^{}",
-                    self.depth_levels
-                ),
-            });
-        }
+        let name = self.name();
+        check_trained_frame(&name, self.frame, shape)?;
+        check_tile_volume(&name, shape, n, self.depth_levels)?;
         Ok(Arc::new(DictPlan {
             shape,
             name: self.name(),
@@ -300,15 +278,15 @@ impl VolumeTransform for DictPlan {
         let mut y = vec![0f32; n2];
         let mut approx = vec![0f32; n2];
         let mut scratch = OmpScratch::default();
-        let idx = |t: usize, x: usize, z: usize| {
-            let (py, px) = ((t / (cols / n)) * n, (t % (cols / n)) * n);
-            ((py + x / n) * cols + px + x % n) * k + z
-        };
+        // offset of pixel x (row-major within the tile) from the tile's first voxel
+        let offsets: Vec<usize> = (0..n2).map(|x| ((x / n) * cols + x % n) * k).collect();
         let approx_depth = k >> self.depth_levels;
         for t in 0..tiles {
+            let base = ((t / (cols / n)) * n * cols + (t % (cols / n)) * n) * k;
             for z in 0..k {
+                let idx = |x: usize| base + offsets[x] + z;
                 for (x, v) in y.iter_mut().enumerate() {
-                    *v = coeffs[idx(t, x, z)];
+                    *v = coeffs[idx(x)];
                 }
                 // the approximation band is never shrunk: at the depth-approximation slices the
                 // tile mean is kept and only the mean-removed tile is coded
@@ -322,14 +300,14 @@ impl VolumeTransform for DictPlan {
                 let var = match noise {
                     CoefficientNoise::Uniform(s) => s * s,
                     CoefficientNoise::PerCoefficient(sd) => {
-                        (0..n2).map(|x| sd[idx(t, x, z)].powi(2)).sum::<f32>() / n2 as f32
+                        (0..n2).map(|x| sd[idx(x)].powi(2)).sum::<f32>() / n2 as f32
                     }
                 };
                 let max_err2 = n2 as f32 * c * c * var;
                 self.omp
                     .code(&y, max_err2, n2 / 2, &mut scratch, &mut approx);
                 for (x, &v) in approx.iter().enumerate() {
-                    coeffs[idx(t, x, z)] = v + mean;
+                    coeffs[idx(x)] = v + mean;
                 }
             }
         }

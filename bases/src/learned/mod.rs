@@ -265,17 +265,7 @@ impl LearnedBasis {
                         "an orthonormal tile basis needs {n2} atoms per class"
                     ));
                 }
-                let tb = TileBasis {
-                    label: String::new(),
-                    block: self.metadata.block,
-                    frame: (self.metadata.frame_rows, self.metadata.frame_cols),
-                    classes: self.metadata.classes,
-                    keys: self.keys.clone(),
-                    matrices: self.atoms.clone(),
-                    depth_levels: 0,
-                    keep: n2,
-                };
-                let e = tb.orthonormality_error();
+                let e = tile::orthonormality_error(&self.atoms, n2);
                 if e > 1e-3 {
                     return Err(format!(
                         "atoms are not orthonormal (max |PPᵀ − I| = {e:.2e})"
@@ -303,6 +293,22 @@ impl LearnedBasis {
             .map_err(|e| BasisError::File(format!("{}: {e}", path.display())))?;
         Self::from_npz(&bytes, &path.display().to_string())
     }
+}
+
+/// Error unless the filter's (padded) frame `shape` is the frame geometry `frame` a learned
+/// basis was trained for.
+pub(crate) fn check_trained_frame(
+    basis: &str,
+    frame: (usize, usize),
+    shape: crate::VolumeShape,
+) -> Result<(), BasisError> {
+    if (shape.rows, shape.cols) != frame {
+        return Err(BasisError::Mismatch(format!(
+            "basis {basis} was trained for {}x{} frames, the filter's frame is {}x{}",
+            frame.0, frame.1, shape.rows, shape.cols
+        )));
+    }
+    Ok(())
 }
 
 /// A basis as named in a config or on the command line: a built-in name (`bior1.5`, `bior4.4`,

@@ -18,8 +18,9 @@
 
 use std::sync::Arc;
 
+use crate::learned::check_trained_frame;
 use crate::wavelet::lifting_lines;
-use crate::{Basis, BasisError, CoefficientNoise, VolumeShape, VolumeTransform};
+use crate::{Basis, BasisError, CoefficientNoise, VolumeShape, VolumeTransform, check_tile_volume};
 
 /// How tiles are assigned to the basis' matrices.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -93,21 +94,25 @@ pub struct TileBasis {
 impl TileBasis {
     /// Largest deviation from orthonormality, `max |P Pᵀ − I|` over classes.
     pub fn orthonormality_error(&self) -> f64 {
-        let n2 = self.block * self.block;
-        let mut worst = 0f64;
-        for p in &self.matrices {
-            for u in 0..n2 {
-                for v in 0..n2 {
-                    let d: f64 = (0..n2)
-                        .map(|x| f64::from(p[u * n2 + x]) * f64::from(p[v * n2 + x]))
-                        .sum();
-                    let e = if u == v { d - 1.0 } else { d };
-                    worst = worst.max(e.abs());
-                }
+        orthonormality_error(&self.matrices, self.block * self.block)
+    }
+}
+
+/// `max |P Pᵀ − I|` over `n2 × n2` row-major matrices.
+pub(crate) fn orthonormality_error(matrices: &[Vec<f32>], n2: usize) -> f64 {
+    let mut worst = 0f64;
+    for p in matrices {
+        for u in 0..n2 {
+            for v in 0..n2 {
+                let d: f64 = (0..n2)
+                    .map(|x| f64::from(p[u * n2 + x]) * f64::from(p[v * n2 + x]))
+                    .sum();
+                let e = if u == v { d - 1.0 } else { d };
+                worst = worst.max(e.abs());
             }
         }
-        worst
     }
+    worst
 }
 
 impl Basis for TileBasis {
@@ -129,33 +134,9 @@ impl Basis for TileBasis {
         origin: (usize, usize),
     ) -> Result<Arc<dyn VolumeTransform>, BasisError> {
         let n = self.block;
-        let err = |reason: String| BasisError::Shape {
-            basis: self.name(),
-            shape,
-            reason,
-        };
-        if (shape.rows, shape.cols) != self.frame {
-            return Err(BasisError::Mismatch(format!(
-                "basis {} was trained for {}x{} frames, the filter's frame is {}x{}",
-                self.name(),
-                self.frame.0,
-                self.frame.1,
-                shape.rows,
-                shape.cols
-            )));
-        }
-        if n == 0 || !shape.rows.is_multiple_of(n) || !shape.cols.is_multiple_of(n) {
-            return Err(err(format!("rows and cols must be multiples of {n}")));
-        }
-        if self.depth_levels >= 32
-            || shape.depth == 0
-            || !shape.depth.is_multiple_of(1 << self.depth_levels)
-        {
-            return Err(err(format!(
-                "depth {} is not a positive multiple of 2^{}",
-                shape.depth, self.depth_levels
-            )));
-        }
+        let name = self.name();
+        check_trained_frame(&name, self.frame, shape)?;
+        check_tile_volume(&name, shape, n, self.depth_levels)?;
         let (ty, tx) = (shape.rows / n, shape.cols / n);
         let mut tile_class = Vec::with_capacity(ty * tx);
         for t in 0..ty * tx {

@@ -479,7 +479,7 @@ pub fn ksvd(
         for (i, y) in tiles.chunks_exact(dim).enumerate() {
             let e2 = 1e-6 * y.iter().map(|v| v * v).sum::<f32>();
             omp.code(y, e2, params.sparsity, &mut scratch, &mut approx);
-            codes[i] = (scratch_support(&scratch), scratch_gamma(&scratch));
+            codes[i] = (scratch.support().to_vec(), scratch.gamma().to_vec());
             err[i] = y.iter().zip(&approx).map(|(a, b)| (a - b).powi(2)).sum();
         }
         // users of each atom
@@ -573,10 +573,7 @@ pub fn ksvd(
     for y in tiles.chunks_exact(dim) {
         let e2 = 1e-6 * y.iter().map(|v| v * v).sum::<f32>();
         omp.code(y, e2, params.sparsity, &mut scratch, &mut approx);
-        for (&a, &g) in scratch_support(&scratch)
-            .iter()
-            .zip(&scratch_gamma(&scratch))
-        {
+        for (&a, &g) in scratch.support().iter().zip(scratch.gamma()) {
             energy[a] += f64::from(g) * f64::from(g);
         }
     }
@@ -584,14 +581,6 @@ pub fn ksvd(
         d,
         energy.iter().map(|e| (e / count as f64) as f32).collect(),
     ))
-}
-
-fn scratch_support(s: &crate::learned::dict::OmpScratch) -> Vec<usize> {
-    s.support().to_vec()
-}
-
-fn scratch_gamma(s: &crate::learned::dict::OmpScratch) -> Vec<f32> {
-    s.gamma().to_vec()
 }
 
 /// Learned unitary transform (see the module docs): start from `init` (`[dim][dim]` orthonormal
