@@ -113,6 +113,7 @@ fn tile_file(seed: u64, classes: TileClasses) -> LearnedBasis {
             classes,
             training: serde_json::json!({"seed": seed}),
             keep: None,
+            pupils: None,
         },
         keys,
         atoms,
@@ -232,6 +233,24 @@ fn bad_basis_files_are_errors() {
     assert!(e.to_string().contains("16x16"), "{e}");
     let dict_spec: BasisSpec = format!("dict:{}", path.display()).parse().unwrap();
     assert!(dict_spec.build(8, 3, 2).is_err());
+    // trained on the detector frame: refused for the Hadamard channels, and the other way round
+    assert!(spec.build_for(8, 3, 2, Some("frame")).is_ok());
+    let e = spec.build_for(8, 3, 2, Some("hadamard")).unwrap_err();
+    assert!(
+        e.to_string().contains("'frame'") && e.to_string().contains("'hadamard'"),
+        "{e}"
+    );
+    let mut had = lb.clone();
+    had.metadata.pupils = Some("hadamard".into());
+    let had_path = dir.path().join("h.npz");
+    std::fs::write(&had_path, had.to_npz()).unwrap();
+    let had_spec: BasisSpec = format!("pca:{}", had_path.display()).parse().unwrap();
+    assert!(had_spec.build_for(8, 3, 2, Some("hadamard")).is_ok());
+    assert!(had_spec.build_for(8, 3, 2, Some("frame")).is_err());
+    assert_eq!(
+        LearnedBasis::from_npz(&had.to_npz(), "h").unwrap().metadata,
+        had.metadata
+    );
     let missing: BasisSpec = "pca:/nonexistent/basis.npz".parse().unwrap();
     assert!(missing.build(8, 3, 2).is_err());
 }
@@ -394,4 +413,18 @@ fn dictionary_shrink_codes_tiles_to_the_noise_level() {
             }
         }
     }
+}
+
+#[test]
+fn quarter_classes_split_the_frame_into_its_four_quarters() {
+    let dims = (48, 48);
+    let q = TileClasses::Quarter;
+    assert_eq!(q.key((0, 0), dims), (0, 0));
+    assert_eq!(q.key((23, 40), dims), (0, 1));
+    assert_eq!(q.key((24, 8), dims), (1, 0));
+    assert_eq!(q.key((47, 47), dims), (1, 1));
+    // positions past the frame wrap, as the filter's translated grid does
+    assert_eq!(q.key((50, 74), dims), (0, 1));
+    assert_eq!("quarter".parse::<TileClasses>(), Ok(TileClasses::Quarter));
+    assert_eq!(q.name(), "quarter");
 }

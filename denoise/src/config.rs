@@ -80,6 +80,42 @@ pub enum PilotKind {
     Mean,
 }
 
+/// How the four pupils of the frame enter the filter (see [`crate::pupils`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum PupilTransform {
+    /// The frame as it is: the four pupils are one image (the paper).
+    #[default]
+    Frame,
+    /// The four frame quadrants replaced by their orthonormal Hadamard channels (pupil sum,
+    /// x and y slope differences, cross term) before filtering, transformed back after; the
+    /// ≥ 0 clip then applies to the pixel frame.
+    Hadamard,
+}
+
+impl PupilTransform {
+    /// Config / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PupilTransform::Frame => "frame",
+            PupilTransform::Hadamard => "hadamard",
+        }
+    }
+}
+
+impl std::str::FromStr for PupilTransform {
+    type Err = DenoiseError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        [PupilTransform::Frame, PupilTransform::Hadamard]
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| DenoiseError::Parameter {
+                key: "pupils".into(),
+                reason: format!("unknown pupil transform '{s}' (frame, hadamard)"),
+            })
+    }
+}
+
 /// All parameters of the collaborative filter (paper §2.1, details from G-BM3D).
 ///
 /// Defaults: 8×8 reference tiles, 32×32 search window, K = 16, bior1.5 × Haar with 3 levels on
@@ -136,6 +172,9 @@ pub struct DenoiseConfig {
     /// Detector parameters of the `map` and `gat` models (`[detector]` table: gain,
     /// excess_factor, ron, dark, background, quantization_step).
     pub detector: DetectorNoise,
+    /// `frame` (default, the paper) or `hadamard`: filter the cross-pupil Hadamard channels of
+    /// the four frame quadrants (see [`crate::pupils`]).
+    pub pupils: PupilTransform,
 }
 
 impl Default for DenoiseConfig {
@@ -160,6 +199,7 @@ impl Default for DenoiseConfig {
             pilot: PilotKind::Smooth,
             pilot_smoothing: 1.5,
             detector: DetectorNoise::default(),
+            pupils: PupilTransform::Frame,
         }
     }
 }

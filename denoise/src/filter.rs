@@ -10,9 +10,10 @@ use tetrad_bases::{Basis, CoefficientNoise, VolumeShape, VolumeTransform};
 use tetrad_noise::{Gat, GatInverse, NoiseModel};
 
 use crate::DenoiseError;
-use crate::config::{DenoiseConfig, NoiseKind};
+use crate::config::{DenoiseConfig, NoiseKind, PupilTransform};
 use crate::matching::{Matcher, Matches};
 use crate::noise::{FrameNoise, check_pilot, inpaint};
+use crate::pupils;
 
 /// A denoised frame and the σ̂ it was filtered with.
 #[derive(Clone, Debug, PartialEq)]
@@ -70,9 +71,12 @@ pub struct Denoiser {
 impl Denoiser {
     /// Build from a config: the basis and noise estimator named in it.
     pub fn new(config: DenoiseConfig) -> Result<Self, DenoiseError> {
-        let basis = config
-            .basis
-            .build(config.block, config.levels, config.depth_levels)?;
+        let basis = config.basis.build_for(
+            config.block,
+            config.levels,
+            config.depth_levels,
+            Some(config.pupils.name()),
+        )?;
         let noise: Arc<dyn NoiseModel> = match config.sigma {
             Some(s) => Arc::new(tetrad_noise::FixedSigma { sigma: s as f32 }),
             None => Arc::from(config.estimator.build()),
@@ -307,6 +311,20 @@ impl Denoiser {
                 reason: format!("must be finite and ≥ 0, got {a}"),
             });
         }
+        let hadamard = self.config.pupils == PupilTransform::Hadamard;
+        let channels = if hadamard {
+            pupils::check_even((h0, w0))?;
+            Some(pupils::forward(frame))
+        } else {
+            None
+        };
+        let frame = match &channels {
+            Some(c) => c.view(),
+            None => frame.reborrow(),
+        };
+        // inside the aggregation the clip applies to the filtered image: off for the signed
+        // Hadamard channels, whose pixel frame is clipped after the inverse below
+        let clip = self.config.clip_negative && !hadamard;
         let plan = self.plan_for(h0, w0)?;
         let (h, w) = (plan.rows, plan.cols);
         let padded = pad_reflect(frame, h, w);
@@ -324,7 +342,11 @@ impl Denoiser {
                         ),
                     });
                 }
-                Some(pad_reflect(variance.view(), h, w))
+                if hadamard {
+                    Some(pad_reflect(pupils::variance(variance.view()).view(), h, w))
+                } else {
+                    Some(pad_reflect(variance.view(), h, w))
+                }
             }
         };
 
@@ -333,7 +355,14 @@ impl Denoiser {
             shifts
                 .par_iter()
                 .map(|&t| {
-                    self.one_translation(&plan, &padded, variance.as_deref(), t, sigma, alphas)
+                    self.one_translation(
+                        &plan,
+                        &padded,
+                        variance.as_deref(),
+                        t,
+                        (sigma, clip),
+                        alphas,
+                    )
                 })
                 .collect::<Result<_, _>>()?
         };
@@ -350,7 +379,15 @@ impl Denoiser {
                 }
             }
             let out = Array2::from_shape_fn((h0, w0), |(y, x)| num[y * w + x] / wgt[y * w + x]);
-            outs.push(out);
+            if hadamard {
+                let mut pixels = pupils::inverse(out.view());
+                if self.config.clip_negative {
+                    pixels.mapv_inplace(|v| v.max(0.0));
+                }
+                outs.push(pixels);
+            } else {
+                outs.push(out);
+            }
         }
         Ok(outs)
     }
@@ -409,7 +446,7 @@ impl Denoiser {
         padded: &[f32],
         variance: Option<&[f32]>,
         t: usize,
-        sigma: f32,
+        (sigma, clip): (f32, bool),
         alphas: &[f64],
     ) -> Result<Vec<NumWeight>, DenoiseError> {
         let (h, w) = (plan.rows, plan.cols);
@@ -486,7 +523,6 @@ impl Denoiser {
             // the un-shifted average of the two spins and the clip are applied per group, as
             // aggregation reads it
             let spun = filtered.get(1).map(|f| &f[ai][..]);
-            let clip = self.config.clip_negative;
             let (num, wgt) = aggregate(
                 &est,
                 spun,

@@ -49,6 +49,15 @@
 //! smoothed pilot; the output there is the filter's estimate. A map of another shape than the
 //! frame is an error.
 //!
+//! ## Pupils (`pupils` key)
+//!
+//! `frame` (default): the four pupils are one image, as in the paper. `hadamard`: the frame's
+//! four quadrants are replaced by their orthonormal Hadamard channels (pupil sum, x and y slope
+//! differences, cross term) before noise-map assembly, matching and filtering, and transformed
+//! back after; the ≥ 0 clip is then applied to the pixel frame instead of inside the
+//! aggregation (the channels are signed). σ̂ is still estimated on the pixel frame (the
+//! transform is orthonormal). See [`pupils`].
+//!
 //! Frames of any size ≥ one block are accepted: they are padded by mirror reflection (bottom,
 //! right) to a multiple of lcm(N, 2^levels) and cropped back.
 //!
@@ -69,8 +78,9 @@ mod error;
 mod filter;
 pub mod matching;
 mod noise;
+pub mod pupils;
 
-pub use config::{DenoiseConfig, MatchingMethod, NoiseKind, PilotKind};
+pub use config::{DenoiseConfig, MatchingMethod, NoiseKind, PilotKind, PupilTransform};
 pub use error::DenoiseError;
 pub use filter::{Denoised, Denoiser};
 pub use tetrad_bases::{BasisKind, BasisSpec};

@@ -226,3 +226,53 @@ fn matching_finds_an_exact_copy_first() {
     assert_eq!(pos[tile * 16], (8, 16));
     assert_eq!(pos[tile * 16 + 1], (30, 3));
 }
+
+#[test]
+fn hadamard_pupils_denoise_clip_and_refuse_odd_frames() {
+    let clean = pupils(48, 48, 20.0);
+    let frame = noisy(&clean, 1.0, 3);
+    let cfg = DenoiseConfig {
+        pupils: tetrad_denoise::PupilTransform::Hadamard,
+        alpha: 2.5,
+        ..DenoiseConfig::default()
+    };
+    let d = Denoiser::new(cfg.clone()).unwrap();
+    let out = d.denoise(frame.view()).unwrap();
+    assert!(out.frame.iter().all(|v| v.is_finite() && *v >= 0.0));
+    let (before, after) = (mse(&frame, &clean), mse(&out.frame, &clean));
+    assert!(after < 0.6 * before, "mse {before:.3} -> {after:.3}");
+    // without the clip the signed channels come back signed where the frame is dark
+    let unclipped = Denoiser::new(DenoiseConfig {
+        clip_negative: false,
+        ..cfg.clone()
+    })
+    .unwrap()
+    .denoise(frame.view())
+    .unwrap();
+    assert!(unclipped.frame.iter().any(|v| *v < 0.0));
+    // identical bits at 1 and 2 threads
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| d.denoise(frame.view()).unwrap().frame)
+    };
+    assert!(
+        run(1)
+            .iter()
+            .zip(run(2).iter())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    );
+    // an odd frame cannot be split into four quadrants
+    let odd = Array2::<f32>::zeros((47, 48));
+    let e = d.denoise(odd.view()).unwrap_err().to_string();
+    assert!(e.contains("pupils") && e.contains("47x48"), "{e}");
+    // "hadamard" and "frame" parse, anything else is a named error
+    assert!("hadamard".parse::<tetrad_denoise::PupilTransform>().is_ok());
+    let e = "quads"
+        .parse::<tetrad_denoise::PupilTransform>()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("pupils") && e.contains("quads"), "{e}");
+}

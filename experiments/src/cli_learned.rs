@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use ndarray::{Array3, Axis};
 use tetrad_bases::learned::{LearnedBasis, TileClasses};
-use tetrad_denoise::{BasisKind, BasisSpec, DenoiseConfig, Denoiser};
+use tetrad_denoise::{BasisKind, BasisSpec, DenoiseConfig, Denoiser, PupilTransform};
 use tetrad_experiments::learned::{
     EVAL_SEED_LIMIT, Trainer, TrainingFrames, record_loop_frames, train_basis, training_frames,
 };
@@ -45,6 +45,10 @@ pub struct TrainArgs {
     /// Train on these frames instead (.npy [N, H, W] or [H, W], noiseless, e-).
     #[arg(long)]
     frames_from: Option<PathBuf>,
+    /// Frame representation the tiles are cut from: frame (default) or hadamard (the
+    /// cross-pupil Hadamard channels; the basis is then for `--pupils hadamard` only).
+    #[arg(long, default_value = "frame")]
+    pupils: PupilTransform,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -53,8 +57,33 @@ pub struct TrainArgs {
     out: PathBuf,
 }
 
-/// Simulated (or loaded) noiseless training frames and the metadata describing them.
+/// Simulated (or loaded) noiseless training frames in the representation of `--pupils`, and the
+/// metadata describing them.
 fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
+    let (mut frames, dims, meta) = raw_frames(a)?;
+    if a.pupils == PupilTransform::Hadamard {
+        to_pupils(&mut frames, dims, a.pupils)?;
+    }
+    Ok((frames, dims, meta))
+}
+
+/// Replace every frame of `frames` (`[frames][rows·cols]`) by its `pupils` representation.
+fn to_pupils(frames: &mut [f32], dims: (usize, usize), pupils: PupilTransform) -> Result<()> {
+    if pupils == PupilTransform::Frame || frames.is_empty() {
+        return Ok(());
+    }
+    tetrad_denoise::pupils::check_even(dims)
+        .context("training frames (after padding to the block)")?;
+    for f in frames.chunks_exact_mut(dims.0 * dims.1) {
+        let view = ndarray::ArrayView2::from_shape(dims, &*f)?;
+        let h = tetrad_denoise::pupils::forward(view);
+        f.copy_from_slice(h.as_slice().context("contiguous channel image")?);
+    }
+    Ok(())
+}
+
+/// [`frames_for`] before the pupil transform.
+fn raw_frames(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
     if a.block == 0 || a.block > 64 {
         bail!("--block must be in 1..=64");
     }
@@ -130,6 +159,7 @@ fn fit(
     meta: &serde_json::Value,
     trainer: &Trainer,
     label: &str,
+    pupils: PupilTransform,
 ) -> Result<(LearnedBasis, f64)> {
     let sh = shifts(block);
     let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
@@ -140,6 +170,10 @@ fn fit(
         pb.set_position(i as u64);
     })?;
     pb.finish_and_clear();
+    let mut lb = lb;
+    if pupils != PupilTransform::Frame {
+        lb.metadata.pupils = Some(pupils.name().into());
+    }
     Ok((lb, t0.elapsed().as_secs_f64()))
 }
 
@@ -169,7 +203,7 @@ pub fn cmd_train_pca(
         sparsity,
     };
     let (mut lb, secs) =
-        pool.install(|| fit(&frames, dims, a.block, &meta, &trainer, "fitting"))?;
+        pool.install(|| fit(&frames, dims, a.block, &meta, &trainer, "fitting", a.pupils))?;
     lb.metadata.keep = keep;
     let tiles = frames.len() / (dims.0 * dims.1)
         * shifts(a.block).len()
@@ -203,8 +237,17 @@ pub fn cmd_train_dict(
         iterations,
         max_tiles,
     };
-    let (lb, secs) =
-        pool.install(|| fit(&frames, dims, a.block, &meta, &trainer, "K-SVD iterations"))?;
+    let (lb, secs) = pool.install(|| {
+        fit(
+            &frames,
+            dims,
+            a.block,
+            &meta,
+            &trainer,
+            "K-SVD iterations",
+            a.pupils,
+        )
+    })?;
     save(&lb, &a.out)?;
     eprintln!(
         "dictionary of {atoms} atoms trained in {secs:.1} s → {}",
@@ -293,6 +336,7 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         block: 8,
         seed: EVAL_SEED_LIMIT,
         frames_from: None,
+        pupils: PupilTransform::Frame,
         threads: a.threads,
         out: PathBuf::new(),
     };
@@ -304,37 +348,46 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         unitary_iterations,
         sparsity: 8,
     };
-    let trainers: Vec<(&str, Trainer)> = vec![
-        ("pca-shared", tile(TileClasses::Shared, 0)),
-        ("pca-quadrant", tile(TileClasses::Quadrant, 0)),
-        ("pca-position", tile(TileClasses::Position, 0)),
-        ("otl-shared", tile(TileClasses::Shared, 10)),
-        (
-            "dict-ksvd",
-            Trainer::Dict {
-                atoms: 256,
-                sparsity: 4,
-                iterations: 10,
-                max_tiles: 10_000,
-            },
-        ),
+    let dict = Trainer::Dict {
+        atoms: 256,
+        sparsity: 4,
+        iterations: 10,
+        max_tiles: 10_000,
+    };
+    let (fr, had) = (PupilTransform::Frame, PupilTransform::Hadamard);
+    let trainers: Vec<(&str, Trainer, PupilTransform)> = vec![
+        ("pca-shared", tile(TileClasses::Shared, 0), fr),
+        ("pca-quadrant", tile(TileClasses::Quadrant, 0), fr),
+        ("pca-position", tile(TileClasses::Position, 0), fr),
+        ("otl-shared", tile(TileClasses::Shared, 10), fr),
+        ("dict-ksvd", dict, fr),
+        ("hadamard pca-shared", tile(TileClasses::Shared, 0), had),
+        ("hadamard pca-quarter", tile(TileClasses::Quarter, 0), had),
     ];
-    let mut specs: Vec<(String, BasisSpec)> = vec![
-        ("bior1.5".into(), BasisKind::Bior15.into()),
-        ("bior4.4".into(), BasisKind::Bior44.into()),
-        ("dct".into(), BasisKind::Dct.into()),
+    let mut specs: Vec<(String, BasisSpec, PupilTransform)> = vec![
+        ("bior1.5".into(), BasisKind::Bior15.into(), fr),
+        ("bior4.4".into(), BasisKind::Bior44.into(), fr),
+        ("dct".into(), BasisKind::Dct.into(), fr),
+        ("hadamard bior1.5".into(), BasisKind::Bior15.into(), had),
+        ("hadamard dct".into(), BasisKind::Dct.into(), had),
     ];
-    for (name, trainer) in &trainers {
+    let mut had_frames = frames.clone();
+    to_pupils(&mut had_frames, dims, had)?;
+    for (name, trainer, pupils) in &trainers {
         let label = format!("training {name}");
-        let (lb, secs) = pool.install(|| fit(&frames, dims, 8, &meta, trainer, &label))?;
-        let path = a.out.join("bases").join(format!("{name}.npz"));
+        let f = if *pupils == had { &had_frames } else { &frames };
+        let (lb, secs) = pool.install(|| fit(f, dims, 8, &meta, trainer, &label, *pupils))?;
+        let path = a
+            .out
+            .join("bases")
+            .join(format!("{}.npz", name.replace(' ', "-")));
         save(&lb, &path)?;
         eprintln!("trained {name} in {secs:.1} s");
         let spec = match trainer {
             Trainer::Dict { .. } => BasisSpec::Dict(path),
             _ => BasisSpec::Tile(path),
         };
-        specs.push((name.to_string(), spec));
+        specs.push((name.to_string(), spec, *pupils));
     }
     // 2. evaluation sets: OOPAO (independent simulator) and our loop (seeds < 1000)
     let mut sets = Vec::new();
@@ -383,10 +436,11 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
     let one = crate::pool(Some(1))?;
     let mut rows = Vec::new();
     let pb = progress_bar((specs.len() * sets.len()) as u64, "scoring", "");
-    for (name, spec) in &specs {
+    for (name, spec, pupils) in &specs {
         let cfg = DenoiseConfig {
             basis: spec.clone(),
             alpha: a.alpha,
+            pupils: *pupils,
             ..DenoiseConfig::default()
         };
         let denoiser = Denoiser::new(cfg).with_context(|| format!("basis {name}"))?;
@@ -427,7 +481,7 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
     md.push_str("\n|---|---|");
     md.push_str(&"---|".repeat(sets.len()));
     md.push('\n');
-    for (name, _) in &specs {
+    for (name, _, _) in &specs {
         let r: Vec<&Row> = rows.iter().filter(|r| &r.basis == name).collect();
         md.push_str(&format!("| {name} | {:.2} |", r[0].ms_per_frame));
         for x in &r {
@@ -445,7 +499,7 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
     md.push_str("\n|---|");
     md.push_str(&"---|".repeat(sets.len()));
     md.push('\n');
-    for (name, _) in &specs {
+    for (name, _, _) in &specs {
         md.push_str(&format!("| {name} |"));
         for d in &sets {
             let get = |b: &str| {
@@ -469,7 +523,7 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
     let groups: Vec<String> = sets.iter().map(|d| d.name.clone()).collect();
     let series: Vec<(String, Vec<f64>)> = specs
         .iter()
-        .map(|(name, _)| {
+        .map(|(name, _, _)| {
             (
                 name.clone(),
                 sets.iter()

@@ -292,6 +292,7 @@ pub fn train_basis(
             classes,
             training,
             keep: None,
+            pupils: None,
         },
         keys,
         atoms,

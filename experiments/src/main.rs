@@ -72,7 +72,8 @@ enum Command {
         #[arg(long, default_value_t = 12)]
         components: usize,
         /// Tile classes: shared (one basis), quadrant (per tile position modulo the pupil
-        /// quadrant, shared by the four pupils), position (per tile position).
+        /// quadrant, shared by the four pupils), position (per tile position), quarter (per
+        /// quarter of the frame: per pupil, or per Hadamard channel with --pupils hadamard).
         #[arg(long, default_value = "shared")]
         classes: String,
         /// Rounds of unitary transform learning after PCA (0: plain PCA).
@@ -192,6 +193,9 @@ struct SimulateArgs {
     /// Denoiser α (with --denoise paper).
     #[arg(long)]
     alpha: Option<f64>,
+    /// Denoiser pupil transform (with --denoise paper): frame (default) or hadamard.
+    #[arg(long)]
+    pupils: Option<String>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -264,6 +268,10 @@ struct FilterOpts {
     /// stack), mean (running mean of the stack).
     #[arg(long)]
     pilot: Option<String>,
+    /// Pupil transform: frame (the four pupils as one image, default) or hadamard (filter the
+    /// cross-pupil Hadamard channels of the four frame quadrants).
+    #[arg(long)]
+    pupils: Option<String>,
     /// Bad-pixel map (.npy [H, W], bool or numbers; non-zero = bad): those pixels are not
     /// trusted (replaced from their good neighbours before filtering).
     #[arg(long)]
@@ -324,6 +332,9 @@ impl FilterOpts {
         }
         if let Some(b) = self.background {
             cfg.detector.background = b;
+        }
+        if let Some(p) = &self.pupils {
+            cfg.pupils = p.parse().map_err(|e| anyhow::anyhow!("--pupils: {e}"))?;
         }
         if let Some(p) = &self.pilot {
             cfg.pilot = match p.as_str() {
@@ -959,6 +970,10 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
         "none" => None,
         "paper" => Some(DenoiseConfig {
             alpha: a.alpha.unwrap_or(1.75),
+            pupils: match &a.pupils {
+                Some(p) => p.parse().map_err(|e| anyhow::anyhow!("--pupils: {e}"))?,
+                None => Default::default(),
+            },
             ..DenoiseConfig::default()
         }),
         other => bail!("--denoise: unknown processor '{other}' (none, paper)"),

@@ -401,6 +401,54 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
         &target,
         &["block"],
     );
+    // a basis of the detector frame refuses the Hadamard channels; one trained on them works
+    fails(
+        &[
+            "denoise",
+            input.to_str().unwrap(),
+            target.to_str().unwrap(),
+            "--basis",
+            &spec,
+            "--pupils",
+            "hadamard",
+        ],
+        &target,
+        &["'frame'", "'hadamard'"],
+    );
+    let had_basis = dir.path().join("pca-had.npz");
+    let out = tetrad()
+        .args(["train-pca", "--pupils", "hadamard", "--classes", "quarter"])
+        .args(["--components", "6", "--frames-from"])
+        .arg(&frames)
+        .arg("--out")
+        .arg(&had_basis)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let had_spec = format!("pca:{}", had_basis.display());
+    let out = tetrad()
+        .arg("denoise")
+        .arg(&input)
+        .arg(&denoised)
+        .args(["--basis", &had_spec, "--pupils", "hadamard"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        read_frames(&denoised)
+            .unwrap()
+            .data
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+    );
     let mut bytes = std::fs::read(&basis).unwrap();
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0x5A;

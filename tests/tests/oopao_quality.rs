@@ -79,3 +79,43 @@ fn modal_error_ratio_meets_the_paper_bounds() {
         );
     }
 }
+
+/// The cross-pupil Hadamard representation (`pupils = "hadamard"`) on the OOPAO frames: at
+/// mag 14 it lowers the modal error ratio well below the paper's filter (0.26 against 0.49 at
+/// α = 1.75) while shrinking the signal more (modal gain 0.41 against 0.68); at mag 16 both sit
+/// at the floor set by the signal itself (≈ 0.07, see the README's learned-bases section).
+#[test]
+fn hadamard_pupils_lower_the_mag14_error_and_keep_mag16() {
+    let r = reference();
+    let plain = Denoiser::new(DenoiseConfig::default()).unwrap();
+    let had = Denoiser::new(DenoiseConfig {
+        pupils: tetrad_denoise::PupilTransform::Hadamard,
+        ..DenoiseConfig::default()
+    })
+    .unwrap();
+    for mag in [14, 16] {
+        let set = r.magnitude(mag).unwrap();
+        let p = &score_denoiser(&r, &set, &plain, &[1.75]).unwrap()[0];
+        let h = &score_denoiser(&r, &set, &had, &[1.75]).unwrap()[0];
+        eprintln!(
+            "mag {mag}: frame {:.3} (gain {:.3}), hadamard {:.3} (gain {:.3})",
+            p.modal_error_ratio, p.modal_gain, h.modal_error_ratio, h.modal_gain
+        );
+        if mag == 14 {
+            assert!(
+                h.modal_error_ratio < 0.7 * p.modal_error_ratio,
+                "mag 14: hadamard {} vs frame {}",
+                h.modal_error_ratio,
+                p.modal_error_ratio
+            );
+            assert!(h.modal_gain > 0.3 && h.modal_gain < p.modal_gain);
+        } else {
+            assert!(
+                (h.modal_error_ratio / p.modal_error_ratio - 1.0).abs() < 0.15,
+                "mag 16: hadamard {} vs frame {}",
+                h.modal_error_ratio,
+                p.modal_error_ratio
+            );
+        }
+    }
+}

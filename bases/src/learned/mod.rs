@@ -72,6 +72,18 @@ pub struct BasisMetadata {
     /// projection on the leading atoms); absent = all.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub keep: Option<usize>,
+    /// The frame representation the tiles were cut from: absent or `"frame"` = the detector
+    /// frame, `"hadamard"` = the cross-pupil Hadamard channels of its four quadrants (the
+    /// denoiser's `pupils` key must then match).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pupils: Option<String>,
+}
+
+impl BasisMetadata {
+    /// The frame representation of the training tiles (`"frame"` when absent).
+    pub fn pupils(&self) -> &str {
+        self.pupils.as_deref().unwrap_or("frame")
+    }
 }
 
 /// A learned basis with its metadata.
@@ -395,6 +407,19 @@ impl BasisSpec {
         levels: usize,
         depth_levels: usize,
     ) -> Result<Arc<dyn Basis>, BasisError> {
+        self.build_for(block, levels, depth_levels, None)
+    }
+
+    /// [`BasisSpec::build`], and for a learned basis also check that it was trained on the
+    /// frame representation `pupils` (`"frame"` or `"hadamard"`, see
+    /// [`BasisMetadata::pupils`]); None skips that check.
+    pub fn build_for(
+        &self,
+        block: usize,
+        levels: usize,
+        depth_levels: usize,
+        pupils: Option<&str>,
+    ) -> Result<Arc<dyn Basis>, BasisError> {
         let (path, want_dict) = match self {
             BasisSpec::Builtin(k) => return Ok(k.build(block, levels, depth_levels)),
             BasisSpec::Tile(p) => (p, false),
@@ -417,6 +442,15 @@ impl BasisSpec {
                 path.display(),
                 lb.metadata.block,
                 lb.metadata.block
+            )));
+        }
+        if let Some(want) = pupils
+            && lb.metadata.pupils() != want
+        {
+            return Err(BasisError::Mismatch(format!(
+                "{} was trained on '{}' tiles but the filter's pupils setting is '{want}'",
+                path.display(),
+                lb.metadata.pupils()
             )));
         }
         Ok(lb.to_basis(depth_levels))

@@ -32,6 +32,10 @@ pub enum TileClasses {
     Position,
     /// One matrix per tile position modulo half the frame (the four pupils share it).
     Quadrant,
+    /// One matrix per quarter of the frame (top-left, top-right, bottom-left, bottom-right,
+    /// picked by the tile's top-left pixel): one per pupil, or with the denoiser's
+    /// `pupils = "hadamard"` one per Hadamard channel (sum, x, y, cross).
+    Quarter,
 }
 
 impl TileClasses {
@@ -41,6 +45,7 @@ impl TileClasses {
             TileClasses::Shared => "shared",
             TileClasses::Position => "position",
             TileClasses::Quadrant => "quadrant",
+            TileClasses::Quarter => "quarter",
         }
     }
 
@@ -51,6 +56,10 @@ impl TileClasses {
             TileClasses::Shared => (0, 0),
             TileClasses::Position => (y % rows, x % cols),
             TileClasses::Quadrant => (y % (rows / 2).max(1), x % (cols / 2).max(1)),
+            TileClasses::Quarter => (
+                usize::from(y % rows.max(1) >= rows / 2),
+                usize::from(x % cols.max(1) >= cols / 2),
+            ),
         }
     }
 }
@@ -62,8 +71,9 @@ impl std::str::FromStr for TileClasses {
             "shared" => Ok(TileClasses::Shared),
             "position" => Ok(TileClasses::Position),
             "quadrant" => Ok(TileClasses::Quadrant),
+            "quarter" => Ok(TileClasses::Quarter),
             o => Err(format!(
-                "unknown tile classes '{o}' (shared, position, quadrant)"
+                "unknown tile classes '{o}' (shared, position, quadrant, quarter)"
             )),
         }
     }
