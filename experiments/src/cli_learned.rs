@@ -514,6 +514,27 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         }
         md.push('\n');
     }
+    md.push_str(
+        "\nFloors of the modal error ratio on each frame set, whatever the basis: an output with \
+         no modal signal (flat pupils) / the oracle per-mode Wiener shrinkage of the noisy slopes \
+         (true per-mode signal and noise energies of these frames):\n\n|",
+    );
+    for d in &sets {
+        md.push_str(&format!(" {} |", d.name));
+    }
+    md.push_str("\n|");
+    md.push_str(&"---|".repeat(sets.len()));
+    md.push_str("\n|");
+    for d in &sets {
+        match rows.iter().find(|r| r.dataset == d.name) {
+            Some(r) => md.push_str(&format!(
+                " {:.3} / {:.3} |",
+                r.score.zero_signal_ratio, r.score.oracle_wiener_ratio
+            )),
+            None => md.push_str(" – |"),
+        }
+    }
+    md.push('\n');
     print!("{md}");
     write_bytes_atomic(&a.out.join("compare-bases.md"), md.as_bytes())?;
     write_bytes_atomic(

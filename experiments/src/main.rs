@@ -865,6 +865,19 @@ fn cmd_evaluate(
             s.sigma_mean
         );
     }
+    let mut mags: Vec<&tetrad_experiments::reference::Score> = Vec::new();
+    for s in &all {
+        if !mags.iter().any(|m| m.mag == s.mag) {
+            mags.push(s);
+        }
+    }
+    for s in mags {
+        println!(
+            "mag {}: floors of the modal error ratio on these frames: no modal signal {:.3}, \
+             oracle per-mode Wiener shrinkage of the noisy slopes {:.3}",
+            s.mag, s.zero_signal_ratio, s.oracle_wiener_ratio
+        );
+    }
     eprintln!("evaluated in {:.1} s", t0.elapsed().as_secs_f64());
     if let Some(path) = out {
         let doc =

@@ -130,6 +130,11 @@ pub fn bars(
         RGBColor(255, 140, 0),
         RGBColor(128, 0, 128),
         RGBColor(100, 100, 100),
+        RGBColor(139, 69, 19),
+        RGBColor(0, 128, 128),
+        RGBColor(255, 192, 203),
+        RGBColor(154, 205, 50),
+        RGBColor(0, 0, 128),
     ];
     let w = 0.8 / series.len() as f64;
     for (si, (name, vals)) in series.iter().enumerate() {

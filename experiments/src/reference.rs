@@ -200,6 +200,12 @@ pub struct Score {
     pub sigma_mean: f64,
     /// Frames scored.
     pub frames: usize,
+    /// The modal error ratio of an output with no modal signal at all (flat pupils: the
+    /// noiseless signal energy over the noise energy); see [`ModalTally::zero_signal_ratio`].
+    pub zero_signal_ratio: f64,
+    /// The modal error ratio of the oracle per-mode Wiener shrinkage of the noisy slopes; see
+    /// [`ModalTally::oracle_wiener_ratio`].
+    pub oracle_wiener_ratio: f64,
 }
 
 /// Denoise every frame of `set` at each α (σ̂ per frame from the denoiser's noise model) and score.
@@ -299,6 +305,8 @@ pub fn score_frames(
             noiseless_flux_mean: set.noiseless_valid_flux.iter().sum::<f64>() / nf as f64,
             sigma_mean: sig / nf as f64,
             frames: nf,
+            zero_signal_ratio: tally.zero_signal_ratio(),
+            oracle_wiener_ratio: tally.oracle_wiener_ratio(),
         });
     }
     Ok(scores)
@@ -314,13 +322,22 @@ pub struct ModalTally {
     norm0: f64,
     dflux: f64,
     frames: usize,
+    /// Per mode: Σ m0² and Σ (mn − m0)².
+    signal_k: Vec<f64>,
+    noise_k: Vec<f64>,
 }
 
 impl ModalTally {
     /// Add one frame: noiseless, noisy and denoised modal coefficients, and the denoised minus
     /// noiseless valid flux.
     pub fn add(&mut self, m0: &[f64], mn: &[f64], md: &[f64], flux_change: f64) {
+        if self.signal_k.len() < m0.len() {
+            self.signal_k.resize(m0.len(), 0.0);
+            self.noise_k.resize(m0.len(), 0.0);
+        }
         for j in 0..m0.len() {
+            self.signal_k[j] += m0[j] * m0[j];
+            self.noise_k[j] += (mn[j] - m0[j]).powi(2);
             self.e_den += (md[j] - m0[j]).powi(2);
             self.e_noisy += (mn[j] - m0[j]).powi(2);
             self.dot_den += md[j] * m0[j];
@@ -345,5 +362,49 @@ impl ModalTally {
     /// Mean flux change per frame.
     pub fn flux_change_mean(&self) -> f64 {
         self.dflux / self.frames.max(1) as f64
+    }
+    /// The error ratio of an output without modal signal (`md = 0`, e.g. the noiseless
+    /// flat-wavefront frame): Σ m0² / Σ (mn − m0)². A floor that shrinkage alone approaches.
+    pub fn zero_signal_ratio(&self) -> f64 {
+        self.norm0 / self.e_noisy
+    }
+    /// The error ratio of the best per-mode linear shrinkage `md_k = w_k · mn_k` of the noisy
+    /// modes with the true per-mode signal and noise energies of these frames (an oracle:
+    /// `w_k = S_k / (S_k + N_k)`, error `Σ S_k N_k / (S_k + N_k)`). For Gaussian signal and
+    /// noise no estimator from the slopes does better; a frame denoiser can only beat it by
+    /// using structure the slopes' second moments do not describe.
+    pub fn oracle_wiener_ratio(&self) -> f64 {
+        let e: f64 = self
+            .signal_k
+            .iter()
+            .zip(&self.noise_k)
+            .map(|(s, n)| if s + n > 0.0 { s * n / (s + n) } else { 0.0 })
+            .sum();
+        e / self.e_noisy
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ModalTally;
+
+    #[test]
+    fn floors_follow_their_closed_forms() {
+        // four frames, two modes; the noise is uncorrelated with the signal over the frames.
+        // mode 0: signal (1, 1, −1, −1), noise (1, −1, 1, −1): S = 4, N = 4;
+        // mode 1: no signal, noise ±3: N = 36
+        let m0 = [[1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0]];
+        let n = [[1.0, 3.0], [-1.0, -3.0], [1.0, 3.0], [-1.0, -3.0]];
+        // the oracle shrinkage w = S/(S+N) = (1/2, 0)
+        let mut t = ModalTally::default();
+        for (a, e) in m0.iter().zip(&n) {
+            let mn = [a[0] + e[0], a[1] + e[1]];
+            t.add(a, &mn, &[0.5 * mn[0], 0.0], 0.0);
+        }
+        assert!((t.zero_signal_ratio() - 4.0 / 40.0).abs() < 1e-15);
+        // Σ S N / (S + N) = 4·4/8 + 0 = 2, over Σ N = 40
+        assert!((t.oracle_wiener_ratio() - 2.0 / 40.0).abs() < 1e-15);
+        // and the shrinkage itself scores exactly the oracle ratio
+        assert!((t.error_ratio() - t.oracle_wiener_ratio()).abs() < 1e-15);
     }
 }

@@ -119,3 +119,27 @@ fn hadamard_pupils_lower_the_mag14_error_and_keep_mag16() {
         }
     }
 }
+
+/// The floors printed beside the modal error ratio agree with an independent numpy computation
+/// from OOPAO's own slopes (`data/oopao-vlt/floors.py`: mag 14 0.1837 / 0.1539, mag 16
+/// 0.0739 / 0.0683), and the paper's filter sits above the mag-14 floors and at the mag-16 one.
+#[test]
+fn modal_error_floors_match_numpy() {
+    let r = reference();
+    let d = Denoiser::new(DenoiseConfig::default()).unwrap();
+    for (mag, zero, wiener) in [(14, 0.1837, 0.1539), (16, 0.0739, 0.0683)] {
+        let set = r.magnitude(mag).unwrap();
+        let s = &score_denoiser(&r, &set, &d, &[1.75]).unwrap()[0];
+        assert!(
+            (s.zero_signal_ratio - zero).abs() < 5e-4,
+            "mag {mag}: {} vs numpy {zero}",
+            s.zero_signal_ratio
+        );
+        assert!(
+            (s.oracle_wiener_ratio - wiener).abs() < 5e-4,
+            "mag {mag}: {} vs numpy {wiener}",
+            s.oracle_wiener_ratio
+        );
+        assert!(s.oracle_wiener_ratio < s.zero_signal_ratio);
+    }
+}
