@@ -37,6 +37,16 @@ fn frame_values(n: usize) -> Vec<f32> {
 
 /// Run, expecting failure; returns stderr. The output path must not exist afterwards (or keep
 /// its previous content).
+/// Run tetrad with `args` and require success.
+fn succeeds(args: &[&str]) {
+    let out = tetrad().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn fails(args: &[&str], output: &Path, expect: &[&str]) {
     std::fs::write(output, b"previous").unwrap();
     let out = tetrad().args(args).output().unwrap();
@@ -343,105 +353,59 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
     }
     write_f32(&frames, &[30, 48, 48], v);
     let basis = dir.path().join("pca.npz");
-    let out = tetrad()
-        .args(["train-pca", "--frames-from"])
-        .arg(&frames)
-        .args(["--components", "6", "--out"])
-        .arg(&basis)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (frames_s, basis_s) = (frames.to_str().unwrap(), basis.to_str().unwrap());
+    succeeds(&[
+        "train-pca",
+        "--frames-from",
+        frames_s,
+        "--components",
+        "6",
+        "--out",
+        basis_s,
+    ]);
     let input = dir.path().join("in.npy");
     write_f32(&input, &[48, 48], frame_values(48 * 48));
     let denoised = dir.path().join("out.npy");
     let spec = format!("pca:{}", basis.display());
-    let out = tetrad()
-        .arg("denoise")
-        .arg(&input)
-        .arg(&denoised)
-        .args(["--basis", &spec])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (input_s, denoised_s) = (input.to_str().unwrap(), denoised.to_str().unwrap());
+    succeeds(&["denoise", input_s, denoised_s, "--basis", &spec]);
     let f = read_frames(&denoised).unwrap();
     assert!(f.data.iter().all(|v| v.is_finite()));
     // the same basis file on a frame of another geometry, a wrong block size, a corrupt file
     let small = dir.path().join("small.npy");
     write_f32(&small, &[32, 32], frame_values(32 * 32));
     let target = dir.path().join("never.npy");
-    fails(
-        &[
-            "denoise",
-            small.to_str().unwrap(),
-            target.to_str().unwrap(),
-            "--basis",
-            &spec,
-        ],
-        &target,
-        &["48x48"],
-    );
-    fails(
-        &[
-            "denoise",
-            input.to_str().unwrap(),
-            target.to_str().unwrap(),
-            "--basis",
-            &spec,
-            "--block",
-            "16",
-        ],
-        &target,
-        &["block"],
-    );
+    let denoise_fails = |input: &Path, extra: &[&str], expect: &[&str]| {
+        let mut args = vec!["denoise", input.to_str().unwrap(), target.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        fails(&args, &target, expect);
+    };
+    denoise_fails(&small, &["--basis", &spec], &["48x48"]);
+    denoise_fails(&input, &["--basis", &spec, "--block", "16"], &["block"]);
     // a basis of the detector frame refuses the Hadamard channels; one trained on them works
-    fails(
-        &[
-            "denoise",
-            input.to_str().unwrap(),
-            target.to_str().unwrap(),
-            "--basis",
-            &spec,
-            "--pupils",
-            "hadamard",
-        ],
-        &target,
+    denoise_fails(
+        &input,
+        &["--basis", &spec, "--pupils", "hadamard"],
         &["'frame'", "'hadamard'"],
     );
     let had_basis = dir.path().join("pca-had.npz");
-    let out = tetrad()
-        .args(["train-pca", "--pupils", "hadamard", "--classes", "quarter"])
-        .args(["--components", "6", "--frames-from"])
-        .arg(&frames)
-        .arg("--out")
-        .arg(&had_basis)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeds(&[
+        "train-pca",
+        "--pupils",
+        "hadamard",
+        "--classes",
+        "quarter",
+        "--components",
+        "6",
+        "--frames-from",
+        frames_s,
+        "--out",
+        had_basis.to_str().unwrap(),
+    ]);
     let had_spec = format!("pca:{}", had_basis.display());
-    let out = tetrad()
-        .arg("denoise")
-        .arg(&input)
-        .arg(&denoised)
-        .args(["--basis", &had_spec, "--pupils", "hadamard"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeds(&[
+        "denoise", input_s, denoised_s, "--basis", &had_spec, "--pupils", "hadamard",
+    ]);
     assert!(
         read_frames(&denoised)
             .unwrap()
@@ -455,15 +419,5 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
     let corrupt = dir.path().join("corrupt.npz");
     std::fs::write(&corrupt, &bytes).unwrap();
     let cspec = format!("pca:{}", corrupt.display());
-    fails(
-        &[
-            "denoise",
-            input.to_str().unwrap(),
-            target.to_str().unwrap(),
-            "--basis",
-            &cspec,
-        ],
-        &target,
-        &["corrupt.npz"],
-    );
+    denoise_fails(&input, &["--basis", &cspec], &["corrupt.npz"]);
 }
