@@ -196,6 +196,10 @@ struct SimulateArgs {
     /// Denoiser pupil transform (with --denoise paper): frame (default) or hadamard.
     #[arg(long)]
     pupils: Option<String>,
+    /// Denoiser basis (with --denoise paper): bior1.5 (default), bior4.4, haar, dct,
+    /// pca:FILE.npz, dict:FILE.npz.
+    #[arg(long)]
+    basis: Option<String>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -980,12 +984,23 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
         );
     }
     let denoise = match a.denoise.as_str() {
-        "none" => None,
+        "none" => {
+            if a.alpha.is_some() || a.pupils.is_some() || a.basis.is_some() {
+                bail!(
+                    "--alpha, --pupils and --basis set the denoiser: use them with --denoise paper"
+                );
+            }
+            None
+        }
         "paper" => Some(DenoiseConfig {
             alpha: a.alpha.unwrap_or(1.75),
             pupils: match &a.pupils {
                 Some(p) => p.parse().map_err(|e| anyhow::anyhow!("--pupils: {e}"))?,
                 None => Default::default(),
+            },
+            basis: match &a.basis {
+                Some(b) => b.parse::<BasisSpec>()?,
+                None => DenoiseConfig::default().basis,
             },
             ..DenoiseConfig::default()
         }),

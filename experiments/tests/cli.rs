@@ -326,6 +326,15 @@ fn simulate_writes_a_result_file_and_rejects_bad_options() {
         (vec!["--iterations", "10", "--discard", "10"], "--discard"),
         (vec!["--denoise", "magic"], "unknown processor"),
         (vec!["--config", bad_cfg.to_str().unwrap()], "magnitud"),
+        (vec!["--pupils", "hadamard"], "--denoise paper"),
+        (
+            vec!["--denoise", "paper", "--pupils", "quads"],
+            "unknown pupil transform",
+        ),
+        (
+            vec!["--denoise", "paper", "--basis", "pca:/nonexistent.npz"],
+            "nonexistent",
+        ),
     ] {
         let r = tetrad()
             .arg("simulate")
