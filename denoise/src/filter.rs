@@ -240,6 +240,24 @@ impl Denoiser {
         frame: ArrayView2<'_, f32>,
         pilot: Option<ArrayView2<'_, f32>>,
     ) -> Result<Denoised, DenoiseError> {
+        let (mut out, sigma) = self.denoise_at_alphas(frame, pilot, &[self.config.alpha])?;
+        Ok(Denoised {
+            frame: out.pop().unwrap_or_default(),
+            sigma,
+        })
+    }
+
+    /// Denoise one frame at several α values with the configured noise model (global σ̂, map,
+    /// fit or GAT, with the bad-pixel map), as [`Denoiser::denoise_with_pilot`] does for the
+    /// configured α: the noise is estimated once and block matching and the forward transforms
+    /// are shared. Returns one frame per α, in order, and the σ̂ (the RMS σ̂ of a per-pixel
+    /// model, 1 for `gat`).
+    pub fn denoise_at_alphas(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        pilot: Option<ArrayView2<'_, f32>>,
+        alphas: &[f64],
+    ) -> Result<(Vec<Array2<f32>>, f32), DenoiseError> {
         let (h0, w0) = check_frame(frame, self.config.block)?;
         if let Some(p) = pilot {
             check_pilot(p, (h0, w0))?;
@@ -252,19 +270,16 @@ impl Denoiser {
         if let Some(gat) = &self.gat {
             let z = frame.mapv(|x| gat.forward(f64::from(x)) as f32);
             let noise = FrameNoise::Uniform(1.0);
-            let mut out = self.filter_checked(z.view(), (h0, w0), &noise, &[self.config.alpha])?;
-            let d = out.pop().unwrap_or_default();
-            return Ok(Denoised {
-                frame: d.mapv(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32),
-                sigma: 1.0,
-            });
+            let out = self.filter_checked(z.view(), (h0, w0), &noise, alphas)?;
+            let back = out
+                .into_iter()
+                .map(|d| d.mapv(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32))
+                .collect();
+            return Ok((back, 1.0));
         }
         let noise = self.frame_noise(frame, pilot)?;
-        let mut out = self.filter_checked(frame, (h0, w0), &noise, &[self.config.alpha])?;
-        Ok(Denoised {
-            frame: out.pop().unwrap_or_default(),
-            sigma: noise.sigma(),
-        })
+        let out = self.filter_checked(frame, (h0, w0), &noise, alphas)?;
+        Ok((out, noise.sigma()))
     }
 
     /// Denoise one frame with a given σ̂ and the configured α.

@@ -63,3 +63,43 @@ fn constant_map_matches_global_sigma_and_bad_shapes_are_errors() {
     let e = DenoiseConfig::from_toml_str("noise = \"map\"\n[detector]\nron = -1.0\n").unwrap_err();
     assert!(e.to_string().contains("detector.ron"), "{e}");
 }
+
+/// `denoise_at_alphas` (used to score several α at once) runs the configured noise model: for
+/// every model its frame at the configured α is the bits of `denoise`, and the models differ.
+#[test]
+fn several_alphas_use_the_configured_noise_model() {
+    let frame = Array2::from_shape_fn((48, 48), |(r, c)| {
+        let d = ((r as f32 - 20.0).powi(2) + (c as f32 - 26.0).powi(2)).sqrt();
+        (if d < 12.0 { 9.0 } else { 0.3 }) + ((r * 31 + c * 17) % 7) as f32 * 0.6 - 1.0
+    });
+    let mut outs = Vec::new();
+    for noise in [
+        NoiseKind::Global,
+        NoiseKind::Map,
+        NoiseKind::Gat,
+        NoiseKind::Fit,
+    ] {
+        let d = Denoiser::new(DenoiseConfig {
+            noise,
+            ..DenoiseConfig::default()
+        })
+        .unwrap();
+        let one = d.denoise(frame.view()).unwrap();
+        let (multi, sigma) = d
+            .denoise_at_alphas(frame.view(), None, &[1.0, 1.75, 2.5])
+            .unwrap();
+        assert_eq!(multi.len(), 3);
+        assert_eq!(sigma.to_bits(), one.sigma.to_bits(), "{noise:?}");
+        assert!(
+            multi[1]
+                .iter()
+                .zip(one.frame.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{noise:?}"
+        );
+        outs.push(one.frame);
+    }
+    for i in 1..outs.len() {
+        assert!(outs[i] != outs[0], "model {i} gave the global output");
+    }
+}

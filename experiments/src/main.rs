@@ -788,14 +788,14 @@ fn cmd_bench(input: Option<&Path>, repeats: usize, opts: &FilterOpts) -> Result<
         let mut sigma_times = Vec::with_capacity(n * repeats);
         for _ in 0..repeats {
             for f in frames.data.axis_iter(Axis(0)) {
+                // the σ̂ (or noise-map) estimate alone, timed apart for the report ...
                 let t0 = Instant::now();
-                let s = denoiser.estimate_sigma(f)?;
+                std::hint::black_box(denoiser.estimate_sigma(f)?);
+                sigma_times.push(t0.elapsed().as_secs_f64() * 1e3);
+                // ... and the whole denoiser as a user calls it (its own estimate included)
                 let t1 = Instant::now();
-                let out = denoiser.denoise_with_sigma(f, s)?;
-                let t2 = Instant::now();
-                std::hint::black_box(out);
-                times.push((t2 - t0).as_secs_f64() * 1e3);
-                sigma_times.push((t1 - t0).as_secs_f64() * 1e3);
+                std::hint::black_box(denoiser.denoise(f)?);
+                times.push(t1.elapsed().as_secs_f64() * 1e3);
             }
         }
         Ok((times, sigma_times))
@@ -816,7 +816,7 @@ fn cmd_bench(input: Option<&Path>, repeats: usize, opts: &FilterOpts) -> Result<
         "p90_ms_per_frame": percentile(&sorted, 0.9),
         "min_ms_per_frame": sorted.first(),
         "median_ms_sigma_estimate": percentile(&ssorted, 0.5),
-        "includes": "sigma estimation + full filter (all translations and cycle spins)",
+        "includes": "noise estimation (sigma or variance map) + full filter (all translations and cycle spins), as Denoiser::denoise; median_ms_sigma_estimate times the estimate alone",
         "config": cfg,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -269,11 +269,8 @@ pub fn score_frames(
         .into_par_iter()
         .map(|i| -> Result<PerFrame, ReferenceError> {
             let frame = set.noisy.index_axis(ndarray::Axis(0), i);
-            let sigma = denoiser
-                .estimate_sigma(frame)
-                .map_err(|source| ReferenceError::Denoise { frame: i, source })?;
-            let outs = denoiser
-                .denoise_alphas(frame, sigma, alphas)
+            let (outs, sigma) = denoiser
+                .denoise_at_alphas(frame, None, alphas)
                 .map_err(|source| ReferenceError::Denoise { frame: i, source })?;
             let m0 = proj.project(&set.noiseless_slopes.row(i).to_vec());
             let mn = proj.project(&geo.slopes(frame)?);

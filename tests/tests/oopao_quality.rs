@@ -143,3 +143,24 @@ fn modal_error_floors_match_numpy() {
         assert!(s.oracle_wiener_ratio < s.zero_signal_ratio);
     }
 }
+
+/// Scoring runs the configured noise model (it once scored every model with a global σ̂): on
+/// OOPAO mag 14 the per-pixel map lowers the ratio (0.38 against 0.49 for the global σ̂).
+#[test]
+fn scores_use_the_configured_noise_model() {
+    let r = reference();
+    let set = r.magnitude(14).unwrap();
+    let score = |noise| {
+        let d = Denoiser::new(DenoiseConfig {
+            noise,
+            ..DenoiseConfig::default()
+        })
+        .unwrap();
+        score_denoiser(&r, &set, &d, &[1.75]).unwrap()[0].modal_error_ratio
+    };
+    let (global, map) = (
+        score(tetrad_denoise::NoiseKind::Global),
+        score(tetrad_denoise::NoiseKind::Map),
+    );
+    assert!(map < 0.9 * global, "map {map} vs global {global}");
+}
