@@ -335,17 +335,43 @@ fn direct_inner_products(
 ) {
     // the default block size gets constant loop bounds (fully unrolled tap loop)
     if n == 8 {
-        inner_products_impl::<8>(r, 8, ext, ew, py, px, my, mx, ip)
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above), the only requirement of
+            // the `target_feature` function; it is otherwise safe code (bounds-checked slices).
+            unsafe { inner_products_8_avx512(r, ext, ew, py, px, my, mx, ip) };
+            return;
+        }
+        inner_products_impl::<8, false>(r, 8, ext, ew, py, px, my, mx, ip)
     } else {
-        inner_products_impl::<0>(r, n, ext, ew, py, px, my, mx, ip)
+        inner_products_impl::<0, false>(r, n, ext, ew, py, px, my, mx, ip)
     }
 }
 
+/// [`inner_products_impl`] for 8×8 blocks compiled for AVX-512: 512-bit FMAs (the same fused
+/// multiply-adds in the same order, so the same results) and four window rows at a time, which
+/// keeps 8 accumulation chains of 16 lanes in flight.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+fn inner_products_8_avx512(
+    r: &[f32],
+    ext: &[f32],
+    ew: usize,
+    py: usize,
+    px: usize,
+    my: usize,
+    mx: usize,
+    ip: &mut [f32],
+) {
+    inner_products_impl::<8, true>(r, 8, ext, ew, py, px, my, mx, ip)
+}
+
 /// [`direct_inner_products`] with the block size `N` fixed at compile time (`N` = 0: `n` given
-/// at run time).
+/// at run time); `QUAD`: blocks of four window rows first (for 512-bit vectors).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn inner_products_impl<const N: usize>(
+fn inner_products_impl<const N: usize, const QUAD: bool>(
     r: &[f32],
     n: usize,
     ext: &[f32],
@@ -358,6 +384,19 @@ fn inner_products_impl<const N: usize>(
 ) {
     let n = if N > 0 { N } else { n };
     let mut i = 0;
+    // whole window rows of 32-column blocks, four rows at a time
+    if QUAD && mx.is_multiple_of(32) {
+        while i + 4 <= my {
+            for j0 in (0..mx).step_by(32) {
+                let (o0, rest) = ip[i * mx..].split_at_mut(mx);
+                let (o1, rest) = rest.split_at_mut(mx);
+                let (o2, o3) = rest.split_at_mut(mx);
+                let outs = [&mut o0[j0..], &mut o1[j0..], &mut o2[j0..], &mut o3[j0..]];
+                dot_block4::<32>(r, n, ext, ew, py + i, px + j0, outs);
+            }
+            i += 4;
+        }
+    }
     // two rows at a time: 8 independent FMA chains hide the FMA latency
     while i + 2 <= my {
         let mut j0 = 0;
@@ -421,6 +460,44 @@ fn dot_block2<const L: usize>(
     }
     out0[..L].copy_from_slice(&acc0);
     out1[..L].copy_from_slice(&acc1);
+}
+
+/// [`dot_block`] for four consecutive window rows at once (same per-element arithmetic).
+#[inline(always)]
+fn dot_block4<const L: usize>(
+    r: &[f32],
+    n: usize,
+    ext: &[f32],
+    ew: usize,
+    y: usize,
+    x: usize,
+    out: [&mut [f32]; 4],
+) {
+    let (mut acc0, mut acc1, mut acc2, mut acc3) = ([0f32; L], [0f32; L], [0f32; L], [0f32; L]);
+    for a in 0..n {
+        let ra = &r[a * n..(a + 1) * n];
+        let row0 = &ext[(y + a) * ew + x..][..L + n - 1];
+        let row1 = &ext[(y + 1 + a) * ew + x..][..L + n - 1];
+        let row2 = &ext[(y + 2 + a) * ew + x..][..L + n - 1];
+        let row3 = &ext[(y + 3 + a) * ew + x..][..L + n - 1];
+        for (b, &c) in ra.iter().enumerate() {
+            let e0: &[f32; L] = row0[b..b + L].try_into().expect("L values");
+            let e1: &[f32; L] = row1[b..b + L].try_into().expect("L values");
+            let e2: &[f32; L] = row2[b..b + L].try_into().expect("L values");
+            let e3: &[f32; L] = row3[b..b + L].try_into().expect("L values");
+            for l in 0..L {
+                acc0[l] = c.mul_add(e0[l], acc0[l]);
+                acc1[l] = c.mul_add(e1[l], acc1[l]);
+                acc2[l] = c.mul_add(e2[l], acc2[l]);
+                acc3[l] = c.mul_add(e3[l], acc3[l]);
+            }
+        }
+    }
+    let [o0, o1, o2, o3] = out;
+    o0[..L].copy_from_slice(&acc0);
+    o1[..L].copy_from_slice(&acc1);
+    o2[..L].copy_from_slice(&acc2);
+    o3[..L].copy_from_slice(&acc3);
 }
 
 /// `L` consecutive inner products held in registers (independent accumulation chains).
