@@ -125,23 +125,48 @@ impl Lags {
         }
 
         // For a fixed row pair, `LAG_BLOCK` neighbouring shifts are accumulated together so
-        // that each a[c] is loaded once and the accumulators stay in registers.
+        // that each a[c] is loaded once and the accumulators stay in registers. Every
+        // (row lag u, block of shifts) is a "job"; `JOBS` jobs run side by side over the
+        // columns (independent addition chains: the loop is not bound by the add latency).
+        // Each entry is still the sum over rows r, in order, of the sum over columns c, in
+        // order, of the rounded products.
+        const JOBS: usize = 4;
+        let blocks = stride / LAG_BLOCK;
+        let jobs: Vec<(usize, usize)> = (0..p)
+            .flat_map(|u| (0..blocks).map(move |block| (u, block)))
+            .collect();
         let mut table = vec![0.0; p * stride];
-        for u in 0..p {
-            let acc_row = &mut table[u * stride..(u + 1) * stride];
-            for r in 0..rows {
-                let a = &centred[r * cols..(r + 1) * cols];
-                let r2 = (r + u) % rows;
-                let b = &ext[r2 * width..(r2 + 1) * width];
-                for (block, out) in acc_row.chunks_exact_mut(LAG_BLOCK).enumerate() {
-                    let b = &b[block * LAG_BLOCK..];
-                    let mut acc = [0.0f64; LAG_BLOCK];
-                    for (c, &ac) in a.iter().enumerate() {
-                        let window = &b[c..c + LAG_BLOCK];
-                        for (slot, &bv) in acc.iter_mut().zip(window) {
-                            *slot += ac * bv;
-                        }
+        for r in 0..rows {
+            let a = &centred[r * cols..(r + 1) * cols];
+            for chunk in jobs.chunks(JOBS) {
+                // the windows of the jobs (a job past the end repeats the first, discarded)
+                let win: [&[f64]; JOBS] = std::array::from_fn(|j| {
+                    let (u, block) = chunk[j.min(chunk.len() - 1)];
+                    let r2 = (r + u) % rows;
+                    &ext[r2 * width + block * LAG_BLOCK..(r2 + 1) * width]
+                });
+                // slices of exactly the length read: the bounds checks fold away
+                let n = cols + LAG_BLOCK - 1;
+                let (w0, w1, w2, w3) = (&win[0][..n], &win[1][..n], &win[2][..n], &win[3][..n]);
+                let mut acc0 = [0.0f64; LAG_BLOCK];
+                let mut acc1 = [0.0f64; LAG_BLOCK];
+                let mut acc2 = [0.0f64; LAG_BLOCK];
+                let mut acc3 = [0.0f64; LAG_BLOCK];
+                for (c, &ac) in a.iter().enumerate() {
+                    let b0: &[f64; LAG_BLOCK] = w0[c..c + LAG_BLOCK].try_into().expect("block");
+                    let b1: &[f64; LAG_BLOCK] = w1[c..c + LAG_BLOCK].try_into().expect("block");
+                    let b2: &[f64; LAG_BLOCK] = w2[c..c + LAG_BLOCK].try_into().expect("block");
+                    let b3: &[f64; LAG_BLOCK] = w3[c..c + LAG_BLOCK].try_into().expect("block");
+                    for l in 0..LAG_BLOCK {
+                        acc0[l] += ac * b0[l];
+                        acc1[l] += ac * b1[l];
+                        acc2[l] += ac * b2[l];
+                        acc3[l] += ac * b3[l];
                     }
+                }
+                let acc = [acc0, acc1, acc2, acc3];
+                for (&(u, block), acc) in chunk.iter().zip(&acc) {
+                    let out = &mut table[u * stride + block * LAG_BLOCK..][..LAG_BLOCK];
                     for (o, v) in out.iter_mut().zip(acc) {
                         *o += v;
                     }
