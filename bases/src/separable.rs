@@ -181,27 +181,51 @@ impl SeparablePlan {
     /// Copy the approximation sub-box of `data` into a compact volume of shape `sub`.
     fn gather(&self, data: &[f32], compact: &mut [f32], sub: VolumeShape) {
         let (kk, cc) = (self.shape.depth, self.shape.cols);
+        let sd = sub.depth;
         for y in 0..sub.rows {
-            for x in 0..sub.cols {
-                let src = &data[(y * cc + x) * kk..][..sub.depth];
-                let dst = &mut compact[(y * sub.cols + x) * sub.depth..][..sub.depth];
-                for (d, v) in dst.iter_mut().zip(src) {
-                    *d = *v;
-                }
-            }
+            let src = data[y * cc * kk..][..sub.cols * kk].chunks_exact(kk);
+            let dst = compact[y * sub.cols * sd..][..sub.cols * sd].chunks_exact_mut(sd);
+            copy_runs(src, dst, sd);
         }
     }
 
     /// Inverse of [`SeparablePlan::gather`].
     fn scatter(&self, compact: &[f32], data: &mut [f32], sub: VolumeShape) {
         let (kk, cc) = (self.shape.depth, self.shape.cols);
+        let sd = sub.depth;
         for y in 0..sub.rows {
-            for x in 0..sub.cols {
-                let src = &compact[(y * sub.cols + x) * sub.depth..][..sub.depth];
-                let dst = &mut data[(y * cc + x) * kk..][..sub.depth];
-                for (d, v) in dst.iter_mut().zip(src) {
-                    *d = *v;
-                }
+            let src = compact[y * sub.cols * sd..][..sub.cols * sd].chunks_exact(sd);
+            let dst = data[y * cc * kk..][..sub.cols * kk].chunks_exact_mut(kk);
+            copy_runs(src, dst, sd);
+        }
+    }
+}
+
+/// Copy the first `len` values of every `src` run into the matching `dst` run (runs of the
+/// usual lengths as fixed-size moves, not one `memcpy` call each).
+fn copy_runs<'a>(
+    src: impl Iterator<Item = &'a [f32]>,
+    dst: impl Iterator<Item = &'a mut [f32]>,
+    len: usize,
+) {
+    fn fixed<'a, const L: usize>(
+        src: impl Iterator<Item = &'a [f32]>,
+        dst: impl Iterator<Item = &'a mut [f32]>,
+    ) {
+        for (d, s) in dst.zip(src) {
+            let s: &[f32; L] = s[..L].try_into().expect("L values");
+            let d: &mut [f32; L] = (&mut d[..L]).try_into().expect("L values");
+            *d = *s;
+        }
+    }
+    match len {
+        8 => fixed::<8>(src, dst),
+        4 => fixed::<4>(src, dst),
+        2 => fixed::<2>(src, dst),
+        16 => fixed::<16>(src, dst),
+        _ => {
+            for (d, s) in dst.zip(src) {
+                d[..len].copy_from_slice(&s[..len]);
             }
         }
     }
