@@ -375,6 +375,9 @@ fn haar_lines(
 ) {
     // fixed lengths (the usual group depths) compile to straight-line vector code
     match n {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        16 => haar16_avx2::lines(data, lines, line_stride, forward),
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
         16 => haar_lines_fixed::<16>(data, lines, line_stride, forward),
         8 => haar_lines_fixed::<8>(data, lines, line_stride, forward),
         4 => haar_lines_fixed::<4>(data, lines, line_stride, forward),
@@ -390,6 +393,56 @@ fn haar_lines(
     }
 }
 
+/// [`haar_line`] on lines of 16 values with explicit AVX2 shuffles (two in-lane shuffles and
+/// two lane permutes per line, where the compiler's own code needs about twice as many). The
+/// arithmetic is that of [`haar_line`]: `h·(a + b)` and `h·(a − b)` per pair.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+mod haar16_avx2 {
+    use std::arch::x86_64::*;
+
+    pub(super) fn lines(data: &mut [f32], lines: usize, line_stride: usize, forward: bool) {
+        for j in 0..lines {
+            let line: &mut [f32; 16] = (&mut data[j * line_stride..j * line_stride + 16])
+                .try_into()
+                .expect("16 values");
+            let p = line.as_mut_ptr();
+            // SAFETY: AVX and AVX2 are enabled for the whole build (the `cfg` of this module),
+            // so the intrinsics can run; `line` is a `&mut [f32; 16]`: the two unaligned 8-value
+            // loads and stores at offsets 0 and 8 stay inside it, and nothing else aliases it.
+            unsafe {
+                let h = _mm256_set1_ps(std::f32::consts::FRAC_1_SQRT_2);
+                let a = _mm256_loadu_ps(p);
+                let b = _mm256_loadu_ps(p.add(8));
+                let (lo, hi) = if forward {
+                    // even / odd samples: [x0 x2 x8 x10 | x4 x6 x12 x14] and the odd ones
+                    let e = _mm256_shuffle_ps::<0x88>(a, b);
+                    let o = _mm256_shuffle_ps::<0xDD>(a, b);
+                    let s = _mm256_mul_ps(h, _mm256_add_ps(e, o));
+                    let d = _mm256_mul_ps(h, _mm256_sub_ps(e, o));
+                    // 64-bit quarters 0 2 1 3: back to the order 0..8
+                    let fix = |v: __m256| {
+                        _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)))
+                    };
+                    (fix(s), fix(d))
+                } else {
+                    let s = _mm256_mul_ps(h, _mm256_add_ps(a, b));
+                    let d = _mm256_mul_ps(h, _mm256_sub_ps(a, b));
+                    // interleave: [s0 d0 s1 d1 | s4 d4 s5 d5] and [s2 d2 s3 d3 | s6 d6 s7 d7]
+                    let u = _mm256_unpacklo_ps(s, d);
+                    let v = _mm256_unpackhi_ps(s, d);
+                    (
+                        _mm256_permute2f128_ps::<0x20>(u, v),
+                        _mm256_permute2f128_ps::<0x31>(u, v),
+                    )
+                };
+                _mm256_storeu_ps(p, lo);
+                _mm256_storeu_ps(p.add(8), hi);
+            }
+        }
+    }
+}
+
+#[allow(dead_code)]
 fn haar_lines_fixed<const N: usize>(
     data: &mut [f32],
     lines: usize,
