@@ -419,7 +419,7 @@ impl Denoiser {
         let g = roll2(padded, h, w, t, t);
         let gv = variance.map(|v| roll2(v, h, w, t, t));
         let matches = plan.matcher.match_frame(&g);
-        let bi = BlockIndex::new(&matches, n, h, w);
+        let bi = LazyIndex::new(&matches, n, h, w);
         let transform = plan.transform(t);
         let shape = transform.shape();
         let len = shape.len();
@@ -560,6 +560,33 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
     out
 }
 
+/// The [`BlockIndex`] of one translation's matches, built on first use (only the paths for
+/// other geometries than the fixed-size ones need it).
+struct LazyIndex<'a> {
+    m: &'a Matches,
+    n: usize,
+    h: usize,
+    w: usize,
+    index: std::sync::OnceLock<BlockIndex>,
+}
+
+impl<'a> LazyIndex<'a> {
+    fn new(m: &'a Matches, n: usize, h: usize, w: usize) -> Self {
+        LazyIndex {
+            m,
+            n,
+            h,
+            w,
+            index: std::sync::OnceLock::new(),
+        }
+    }
+
+    fn get(&self) -> &BlockIndex {
+        self.index
+            .get_or_init(|| BlockIndex::new(self.m, self.n, self.h, self.w))
+    }
+}
+
 /// Wrapped row and column indices of the `n` pixels of every matched block (tile-major, then
 /// block, then pixel), computed once per translation and shared by assembly and aggregation.
 struct BlockIndex {
@@ -613,7 +640,7 @@ fn assemble(
     w: usize,
     n: usize,
     m: &Matches,
-    bi: &BlockIndex,
+    bi: &LazyIndex<'_>,
     vol: &mut [f32],
     shift: usize,
 ) {
@@ -621,7 +648,7 @@ fn assemble(
     if n == 8 && m.k == 16 && h >= n && w >= n {
         assemble_fixed::<8, 16>(g, h, w, m, vol, shift)
     } else {
-        assemble_impl(g, h, w, n, m.k, m, bi, vol, shift)
+        assemble_impl(g, h, w, n, m.k, m, bi.get(), vol, shift)
     }
 }
 
@@ -805,14 +832,131 @@ fn aggregate(
     n: usize,
     k: usize,
     m: &Matches,
-    bi: &BlockIndex,
+    bi: &LazyIndex<'_>,
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
-    if n == 8 && k == 16 {
-        aggregate_impl(est, spun, clip, h, w, 8, 16, m, bi, window, eps)
+    if n == 8 && k == 16 && h >= n && w >= n {
+        aggregate_fixed::<8, 16>(est, spun, clip, h, w, m, window, eps)
     } else {
-        aggregate_impl(est, spun, clip, h, w, n, k, m, bi, window, eps)
+        aggregate_impl(est, spun, clip, h, w, n, k, m, bi.get(), window, eps)
+    }
+}
+
+/// [`aggregate_impl`] for `N × N` blocks and `K` per group (`N ≤ h, w`), with the same
+/// arithmetic in the same order: each pixel's depth run is averaged with the un-shifted spun
+/// run as one fixed-length vector operation, and block rows and cols are wrapped from the
+/// matched positions directly.
+#[allow(clippy::too_many_arguments)]
+fn aggregate_fixed<const N: usize, const K: usize>(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut num = vec![0f32; h * w];
+    let mut wgt = vec![0f32; h * w];
+    let (ty, tx) = m.tiles;
+    let mut group = vec![[0f32; K]; N * N];
+    let mut gt = vec![0f32; K * N * N];
+    let mut ww = vec![0f32; N * N];
+    let mut acc = vec![0f32; 2 * K];
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        for a in 0..N {
+            let y = py + a;
+            let src = &est[(y * w + px) * K..][..N * K];
+            let dst = &mut group[a * N..(a + 1) * N];
+            match spun {
+                Some(c) => {
+                    let ys = wrap(y + 1, h);
+                    for (b, (e, o)) in src.chunks_exact(K).zip(dst.iter_mut()).enumerate() {
+                        let xs = wrap(px + b + 1, w);
+                        let base = (ys * w + xs) * K;
+                        let e: &[f32; K] = e.try_into().expect("K values");
+                        // the spun run's depth index is one ahead (see unshift_average_pixel):
+                        // o[z] uses run[z + 1], and o[K − 1] run[0]. The K values from run[1]
+                        // are one unaligned vector (its last lane, the next run's first value,
+                        // is then replaced); the volume's last run has nothing after it
+                        if base + K < c.len() {
+                            let sv: &[f32; K] = c[base + 1..][..K].try_into().expect("K values");
+                            for z in 0..K {
+                                o[z] = (e[z] + sv[z]) * 0.5;
+                            }
+                        } else {
+                            for z in 0..K - 1 {
+                                o[z] = (e[z] + c[base + z + 1]) * 0.5;
+                            }
+                        }
+                        o[K - 1] = (e[K - 1] + c[base]) * 0.5;
+                        if clip {
+                            for v in o.iter_mut() {
+                                *v = v.max(0.0);
+                            }
+                        }
+                    }
+                }
+                None => {
+                    for (e, o) in src.chunks_exact(K).zip(dst.iter_mut()) {
+                        o.copy_from_slice(e);
+                        if clip {
+                            for v in o.iter_mut() {
+                                *v = v.max(0.0);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let wt = 1.0 / (tv3d(group.as_flattened(), N, K, &mut acc) + eps);
+        for (o, &wv) in ww.iter_mut().zip(window) {
+            *o = wt * wv;
+        }
+        // [a][b][z] → [z][a][b], so each block row is contiguous
+        transpose_runs::<K>(&group, &mut gt);
+        for (z, &(my, mx)) in m.group(t).iter().enumerate() {
+            let (my, mx) = (my as usize, mx as usize);
+            let contiguous = mx + N <= w;
+            for a in 0..N {
+                let row = wrap(my + a, h) * w;
+                let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
+                let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
+                if contiguous {
+                    let o: &mut [f32; N] =
+                        (&mut num[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b] * blk[b];
+                    }
+                    let o: &mut [f32; N] =
+                        (&mut wgt[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b];
+                    }
+                } else {
+                    for b in 0..N {
+                        let i = row + wrap(mx + b, w);
+                        num[i] += win[b] * blk[b];
+                        wgt[i] += win[b];
+                    }
+                }
+            }
+        }
+    }
+    (num, wgt)
+}
+
+/// `out[z·P + p] = runs[p][z]` for the `P = runs.len()` depth runs of a group.
+fn transpose_runs<const K: usize>(runs: &[[f32; K]], out: &mut [f32]) {
+    let p = runs.len();
+    for (ab, g) in runs.iter().enumerate() {
+        for (z, v) in g.iter().enumerate() {
+            out[z * p + ab] = *v;
+        }
     }
 }
 
@@ -960,13 +1104,42 @@ mod tests {
             tiles: (h / n, w / n),
             positions,
         };
-        let bi = BlockIndex::new(&m, n, h, w);
+        let bi = LazyIndex::new(&m, n, h, w);
         for shift in [0, 1] {
             let mut fast = vec![0f32; h * w * k];
             let mut generic = vec![1f32; h * w * k];
             assemble(&g, h, w, n, &m, &bi, &mut fast, shift);
-            assemble_impl(&g, h, w, n, k, &m, &bi, &mut generic, shift);
+            assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut generic, shift);
             assert_eq!(fast, generic, "shift {shift}");
+        }
+    }
+
+    #[test]
+    fn fixed_size_aggregation_equals_the_generic_one() {
+        // blocks wrapping at the bottom and right edges, negative values (clip), both spins
+        let (h, w, n, k) = (16, 24, 8, 16);
+        let positions = (0..(h / n) * (w / n) * k)
+            .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
+            .collect();
+        let m = Matches {
+            k,
+            tiles: (h / n, w / n),
+            positions,
+        };
+        let vol = |seed: usize| -> Vec<f32> {
+            (0..h * w * k)
+                .map(|i| ((i * 7 + seed) % 29) as f32 * 0.37 - 2.0)
+                .collect()
+        };
+        let (est, spun) = (vol(1), vol(5));
+        let window: Vec<f32> = (0..n * n).map(|i| 0.2 + (i % 5) as f32 * 0.1).collect();
+        let bi = LazyIndex::new(&m, n, h, w);
+        for s in [None, Some(&spun[..])] {
+            for clip in [false, true] {
+                let fast = aggregate(&est, s, clip, h, w, n, k, &m, &bi, &window, 0.3);
+                let generic = aggregate_impl(&est, s, clip, h, w, n, k, &m, bi.get(), &window, 0.3);
+                assert_eq!(fast, generic, "spun {} clip {clip}", s.is_some());
+            }
         }
     }
 
@@ -987,7 +1160,7 @@ mod tests {
         };
         let mut v0 = vec![0f32; shape.len()];
         let mut v1 = vec![0f32; shape.len()];
-        let bi = BlockIndex::new(&m, n, h, w);
+        let bi = LazyIndex::new(&m, n, h, w);
         assemble(&g, h, w, n, &m, &bi, &mut v0, 0);
         assemble(&g, h, w, n, &m, &bi, &mut v1, 1);
         assert_ne!(v0, v1);
