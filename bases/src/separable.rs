@@ -8,8 +8,8 @@
 use std::sync::Arc;
 
 use crate::wavelet::{
-    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lifting_lines,
-    lifting_rows_into, synthesize_rows,
+    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lift_update_row,
+    lifting_lines, lifting_rows_into, synthesize_rows, update_rows,
 };
 use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
 
@@ -141,22 +141,129 @@ impl SeparablePlan {
         }
     }
 
+    /// Scratch of one level: a volume plus 8 values, then (for [`SeparablePlan::fused_level`])
+    /// three volume rows and the line scratch of the depth axis.
+    fn level_scratch(&self) -> usize {
+        let [kk, _, cc] = self.shape.dims();
+        self.shape.len() + 8 + 3 * cc * kk + 2 * kk + 8
+    }
+
     fn scratch_values(&self) -> usize {
         // row operations need n·width ≤ the volume, lines n + 4; then the compact inner volume
         // and its own scratch
-        self.shape.len()
-            + 8
+        self.level_scratch()
             + self
                 .inner
                 .as_ref()
                 .map_or(0, |i| i.shape.len() + i.scratch_values())
     }
 
-    fn forward_in(&self, data: &mut [f32], scratch: &mut [f32]) {
-        let (rows, rest) = scratch.split_at_mut(self.shape.len() + 8);
-        if self.levels.iter().any(|&l| l > 0) {
-            self.level_pass(1, self.shape.dims(), data, rows, true);
+    /// Whether [`SeparablePlan::fused_level`] applies: a first level on every axis, lifting
+    /// forms on all of them, the same one on rows and cols.
+    fn fusable(&self) -> Option<((f32, f32), (f32, f32))> {
+        if self.levels.iter().any(|&l| l == 0) {
+            return None;
         }
+        let depth = self.filters[0].lifting?;
+        let rows = self.filters[1].lifting?;
+        (self.filters[2].lifting == Some(rows)).then_some((depth, rows))
+    }
+
+    /// The first level on all three axes (depth, rows, cols; reversed for the inverse) in two
+    /// sweeps over the volume instead of five, the per-row work staying in cache: every value
+    /// goes through exactly the operations of [`SeparablePlan::level_pass`] with lifting
+    /// ([`lifting_lines`] along depth, the Haar step and [`lift_update_row`] along rows, and
+    /// [`lifting_rows_into`] along the cols of one row), so the results are identical.
+    ///
+    /// Forward: (1) each pair of rows 2o, 2o+1 is transformed along depth (in place) and split
+    /// into the rows' low and high parts in `scratch`; (2) each low row gets its update, then
+    /// both rows o of the low and high halves are transformed along cols into `data`.
+    /// Inverse: (1) every row is synthesised along cols into `scratch`; (2) each low row's
+    /// update is undone, rows 2o, 2o+1 are synthesised into `data` and then along depth.
+    fn fused_level(
+        &self,
+        (cd, c): ((f32, f32), (f32, f32)),
+        data: &mut [f32],
+        scratch: &mut [f32],
+        forward: bool,
+    ) {
+        let [kk, rr, cc] = self.shape.dims();
+        let row = cc * kk;
+        let len = self.shape.len();
+        let m = rr / 2;
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let (dst, rest) = scratch.split_at_mut(len);
+        let (t0, rest) = rest.split_at_mut(row);
+        let (_, ls) = rest.split_at_mut(2 * row);
+        // the cols of one row: `cc` samples, each the depth run of one pixel
+        let cols = Lines {
+            n: cc,
+            stride: kk,
+            width: kk,
+            groups: 1,
+            group_stride: 0,
+        };
+        let (dst_lo, dst_hi) = dst.split_at_mut(m * row);
+        if forward {
+            for o in 0..m {
+                // along depth in place: `data` is overwritten by the second sweep anyway
+                let (even, odd) = data[2 * o * row..][..2 * row].split_at_mut(row);
+                lifting_lines(cd, even, kk, cc, kk, ls, true);
+                lifting_lines(cd, odd, kk, cc, kk, ls, true);
+                let lo = &mut dst_lo[o * row..][..row];
+                let hi = &mut dst_hi[o * row..][..row];
+                for i in 0..row {
+                    let (a, b) = (even[i], odd[i]);
+                    lo[i] = h * (a + b);
+                    hi[i] = h * (a - b);
+                }
+            }
+            let (data_lo, data_hi) = data.split_at_mut(m * row);
+            for o in 0..m {
+                let r = update_rows(o, m).map(|j| &dst_hi[j * row..][..row]);
+                lift_update_row(t0, &dst_lo[o * row..][..row], r, c, 1.0);
+                lifting_rows_into(c, t0, &mut data_lo[o * row..][..row], cols, true);
+                // (the forward pass leaves its source unchanged)
+                let hi = &mut dst_hi[o * row..][..row];
+                lifting_rows_into(c, hi, &mut data_hi[o * row..][..row], cols, true);
+            }
+        } else {
+            for (src, out) in data.chunks_exact_mut(row).zip(
+                dst_lo
+                    .chunks_exact_mut(row)
+                    .chain(dst_hi.chunks_exact_mut(row)),
+            ) {
+                lifting_rows_into(c, src, out, cols, false);
+            }
+            for o in 0..m {
+                let r = update_rows(o, m).map(|j| &dst_hi[j * row..][..row]);
+                lift_update_row(t0, &dst_lo[o * row..][..row], r, c, -1.0);
+                let hi = &dst_hi[o * row..][..row];
+                let (even, odd) = data[2 * o * row..][..2 * row].split_at_mut(row);
+                for i in 0..row {
+                    let (s, d) = (t0[i], hi[i]);
+                    even[i] = h * (s + d);
+                    odd[i] = h * (s - d);
+                }
+                lifting_lines(cd, even, kk, cc, kk, ls, false);
+                lifting_lines(cd, odd, kk, cc, kk, ls, false);
+            }
+        }
+    }
+
+    /// Level 1 of this plan: [`SeparablePlan::fused_level`] where it applies, else
+    /// [`SeparablePlan::level_pass`].
+    fn first_level(&self, data: &mut [f32], scratch: &mut [f32], forward: bool) {
+        if let Some(c) = self.fusable() {
+            self.fused_level(c, data, scratch, forward);
+        } else if self.levels.iter().any(|&l| l > 0) {
+            self.level_pass(1, self.shape.dims(), data, scratch, forward);
+        }
+    }
+
+    fn forward_in(&self, data: &mut [f32], scratch: &mut [f32]) {
+        let (rows, rest) = scratch.split_at_mut(self.level_scratch());
+        self.first_level(data, rows, true);
         if let Some(inner) = &self.inner {
             let (compact, inner_scratch) = rest.split_at_mut(inner.shape.len());
             self.gather(data, compact, inner.shape);
@@ -166,16 +273,14 @@ impl SeparablePlan {
     }
 
     fn inverse_in(&self, data: &mut [f32], scratch: &mut [f32]) {
-        let (rows, rest) = scratch.split_at_mut(self.shape.len() + 8);
+        let (rows, rest) = scratch.split_at_mut(self.level_scratch());
         if let Some(inner) = &self.inner {
             let (compact, inner_scratch) = rest.split_at_mut(inner.shape.len());
             self.gather(data, compact, inner.shape);
             inner.inverse_in(compact, inner_scratch);
             self.scatter(compact, data, inner.shape);
         }
-        if self.levels.iter().any(|&l| l > 0) {
-            self.level_pass(1, self.shape.dims(), data, rows, false);
-        }
+        self.first_level(data, rows, false);
     }
 
     /// Copy the approximation sub-box of `data` into a compact volume of shape `sub`.
@@ -437,6 +542,51 @@ fn line_pass(
                     group_stride: 0,
                 };
                 row_pass(f, &mut data[j * stride..], l, scratch, forward);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fused_first_level_equals_the_level_pass() {
+        // the default geometry, a small one (periodic wrap on every update row) and a lifting
+        // wavelet along depth too
+        let cases = [
+            (Wavelet::Bior15, Wavelet::Haar, [16, 48, 48]),
+            (Wavelet::Bior15, Wavelet::Haar, [4, 6, 8]),
+            (Wavelet::Haar, Wavelet::Haar, [8, 12, 4]),
+            (Wavelet::Bior15, Wavelet::Bior15, [8, 16, 20]),
+        ];
+        for (spatial, depth, [dz, dy, dx]) in cases {
+            let basis = SeparableWavelet {
+                spatial,
+                depth,
+                levels: 1,
+                depth_levels: 1,
+            };
+            let shape = VolumeShape {
+                depth: dz,
+                rows: dy,
+                cols: dx,
+            };
+            let plan = SeparablePlan::new(&basis, shape).unwrap();
+            let c = plan.fusable().expect("lifting on every axis");
+            let v: Vec<f32> = (0..shape.len())
+                .map(|i| ((i * 37 + 11) % 101) as f32 * 0.173 - 4.0)
+                .collect();
+            let mut scratch = vec![0f32; plan.scratch_values()];
+            for forward in [true, false] {
+                let (mut fused, mut plain) = (v.clone(), v.clone());
+                plan.fused_level(c, &mut fused, &mut scratch, forward);
+                plan.level_pass(1, shape.dims(), &mut plain, &mut scratch, forward);
+                assert_eq!(
+                    fused, plain,
+                    "{spatial:?} {depth:?} {shape} forward {forward}"
+                );
             }
         }
     }

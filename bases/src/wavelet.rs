@@ -479,13 +479,57 @@ fn haar_line(line: &[f32], tmp: &mut [f32], forward: bool) {
     }
 }
 
+/// One row of [`lift_update`]: `out = lo + sign · (c1 (r1 − r2) + c2 (r3 − r4))` with `r1..r4`
+/// the detail rows o+1, o−1, o−2, o+2 (the same arithmetic, written to another row).
+#[inline]
+pub(crate) fn lift_update_row(
+    out: &mut [f32],
+    lo: &[f32],
+    [r1, r2, r3, r4]: [&[f32]; 4],
+    (c1, c2): (f32, f32),
+    sign: f32,
+) {
+    let w = out.len();
+    let (lo, r1, r2, r3, r4) = (&lo[..w], &r1[..w], &r2[..w], &r3[..w], &r4[..w]);
+    // `sign` is ±1: `lo + sign·u` is exactly `lo + u` or `lo − u`
+    if sign > 0.0 {
+        for i in 0..w {
+            out[i] = lo[i] + (c1 * (r1[i] - r2[i]) + c2 * (r3[i] - r4[i]));
+        }
+    } else {
+        for i in 0..w {
+            out[i] = lo[i] - (c1 * (r1[i] - r2[i]) + c2 * (r3[i] - r4[i]));
+        }
+    }
+}
+
+/// Rows `o+1, o−1, o−2, o+2` (mod `m`) read by the update of row `o` in [`lift_update`].
+#[inline]
+pub(crate) fn update_rows(o: usize, m: usize) -> [usize; 4] {
+    [
+        (o + 1) % m,
+        (o + m - 1) % m,
+        (o + 2 * m - 2) % m,
+        (o + 2) % m,
+    ]
+}
+
 /// `lo[o] += sign · (c1 (hi[o+1] − hi[o−1]) + c2 (hi[o−2] − hi[o+2]))` on rows of `w` values
 /// (indices mod `m`); `sign` = 1 analyses, −1 undoes it exactly.
 fn lift_update(lo: &mut [f32], hi: &[f32], m: usize, w: usize, (c1, c2): (f32, f32), sign: f32) {
     // equal-length zipped slices: no bounds checks, one vectorised loop
+    // `sign` is ±1: `s + sign·u` is exactly `s + u` or `s − u`
+    let add = sign > 0.0;
     let update = |sl: &mut [f32], r1: &[f32], r2: &[f32], r3: &[f32], r4: &[f32]| {
-        for ((((s, a), b), c), d) in sl.iter_mut().zip(r1).zip(r2).zip(r3).zip(r4) {
-            *s += sign * (c1 * (a - b) + c2 * (c - d));
+        let zipped = sl.iter_mut().zip(r1).zip(r2).zip(r3).zip(r4);
+        if add {
+            for ((((s, a), b), c), d) in zipped {
+                *s += c1 * (a - b) + c2 * (c - d);
+            }
+        } else {
+            for ((((s, a), b), c), d) in zipped {
+                *s -= c1 * (a - b) + c2 * (c - d);
+            }
         }
     };
     // rows 2..m−2 have no periodic wrap: one long loop over all of them
