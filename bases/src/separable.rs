@@ -161,7 +161,7 @@ impl SeparablePlan {
     /// Whether [`SeparablePlan::fused_level`] applies: a first level on every axis, lifting
     /// forms on all of them, the same one on rows and cols.
     fn fusable(&self) -> Option<((f32, f32), (f32, f32))> {
-        if self.levels.iter().any(|&l| l == 0) {
+        if self.levels.contains(&0) {
             return None;
         }
         let depth = self.filters[0].lifting?;

@@ -118,9 +118,15 @@ impl Lags {
         for r in 0..rows {
             let src = &centred[r * cols..(r + 1) * cols];
             let dst = &mut ext[r * width..(r + 1) * width];
-            for (k, slot) in dst.iter_mut().enumerate() {
-                // (k − halo) mod cols, with k + cols − halo ≥ 0 because cols ≥ p > halo.
-                *slot = src[(k + cols - halo) % cols];
+            // dst[k] = src[(k − halo) mod cols] (k + cols − halo ≥ 0 because cols ≥ p > halo),
+            // as runs of whole periods
+            let mut from = cols - halo;
+            let mut pos = 0;
+            while pos < width {
+                let len = (cols - from).min(width - pos);
+                dst[pos..pos + len].copy_from_slice(&src[from..from + len]);
+                pos += len;
+                from = 0;
             }
         }
 
