@@ -193,6 +193,24 @@ pub fn hard_threshold(coeffs: &mut [f32], gains: &[f32], noise: CoefficientNoise
     }
 }
 
+/// Undo the depth Haar step of [`VolumeTransform::leading_depth_haar`] on every run of `k`
+/// values (nothing for an odd `k`, which has no such step).
+pub(crate) fn undo_depth_haar(data: &mut [f32], k: usize) {
+    if k < 2 || !k.is_multiple_of(2) {
+        return;
+    }
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let mut run = vec![0f32; k];
+    for line in data.chunks_exact_mut(k) {
+        let (s, d) = line.split_at(k / 2);
+        for (o, (&s, &d)) in s.iter().zip(d).enumerate() {
+            run[2 * o] = h * (s + d);
+            run[2 * o + 1] = h * (s - d);
+        }
+        line.copy_from_slice(&run);
+    }
+}
+
 /// A linear transform of one volume shape. Object safe; every method takes `&self`, so one plan is
 /// shared by all threads (each brings its own scratch).
 pub trait VolumeTransform: Send + Sync + Debug {
@@ -207,6 +225,23 @@ pub trait VolumeTransform: Send + Sync + Debug {
     /// Noise standard deviation of each coefficient for unit white noise in the input, in
     /// coefficient order; 0 for coefficients that must never be thresholded.
     fn noise_gains(&self) -> &[f32];
+
+    /// Whether the analysis begins with one orthonormal Haar level along the whole depth axis:
+    /// at every pixel the values `a`, `b` at depths `2o`, `2o + 1` become `h·(a + b)` at depth
+    /// `o` and `h·(a − b)` at depth `depth/2 + o` (`h = 1/√2`, in f32: the sum or difference,
+    /// then the product). A caller that builds the volume can apply that step as it writes it
+    /// and call [`VolumeTransform::forward_after_depth_haar_unchecked`]. Default: false.
+    fn leading_depth_haar(&self) -> bool {
+        false
+    }
+
+    /// [`VolumeTransform::forward_unchecked`] of a volume whose depth runs already went through
+    /// the Haar step of [`VolumeTransform::leading_depth_haar`]. The default, for transforms
+    /// that do not start with that step, undoes it and runs the whole analysis.
+    fn forward_after_depth_haar_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
+        undo_depth_haar(data, self.shape().depth);
+        self.forward_unchecked(data, scratch);
+    }
 
     /// Shrink the coefficients of a forward-transformed volume in place, given their noise and the
     /// threshold factor α. The default is the hard threshold of [`hard_threshold`]; a learned

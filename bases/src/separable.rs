@@ -180,12 +180,16 @@ impl SeparablePlan {
     /// both rows o of the low and high halves are transformed along cols into `data`.
     /// Inverse: (1) every row is synthesised along cols into `scratch`; (2) each low row's
     /// update is undone, rows 2o, 2o+1 are synthesised into `data` and then along depth.
+    ///
+    /// `skip_depth` (forward only): the depth step was already applied by the caller (see
+    /// [`VolumeTransform::leading_depth_haar`]).
     fn fused_level(
         &self,
         (cd, c): ((f32, f32), (f32, f32)),
         data: &mut [f32],
         scratch: &mut [f32],
         forward: bool,
+        skip_depth: bool,
     ) {
         let [kk, rr, cc] = self.shape.dims();
         let row = cc * kk;
@@ -208,8 +212,10 @@ impl SeparablePlan {
             for o in 0..m {
                 // along depth in place: `data` is overwritten by the second sweep anyway
                 let (even, odd) = data[2 * o * row..][..2 * row].split_at_mut(row);
-                lifting_lines(cd, even, kk, cc, kk, ls, true);
-                lifting_lines(cd, odd, kk, cc, kk, ls, true);
+                if !skip_depth {
+                    lifting_lines(cd, even, kk, cc, kk, ls, true);
+                    lifting_lines(cd, odd, kk, cc, kk, ls, true);
+                }
                 let lo = &mut dst_lo[o * row..][..row];
                 let hi = &mut dst_hi[o * row..][..row];
                 for i in 0..row {
@@ -253,21 +259,27 @@ impl SeparablePlan {
 
     /// Level 1 of this plan: [`SeparablePlan::fused_level`] where it applies, else
     /// [`SeparablePlan::level_pass`].
-    fn first_level(&self, data: &mut [f32], scratch: &mut [f32], forward: bool) {
+    /// `skip_depth`: see [`SeparablePlan::fused_level`] (only with [`Self::leading_haar`]).
+    fn first_level(&self, data: &mut [f32], scratch: &mut [f32], forward: bool, skip_depth: bool) {
         if let Some(c) = self.fusable() {
-            self.fused_level(c, data, scratch, forward);
+            self.fused_level(c, data, scratch, forward, skip_depth);
         } else if self.levels.iter().any(|&l| l > 0) {
             self.level_pass(1, self.shape.dims(), data, scratch, forward);
         }
     }
 
-    fn forward_in(&self, data: &mut [f32], scratch: &mut [f32]) {
+    /// Whether level 1 starts with a plain Haar step along the whole depth (in the fused pass).
+    fn leading_haar(&self) -> bool {
+        self.fusable().is_some_and(|(cd, _)| cd == (0.0, 0.0))
+    }
+
+    fn forward_in(&self, data: &mut [f32], scratch: &mut [f32], skip_depth: bool) {
         let (rows, rest) = scratch.split_at_mut(self.level_scratch());
-        self.first_level(data, rows, true);
+        self.first_level(data, rows, true, skip_depth);
         if let Some(inner) = &self.inner {
             let (compact, inner_scratch) = rest.split_at_mut(inner.shape.len());
             self.gather(data, compact, inner.shape);
-            inner.forward_in(compact, inner_scratch);
+            inner.forward_in(compact, inner_scratch, false);
             self.scatter(compact, data, inner.shape);
         }
     }
@@ -280,7 +292,7 @@ impl SeparablePlan {
             inner.inverse_in(compact, inner_scratch);
             self.scatter(compact, data, inner.shape);
         }
-        self.first_level(data, rows, false);
+        self.first_level(data, rows, false, false);
     }
 
     /// Copy the approximation sub-box of `data` into a compact volume of shape `sub`.
@@ -386,7 +398,21 @@ impl VolumeTransform for SeparablePlan {
 
     fn forward_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_values(), 0.0);
-        self.forward_in(data, scratch);
+        self.forward_in(data, scratch, false);
+    }
+
+    fn leading_depth_haar(&self) -> bool {
+        self.leading_haar()
+    }
+
+    fn forward_after_depth_haar_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
+        scratch.resize(self.scratch_values(), 0.0);
+        let skip = self.leading_haar();
+        if !skip {
+            // not this transform's first step: undone, as the trait's default does
+            crate::undo_depth_haar(data, self.shape.depth);
+        }
+        self.forward_in(data, scratch, skip);
     }
 
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
@@ -581,7 +607,7 @@ mod tests {
             let mut scratch = vec![0f32; plan.scratch_values()];
             for forward in [true, false] {
                 let (mut fused, mut plain) = (v.clone(), v.clone());
-                plan.fused_level(c, &mut fused, &mut scratch, forward);
+                plan.fused_level(c, &mut fused, &mut scratch, forward, false);
                 plan.level_pass(1, shape.dims(), &mut plain, &mut scratch, forward);
                 assert_eq!(
                     fused, plain,

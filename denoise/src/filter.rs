@@ -435,7 +435,15 @@ impl Denoiser {
                 .par_iter()
                 .map(|&spin| -> Result<Vec<Vec<f32>>, DenoiseError> {
                     let mut v = self.take(len);
-                    assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
+                    // the default geometry with a transform that starts by a Haar step along
+                    // depth: that step is done while assembling
+                    let pre_haar =
+                        transform.leading_depth_haar() && n == 8 && k == 16 && h >= n && w >= n;
+                    if pre_haar {
+                        assemble_8x16_haar(&g, h, w, &matches, &mut v, spin);
+                    } else {
+                        assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
+                    }
                     // per-coefficient σ: the variance volume with the same matches and shift
                     let sd = match &gv {
                         None => None,
@@ -453,7 +461,11 @@ impl Denoiser {
                     };
                     // a scratch of the transform's own length: no re-zeroing per call
                     let mut scratch = self.take(transform.scratch_len());
-                    transform.forward_unchecked(&mut v, &mut scratch);
+                    if pre_haar {
+                        transform.forward_after_depth_haar_unchecked(&mut v, &mut scratch);
+                    } else {
+                        transform.forward_unchecked(&mut v, &mut scratch);
+                    }
                     let mut out = Vec::with_capacity(alphas.len());
                     for (ai, &a) in alphas.iter().enumerate() {
                         let mut c = if ai + 1 == alphas.len() {
@@ -649,6 +661,107 @@ fn assemble(
         assemble_fixed::<8, 16>(g, h, w, m, vol, shift)
     } else {
         assemble_impl(g, h, w, n, m.k, m, bi.get(), vol, shift)
+    }
+}
+
+/// [`assemble_fixed`] for 8×8 blocks and 16 per group, followed at every pixel by the Haar
+/// step of [`VolumeTransform::leading_depth_haar`] (depths 2o, 2o+1 → `h·(a + b)` at o,
+/// `h·(a − b)` at 8 + o), done on whole block rows before they are transposed into depth runs
+/// (vertical vector operations instead of shuffles within each run).
+fn assemble_8x16_haar(g: &[f32], h: usize, w: usize, m: &Matches, vol: &mut [f32], shift: usize) {
+    const N: usize = 8;
+    const K: usize = 16;
+    let ew = w + N - 1;
+    let mut ext = vec![0f32; (h + N - 1) * ew];
+    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
+        let src = &g[(u % h) * w..(u % h + 1) * w];
+        row[..w].copy_from_slice(src);
+        row[w..].copy_from_slice(&src[..N - 1]);
+    }
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    let hs = std::f32::consts::FRAC_1_SQRT_2;
+    let (ty, tx) = m.tiles;
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        let group = m.group(t);
+        // the blocks in depth order: with shift 1 the depth index moves by one
+        let offs: [usize; K] = std::array::from_fn(|z| {
+            let (my, mx) = group[(z + K - shift) % K];
+            my as usize * ew + mx as usize
+        });
+        for a in 0..N {
+            let mut lo = [[0f32; N]; K / 2];
+            let mut hi = [[0f32; N]; K / 2];
+            for o in 0..K / 2 {
+                let p: &[f32; N] = ext[offs[2 * o] + a * ew..][..N]
+                    .try_into()
+                    .expect("N values");
+                let q: &[f32; N] = ext[offs[2 * o + 1] + a * ew..][..N]
+                    .try_into()
+                    .expect("N values");
+                for b in 0..N {
+                    lo[o][b] = hs * (p[b] + q[b]);
+                    hi[o][b] = hs * (p[b] - q[b]);
+                }
+            }
+            let (lo, hi) = (transpose8x8(&lo), transpose8x8(&hi));
+            let y = wrap(py + a + shift, h);
+            for b in 0..N {
+                let x = wrap(px + b + shift, w);
+                let dst = &mut vol[(y * w + x) * K..][..K];
+                dst[..N].copy_from_slice(&lo[b]);
+                dst[N..].copy_from_slice(&hi[b]);
+            }
+        }
+    }
+}
+
+/// `out[j][i] = rows[i][j]` for an 8×8 block.
+#[inline(always)]
+fn transpose8x8(rows: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        use std::arch::x86_64::*;
+        let mut out = [[0f32; 8]; 8];
+        // SAFETY: AVX2 is enabled for the whole build (the `cfg` above), so the intrinsics can
+        // run; every load and store addresses one `[f32; 8]` of `rows` or `out` (8 values).
+        unsafe {
+            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(rows[i].as_ptr()));
+            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+            let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+            let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+            let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+            let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+            let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+            let v = [
+                _mm256_permute2f128_ps::<0x20>(u0, u4),
+                _mm256_permute2f128_ps::<0x20>(u1, u5),
+                _mm256_permute2f128_ps::<0x20>(u2, u6),
+                _mm256_permute2f128_ps::<0x20>(u3, u7),
+                _mm256_permute2f128_ps::<0x31>(u0, u4),
+                _mm256_permute2f128_ps::<0x31>(u1, u5),
+                _mm256_permute2f128_ps::<0x31>(u2, u6),
+                _mm256_permute2f128_ps::<0x31>(u3, u7),
+            ];
+            for (o, x) in out.iter_mut().zip(v) {
+                _mm256_storeu_ps(o.as_mut_ptr(), x);
+            }
+        }
+        out
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    {
+        std::array::from_fn(|j| std::array::from_fn(|i| rows[i][j]))
     }
 }
 
@@ -1112,6 +1225,57 @@ mod tests {
             assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut generic, shift);
             assert_eq!(fast, generic, "shift {shift}");
         }
+    }
+
+    #[test]
+    fn assembly_with_the_depth_haar_step_equals_assembly_then_the_step() {
+        let (h, w, n, k) = (16, 24, 8, 16);
+        let g: Vec<f32> = (0..h * w)
+            .map(|i| (i * 7 % 23) as f32 * 0.61 - 3.5)
+            .collect();
+        let positions = (0..(h / n) * (w / n) * k)
+            .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
+            .collect();
+        let m = Matches {
+            k,
+            tiles: (h / n, w / n),
+            positions,
+        };
+        let bi = LazyIndex::new(&m, n, h, w);
+        let hs = std::f32::consts::FRAC_1_SQRT_2;
+        for shift in [0, 1] {
+            let mut fused = vec![0f32; h * w * k];
+            let mut plain = vec![1f32; h * w * k];
+            assemble_8x16_haar(&g, h, w, &m, &mut fused, shift);
+            assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut plain, shift);
+            for run in plain.chunks_exact_mut(k) {
+                let x = run.to_vec();
+                for o in 0..k / 2 {
+                    run[o] = hs * (x[2 * o] + x[2 * o + 1]);
+                    run[k / 2 + o] = hs * (x[2 * o] - x[2 * o + 1]);
+                }
+            }
+            assert_eq!(fused, plain, "shift {shift}");
+        }
+        // and the transform's forward from there equals the whole forward
+        let shape = VolumeShape {
+            depth: k,
+            rows: h,
+            cols: w,
+        };
+        let plan = tetrad_bases::BasisKind::Bior15
+            .build(n, 3, 3)
+            .plan(shape)
+            .unwrap();
+        assert!(plan.leading_depth_haar());
+        let mut raw = vec![0f32; shape.len()];
+        assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut raw, 0);
+        let mut pre = vec![0f32; shape.len()];
+        assemble_8x16_haar(&g, h, w, &m, &mut pre, 0);
+        let mut scratch = Vec::new();
+        plan.forward_unchecked(&mut raw, &mut scratch);
+        plan.forward_after_depth_haar_unchecked(&mut pre, &mut scratch);
+        assert_eq!(raw, pre);
     }
 
     #[test]
