@@ -1066,6 +1066,21 @@ fn aggregate_fixed<const N: usize, const K: usize>(
 /// `out[z·P + p] = runs[p][z]` for the `P = runs.len()` depth runs of a group.
 fn transpose_runs<const K: usize>(runs: &[[f32; K]], out: &mut [f32]) {
     let p = runs.len();
+    if K == 16 && p == 64 {
+        // 8×8 groups: blocks of 8 runs × 8 depths
+        for (a, row) in runs.chunks_exact(8).enumerate() {
+            for zh in 0..2 {
+                let blk: [[f32; 8]; 8] = std::array::from_fn(|b| {
+                    row[b][zh * 8..zh * 8 + 8].try_into().expect("8 values")
+                });
+                let t = transpose8x8(&blk);
+                for (i, v) in t.iter().enumerate() {
+                    out[(zh * 8 + i) * 64 + a * 8..][..8].copy_from_slice(v);
+                }
+            }
+        }
+        return;
+    }
     for (ab, g) in runs.iter().enumerate() {
         for (z, v) in g.iter().enumerate() {
             out[z * p + ab] = *v;
