@@ -211,6 +211,24 @@ pub(crate) fn undo_depth_haar(data: &mut [f32], k: usize) {
     }
 }
 
+/// The depth Haar step of [`VolumeTransform::leading_depth_haar`] on every run of `k` values
+/// (nothing for an odd `k`).
+pub(crate) fn apply_depth_haar(data: &mut [f32], k: usize) {
+    if k < 2 || !k.is_multiple_of(2) {
+        return;
+    }
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let mut run = vec![0f32; k];
+    for line in data.chunks_exact_mut(k) {
+        for o in 0..k / 2 {
+            let (a, b) = (line[2 * o], line[2 * o + 1]);
+            run[o] = h * (a + b);
+            run[k / 2 + o] = h * (a - b);
+        }
+        line.copy_from_slice(&run);
+    }
+}
+
 /// A linear transform of one volume shape. Object safe; every method takes `&self`, so one plan is
 /// shared by all threads (each brings its own scratch).
 pub trait VolumeTransform: Send + Sync + Debug {
@@ -241,6 +259,15 @@ pub trait VolumeTransform: Send + Sync + Debug {
     fn forward_after_depth_haar_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         undo_depth_haar(data, self.shape().depth);
         self.forward_unchecked(data, scratch);
+    }
+
+    /// [`VolumeTransform::inverse_unchecked`] without its last step, the inverse of the Haar
+    /// step of [`VolumeTransform::leading_depth_haar`]: the result is the synthesised volume
+    /// with that Haar step applied to every depth run (the caller undoes it as it reads the
+    /// runs). The default, for transforms without that step, synthesises and applies it.
+    fn inverse_before_depth_haar_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
+        self.inverse_unchecked(data, scratch);
+        apply_depth_haar(data, self.shape().depth);
     }
 
     /// Shrink the coefficients of a forward-transformed volume in place, given their noise and the

@@ -181,8 +181,8 @@ impl SeparablePlan {
     /// Inverse: (1) every row is synthesised along cols into `scratch`; (2) each low row's
     /// update is undone, rows 2o, 2o+1 are synthesised into `data` and then along depth.
     ///
-    /// `skip_depth` (forward only): the depth step was already applied by the caller (see
-    /// [`VolumeTransform::leading_depth_haar`]).
+    /// `skip_depth`: the forward depth step was already applied by the caller, or the inverse
+    /// one is left to the caller (see [`VolumeTransform::leading_depth_haar`]).
     fn fused_level(
         &self,
         (cd, c): ((f32, f32), (f32, f32)),
@@ -251,8 +251,10 @@ impl SeparablePlan {
                     even[i] = h * (s + d);
                     odd[i] = h * (s - d);
                 }
-                lifting_lines(cd, even, kk, cc, kk, ls, false);
-                lifting_lines(cd, odd, kk, cc, kk, ls, false);
+                if !skip_depth {
+                    lifting_lines(cd, even, kk, cc, kk, ls, false);
+                    lifting_lines(cd, odd, kk, cc, kk, ls, false);
+                }
             }
         }
     }
@@ -284,15 +286,15 @@ impl SeparablePlan {
         }
     }
 
-    fn inverse_in(&self, data: &mut [f32], scratch: &mut [f32]) {
+    fn inverse_in(&self, data: &mut [f32], scratch: &mut [f32], skip_depth: bool) {
         let (rows, rest) = scratch.split_at_mut(self.level_scratch());
         if let Some(inner) = &self.inner {
             let (compact, inner_scratch) = rest.split_at_mut(inner.shape.len());
             self.gather(data, compact, inner.shape);
-            inner.inverse_in(compact, inner_scratch);
+            inner.inverse_in(compact, inner_scratch, false);
             self.scatter(compact, data, inner.shape);
         }
-        self.first_level(data, rows, false, false);
+        self.first_level(data, rows, false, skip_depth);
     }
 
     /// Copy the approximation sub-box of `data` into a compact volume of shape `sub`.
@@ -417,7 +419,17 @@ impl VolumeTransform for SeparablePlan {
 
     fn inverse_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
         scratch.resize(self.scratch_values(), 0.0);
-        self.inverse_in(data, scratch);
+        self.inverse_in(data, scratch, false);
+    }
+
+    fn inverse_before_depth_haar_unchecked(&self, data: &mut [f32], scratch: &mut Vec<f32>) {
+        scratch.resize(self.scratch_values(), 0.0);
+        let skip = self.leading_haar();
+        self.inverse_in(data, scratch, skip);
+        if !skip {
+            // not this transform's last step: applied, as the trait's default does
+            crate::apply_depth_haar(data, self.shape.depth);
+        }
     }
 
     fn noise_gains(&self) -> &[f32] {

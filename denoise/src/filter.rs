@@ -429,16 +429,15 @@ impl Denoiser {
         } else {
             &[0]
         };
+        // the default geometry with a transform that starts by a Haar step along depth: that
+        // step is done while assembling, and its inverse while aggregating
+        let pre_haar = transform.leading_depth_haar() && n == 8 && k == 16 && h >= n && w >= n;
         let mut filtered: Vec<Vec<Vec<f32>>> = {
             use rayon::prelude::*;
             spins
                 .par_iter()
                 .map(|&spin| -> Result<Vec<Vec<f32>>, DenoiseError> {
                     let mut v = self.take(len);
-                    // the default geometry with a transform that starts by a Haar step along
-                    // depth: that step is done while assembling
-                    let pre_haar =
-                        transform.leading_depth_haar() && n == 8 && k == 16 && h >= n && w >= n;
                     if pre_haar {
                         assemble_8x16_haar(&g, h, w, &matches, &mut v, spin);
                     } else {
@@ -480,7 +479,12 @@ impl Denoiser {
                             Some(sd) => CoefficientNoise::PerCoefficient(sd),
                         };
                         transform.shrink(&mut c, noise, a as f32);
-                        transform.inverse_unchecked(&mut c, &mut scratch);
+                        if pre_haar {
+                            // the last depth step is undone by the aggregation as it reads
+                            transform.inverse_before_depth_haar_unchecked(&mut c, &mut scratch);
+                        } else {
+                            transform.inverse_unchecked(&mut c, &mut scratch);
+                        }
                         out.push(c);
                     }
                     self.give(scratch);
@@ -499,19 +503,23 @@ impl Denoiser {
             // aggregation reads it
             let spun = filtered.get(1).map(|f| &f[ai][..]);
             let clip = self.config.clip_negative;
-            let (num, wgt) = aggregate(
-                &est,
-                spun,
-                clip,
-                h,
-                w,
-                n,
-                k,
-                &matches,
-                &bi,
-                &self.window,
-                eps,
-            );
+            let (num, wgt) = if pre_haar {
+                aggregate_8x16_haar(&est, spun, clip, h, w, &matches, &self.window, eps)
+            } else {
+                aggregate(
+                    &est,
+                    spun,
+                    clip,
+                    h,
+                    w,
+                    n,
+                    k,
+                    &matches,
+                    &bi,
+                    &self.window,
+                    eps,
+                )
+            };
             self.give(est);
             // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
             let back = |v: &[f32]| roll2(v, h, w, h - t % h, w - t % w);
@@ -1063,6 +1071,202 @@ fn aggregate_fixed<const N: usize, const K: usize>(
     (num, wgt)
 }
 
+/// [`aggregate_fixed`] for 8×8 blocks and 16 per group, on volumes whose depth runs still have
+/// the Haar step of [`VolumeTransform::leading_depth_haar`] (as
+/// `inverse_before_depth_haar_unchecked` leaves them): each run is synthesised here, with the
+/// arithmetic of the transform's own last step, into its even depths (`h·(s + d)`) and odd
+/// depths (`h·(s − d)`), which the group keeps apart (`[even | odd]`): the cycle-spin average of
+/// depth z with the spun depth z + 1 is then a vertical operation, and the TV and the
+/// transposition read that order. Same results as the synthesis followed by [`aggregate_fixed`].
+#[allow(clippy::too_many_arguments)]
+fn aggregate_8x16_haar(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    const N: usize = 8;
+    const K: usize = 16;
+    const H: usize = K / 2;
+    let hs = std::f32::consts::FRAC_1_SQRT_2;
+    let mut num = vec![0f32; h * w];
+    let mut wgt = vec![0f32; h * w];
+    let (ty, tx) = m.tiles;
+    let mut group = vec![[0f32; K]; N * N];
+    let mut gt = vec![0f32; K * N * N];
+    let mut ww = vec![0f32; N * N];
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        for a in 0..N {
+            let y = py + a;
+            let src = &est[(y * w + px) * K..][..N * K];
+            let ys = wrap(y + 1, h);
+            for (b, (e, o)) in src
+                .chunks_exact(K)
+                .zip(group[a * N..].iter_mut())
+                .enumerate()
+            {
+                let (el, eh) = e.split_at(H);
+                let el: &[f32; H] = el.try_into().expect("H values");
+                let eh: &[f32; H] = eh.try_into().expect("H values");
+                // even and odd depths of this pixel's run
+                let mut ev = [0f32; H];
+                let mut od = [0f32; H];
+                for i in 0..H {
+                    ev[i] = hs * (el[i] + eh[i]);
+                    od[i] = hs * (el[i] - eh[i]);
+                }
+                if let Some(c) = spun {
+                    // spun depth z + 1: its odd depths for z = 2i, its even depths i + 1
+                    // (mod H) for z = 2i + 1
+                    let xs = wrap(px + b + 1, w);
+                    let base = (ys * w + xs) * K;
+                    let sl: &[f32; H] = c[base..][..H].try_into().expect("H values");
+                    let sh: &[f32; H] = c[base + H..][..H].try_into().expect("H values");
+                    let last = (od[H - 1] + hs * (sl[0] + sh[0])) * 0.5;
+                    for i in 0..H {
+                        ev[i] = (ev[i] + hs * (sl[i] - sh[i])) * 0.5;
+                    }
+                    if base + K < c.len() {
+                        // from one value on: lane H − 1 (the next run's value) is replaced
+                        let s1: &[f32; H] = c[base + 1..][..H].try_into().expect("H values");
+                        let s2: &[f32; H] = c[base + H + 1..][..H].try_into().expect("H values");
+                        for i in 0..H {
+                            od[i] = (od[i] + hs * (s1[i] + s2[i])) * 0.5;
+                        }
+                    } else {
+                        for i in 0..H - 1 {
+                            od[i] = (od[i] + hs * (sl[i + 1] + sh[i + 1])) * 0.5;
+                        }
+                    }
+                    od[H - 1] = last;
+                }
+                if clip {
+                    for i in 0..H {
+                        ev[i] = ev[i].max(0.0);
+                        od[i] = od[i].max(0.0);
+                    }
+                }
+                o[..H].copy_from_slice(&ev);
+                o[H..].copy_from_slice(&od);
+            }
+        }
+        let wt = 1.0 / (tv3d_split(group.as_flattened(), N) + eps);
+        for (o, &wv) in ww.iter_mut().zip(window) {
+            *o = wt * wv;
+        }
+        // [a][b][even | odd] → [z][a][b]
+        for (a, row) in group.chunks_exact(N).enumerate() {
+            for half in 0..2 {
+                let blk: [[f32; 8]; 8] = std::array::from_fn(|b| {
+                    row[b][half * H..half * H + H].try_into().expect("8 values")
+                });
+                let tr = transpose8x8(&blk);
+                for (i, v) in tr.iter().enumerate() {
+                    let z = 2 * i + half;
+                    gt[(z * N + a) * N..][..N].copy_from_slice(v);
+                }
+            }
+        }
+        for (z, &(my, mx)) in m.group(t).iter().enumerate() {
+            let (my, mx) = (my as usize, mx as usize);
+            let contiguous = mx + N <= w;
+            for a in 0..N {
+                let row = wrap(my + a, h) * w;
+                let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
+                let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
+                if contiguous {
+                    let o: &mut [f32; N] =
+                        (&mut num[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b] * blk[b];
+                    }
+                    let o: &mut [f32; N] =
+                        (&mut wgt[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b];
+                    }
+                } else {
+                    for b in 0..N {
+                        let i = row + wrap(mx + b, w);
+                        num[i] += win[b] * blk[b];
+                        wgt[i] += win[b];
+                    }
+                }
+            }
+        }
+    }
+    (num, wgt)
+}
+
+/// [`tv3d`] of a group of `n × n` runs of 16 that hold the even depths, then the odd ones
+/// (`[even | odd]`, see [`aggregate_8x16_haar`]): the same sums in the same order.
+#[inline(always)]
+fn tv3d_split(group: &[f32], n: usize) -> f32 {
+    const K: usize = 16;
+    const H: usize = K / 2;
+    // lanes in the group's order: lane z/2 holds even depth z, lane H + z/2 odd depth z
+    let mut acc_xy = [0f32; K];
+    // depth differences at z = 2i + 1 (odd − even) and z = 2i, i ≥ 1 (even − previous odd);
+    // lane 0 of `acc_e` (z = 0) stays 0, as in `tv3d`
+    let mut acc_o = [0f32; H];
+    let mut acc_e = [0f32; H];
+    let at = |a: usize, b: usize| -> &[f32; K] {
+        group[(a * n + b) * K..][..K].try_into().expect("K values")
+    };
+    #[inline(always)]
+    fn third(acc: &mut [f32; 16], p: &[f32; 16], q: &[f32; 16], r: &[f32; 16], s: &[f32; 16]) {
+        for z in 0..16 {
+            acc[z] += (s[z] - 3.0 * r[z] + 3.0 * q[z] - p[z]).abs();
+        }
+    }
+    for a in 0..n {
+        for b in 0..n.saturating_sub(3) {
+            third(
+                &mut acc_xy,
+                at(a, b),
+                at(a, b + 1),
+                at(a, b + 2),
+                at(a, b + 3),
+            );
+            third(
+                &mut acc_xy,
+                at(b, a),
+                at(b + 1, a),
+                at(b + 2, a),
+                at(b + 3, a),
+            );
+        }
+        for b in 0..n {
+            let (ev, od) = at(a, b).split_at(H);
+            for i in 0..H {
+                acc_o[i] += (od[i] - ev[i]).abs();
+            }
+            for i in 1..H {
+                acc_e[i] += (ev[i] - od[i - 1]).abs();
+            }
+        }
+    }
+    let xy = (0..K)
+        .map(|z| acc_xy[if z % 2 == 0 { z / 2 } else { H + z / 2 }])
+        .sum::<f32>();
+    let zs = (0..K)
+        .map(|z| {
+            if z % 2 == 0 {
+                acc_e[z / 2]
+            } else {
+                acc_o[z / 2]
+            }
+        })
+        .sum::<f32>();
+    0.25 * xy + zs
+}
+
 /// `out[z·P + p] = runs[p][z]` for the `P = runs.len()` depth runs of a group.
 fn transpose_runs<const K: usize>(runs: &[[f32; K]], out: &mut [f32]) {
     let p = runs.len();
@@ -1291,6 +1495,18 @@ mod tests {
         plan.forward_unchecked(&mut raw, &mut scratch);
         plan.forward_after_depth_haar_unchecked(&mut pre, &mut scratch);
         assert_eq!(raw, pre);
+        // the inverse without its last depth step, then that step, is the whole inverse
+        let mut whole = raw.clone();
+        plan.inverse_unchecked(&mut whole, &mut scratch);
+        plan.inverse_before_depth_haar_unchecked(&mut pre, &mut scratch);
+        for run in pre.chunks_exact_mut(k) {
+            let x = run.to_vec();
+            for o in 0..k / 2 {
+                run[2 * o] = hs * (x[o] + x[k / 2 + o]);
+                run[2 * o + 1] = hs * (x[o] - x[k / 2 + o]);
+            }
+        }
+        assert_eq!(whole, pre);
     }
 
     #[test]
@@ -1318,6 +1534,38 @@ mod tests {
                 let fast = aggregate(&est, s, clip, h, w, n, k, &m, &bi, &window, 0.3);
                 let generic = aggregate_impl(&est, s, clip, h, w, n, k, &m, bi.get(), &window, 0.3);
                 assert_eq!(fast, generic, "spun {} clip {clip}", s.is_some());
+            }
+        }
+        // volumes that still carry the depth Haar step, synthesised as they are read
+        let hs = std::f32::consts::FRAC_1_SQRT_2;
+        let haar = |v: &[f32]| -> Vec<f32> {
+            let mut out = v.to_vec();
+            for (run, src) in out.chunks_exact_mut(k).zip(v.chunks_exact(k)) {
+                for o in 0..k / 2 {
+                    run[o] = hs * (src[2 * o] + src[2 * o + 1]);
+                    run[k / 2 + o] = hs * (src[2 * o] - src[2 * o + 1]);
+                }
+            }
+            out
+        };
+        // the reference: the runs synthesised back exactly as the transform's last step does
+        let synth = |c: &[f32]| -> Vec<f32> {
+            let mut out = c.to_vec();
+            for (run, src) in out.chunks_exact_mut(k).zip(c.chunks_exact(k)) {
+                for o in 0..k / 2 {
+                    run[2 * o] = hs * (src[o] + src[k / 2 + o]);
+                    run[2 * o + 1] = hs * (src[o] - src[k / 2 + o]);
+                }
+            }
+            out
+        };
+        let (ce, cs) = (haar(&est), haar(&spun));
+        let (se, ss) = (synth(&ce), synth(&cs));
+        for s in [None, Some((&cs[..], &ss[..]))] {
+            for clip in [false, true] {
+                let fused = aggregate_8x16_haar(&ce, s.map(|p| p.0), clip, h, w, &m, &window, 0.3);
+                let plain = aggregate(&se, s.map(|p| p.1), clip, h, w, n, k, &m, &bi, &window, 0.3);
+                assert_eq!(fused, plain, "spun {} clip {clip}", s.is_some());
             }
         }
     }
