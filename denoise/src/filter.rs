@@ -328,12 +328,15 @@ impl Denoiser {
             }
         };
 
+        // the block norms of the padded frame, shared by the translations (rolled with it)
+        let norms = plan.matcher.norm_map(&padded);
         let per_shift: Vec<Vec<(Vec<f32>, Vec<f32>)>> = {
             use rayon::prelude::*;
             shifts
                 .par_iter()
                 .map(|&t| {
-                    self.one_translation(&plan, &padded, variance.as_deref(), t, sigma, alphas)
+                    let v = variance.as_deref();
+                    self.one_translation(&plan, &padded, &norms, v, t, sigma, alphas)
                 })
                 .collect::<Result<_, _>>()?
         };
@@ -403,10 +406,12 @@ impl Denoiser {
     /// With a per-pixel `variance` (padded frame), each coefficient is thresholded at α times
     /// its own σ (the variance volume assembled like the data, propagated exactly); `sigma`
     /// (then the RMS σ̂) only sets the aggregation ε.
+    #[allow(clippy::too_many_arguments)]
     fn one_translation(
         &self,
         plan: &FramePlan,
         padded: &[f32],
+        norms: &[f32],
         variance: Option<&[f32]>,
         t: usize,
         sigma: f32,
@@ -418,7 +423,9 @@ impl Denoiser {
         // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
         let g = roll2(padded, h, w, t, t);
         let gv = variance.map(|v| roll2(v, h, w, t, t));
-        let matches = plan.matcher.match_frame(&g);
+        let matches = plan
+            .matcher
+            .match_frame_with_norms(&g, &roll2(norms, h, w, t, t));
         let bi = LazyIndex::new(&matches, n, h, w);
         let transform = plan.transform(t);
         let shape = transform.shape();

@@ -190,11 +190,17 @@ impl Matcher {
 
     /// Match every non-overlapping tile of `frame` (row-major `rows × cols`, periodic).
     pub fn match_frame(&self, frame: &[f32]) -> Matches {
+        self.match_frame_with_norms(frame, &self.norm_map(frame))
+    }
+
+    /// [`Matcher::match_frame`] with the frame's [`Matcher::norm_map`] given (e.g. a norm map
+    /// rolled with the frame: the norms of a circularly shifted frame are those of the frame,
+    /// shifted, bit for bit). `norms` must have the frame's length.
+    pub fn match_frame_with_norms(&self, frame: &[f32], norms: &[f32]) -> Matches {
         let (h, w, n, k) = (self.rows, self.cols, self.block, self.k);
-        let norms = self.norm_map(frame);
         let (ext, ew) = self.extend(frame);
         // the norm map extended like the frame: window norms of a tile are plain sub-rows
-        let (norms_ext, _) = self.extend(&norms);
+        let (norms_ext, _) = self.extend(norms);
         let (ty, tx) = (h / n, w / n);
         let (my, mx) = self.win;
         // bits of a column index (the frame holds fewer than 2^31 pixels, as the u32 keys assume)
