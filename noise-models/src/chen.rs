@@ -189,9 +189,13 @@ impl Lags {
     #[inline]
     fn cov(&self, i: usize, j: usize) -> f64 {
         let p = self.p;
-        let (a, b) = (i / p, i % p);
-        let (c, e) = (j / p, j % p);
-        let halo = p - 1;
+        self.cov_at((i / p, i % p), (j / p, j % p))
+    }
+
+    /// [`Lags::cov`] between the patch offsets `(a, b)` and `(c, e)`.
+    #[inline]
+    fn cov_at(&self, (a, b): (usize, usize), (c, e): (usize, usize)) -> f64 {
+        let halo = self.p - 1;
         if c >= a {
             self.table[(c - a) * self.stride + (e + halo - b)]
         } else {
@@ -216,11 +220,13 @@ fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
     let hs = h + usize::from(centre);
     let mut sym = vec![0.0; hs * hs];
     let mut anti = vec![0.0; h * h];
+    // patch offsets (row, col) of every index, without a division per entry
+    let offsets: Vec<(usize, usize)> = (0..d).map(|i| (i / lags.p, i % lags.p)).collect();
     // Only the lower triangles are read by the eigenvalue routine.
     for i in 0..h {
         for j in 0..=i {
-            let direct = lags.cov(i, j);
-            let mirrored = lags.cov(i, d - 1 - j);
+            let direct = lags.cov_at(offsets[i], offsets[j]);
+            let mirrored = lags.cov_at(offsets[i], offsets[d - 1 - j]);
             sym[i * hs + j] = direct + mirrored;
             anti[i * h + j] = direct - mirrored;
         }
