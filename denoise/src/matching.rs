@@ -753,6 +753,39 @@ mod tests {
     }
 
     #[test]
+    fn inner_product_kernels_agree_bit_for_bit() {
+        // the runtime-dispatched kernel (AVX-512 where the CPU has it), the four-row blocking
+        // and the two-row one, against the scalar reference, on a window of 32 × 32 and 5 × 13
+        let (n, ew) = (8, 32 + 8 + 16);
+        let ext: Vec<f32> = (0..ew * ew)
+            .map(|i| ((i * 7919) % 1013) as f32 * 0.0137 - 5.0)
+            .collect();
+        let r: Vec<f32> = (0..n * n)
+            .map(|i| ((i * 31) % 17) as f32 * 0.21 - 1.3)
+            .collect();
+        for (my, mx) in [(32, 32), (5, 13)] {
+            let mut reference = vec![0f32; my * mx];
+            for i in 0..my {
+                for j in 0..mx {
+                    reference[i * mx + j] = direct_dot(&r, n, &ext, ew, 3 + i, 5 + j);
+                }
+            }
+            let mut a = vec![0f32; my * mx];
+            direct_inner_products(&r, n, &ext, ew, 3, 5, my, mx, &mut a);
+            let mut b = vec![0f32; my * mx];
+            inner_products_impl::<8, false>(&r, n, &ext, ew, 3, 5, my, mx, &mut b);
+            let mut c = vec![0f32; my * mx];
+            inner_products_impl::<8, true>(&r, n, &ext, ew, 3, 5, my, mx, &mut c);
+            let mut d = vec![0f32; my * mx];
+            inner_products_impl::<0, false>(&r, n, &ext, ew, 3, 5, my, mx, &mut d);
+            assert_eq!(a, reference);
+            assert_eq!(b, reference);
+            assert_eq!(c, reference);
+            assert_eq!(d, reference);
+        }
+    }
+
+    #[test]
     fn selection_equals_a_full_sort_with_ties() {
         let mut state = 12345u64;
         let mut rnd = move || {
