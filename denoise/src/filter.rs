@@ -365,19 +365,15 @@ impl Denoiser {
             }
         };
 
+        // the block norms of the padded frame, shared by the translations (rolled with it)
+        let norms = plan.matcher.norm_map(&padded);
         let per_shift: Vec<Vec<(Vec<f32>, Vec<f32>)>> = {
             use rayon::prelude::*;
             shifts
                 .par_iter()
                 .map(|&t| {
-                    self.one_translation(
-                        &plan,
-                        &padded,
-                        variance.as_deref(),
-                        t,
-                        (sigma, clip),
-                        alphas,
-                    )
+                    let v = variance.as_deref();
+                    self.one_translation(&plan, &padded, &norms, v, t, (sigma, clip), alphas)
                 })
                 .collect::<Result<_, _>>()?
         };
@@ -455,10 +451,12 @@ impl Denoiser {
     /// With a per-pixel `variance` (padded frame), each coefficient is thresholded at α times
     /// its own σ (the variance volume assembled like the data, propagated exactly); `sigma`
     /// (then the RMS σ̂) only sets the aggregation ε.
+    #[allow(clippy::too_many_arguments)]
     fn one_translation(
         &self,
         plan: &FramePlan,
         padded: &[f32],
+        norms: &[f32],
         variance: Option<&[f32]>,
         t: usize,
         (sigma, clip): (f32, bool),
@@ -470,8 +468,10 @@ impl Denoiser {
         // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
         let g = roll2(padded, h, w, t, t);
         let gv = variance.map(|v| roll2(v, h, w, t, t));
-        let matches = plan.matcher.match_frame(&g);
-        let bi = BlockIndex::new(&matches, n, h, w);
+        let matches = plan
+            .matcher
+            .match_frame_with_norms(&g, &roll2(norms, h, w, t, t));
+        let bi = LazyIndex::new(&matches, n, h, w);
         let transform = plan.transform(t);
         let shape = transform.shape();
         let len = shape.len();
@@ -481,13 +481,20 @@ impl Denoiser {
         } else {
             &[0]
         };
+        // the default geometry with a transform that starts by a Haar step along depth: that
+        // step is done while assembling, and its inverse while aggregating
+        let pre_haar = transform.leading_depth_haar() && n == 8 && k == 16 && h >= n && w >= n;
         let mut filtered: Vec<Vec<Vec<f32>>> = {
             use rayon::prelude::*;
             spins
                 .par_iter()
                 .map(|&spin| -> Result<Vec<Vec<f32>>, DenoiseError> {
                     let mut v = self.take(len);
-                    assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
+                    if pre_haar {
+                        assemble_8x16_haar(&g, h, w, &matches, &mut v, spin);
+                    } else {
+                        assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
+                    }
                     // per-coefficient σ: the variance volume with the same matches and shift
                     let sd = match &gv {
                         None => None,
@@ -505,7 +512,11 @@ impl Denoiser {
                     };
                     // a scratch of the transform's own length: no re-zeroing per call
                     let mut scratch = self.take(transform.scratch_len());
-                    transform.forward_unchecked(&mut v, &mut scratch);
+                    if pre_haar {
+                        transform.forward_after_depth_haar_unchecked(&mut v, &mut scratch);
+                    } else {
+                        transform.forward_unchecked(&mut v, &mut scratch);
+                    }
                     let mut out = Vec::with_capacity(alphas.len());
                     for (ai, &a) in alphas.iter().enumerate() {
                         let mut c = if ai + 1 == alphas.len() {
@@ -520,7 +531,12 @@ impl Denoiser {
                             Some(sd) => CoefficientNoise::PerCoefficient(sd),
                         };
                         transform.shrink(&mut c, noise, a as f32);
-                        transform.inverse_unchecked(&mut c, &mut scratch);
+                        if pre_haar {
+                            // the last depth step is undone by the aggregation as it reads
+                            transform.inverse_before_depth_haar_unchecked(&mut c, &mut scratch);
+                        } else {
+                            transform.inverse_unchecked(&mut c, &mut scratch);
+                        }
                         out.push(c);
                     }
                     self.give(scratch);
@@ -538,19 +554,23 @@ impl Denoiser {
             // the un-shifted average of the two spins and the clip are applied per group, as
             // aggregation reads it
             let spun = filtered.get(1).map(|f| &f[ai][..]);
-            let (num, wgt) = aggregate(
-                &est,
-                spun,
-                clip,
-                h,
-                w,
-                n,
-                k,
-                &matches,
-                &bi,
-                &self.window,
-                eps,
-            );
+            let (num, wgt) = if pre_haar {
+                aggregate_8x16_haar(&est, spun, clip, h, w, &matches, &self.window, eps)
+            } else {
+                aggregate(
+                    &est,
+                    spun,
+                    clip,
+                    h,
+                    w,
+                    n,
+                    k,
+                    &matches,
+                    &bi,
+                    &self.window,
+                    eps,
+                )
+            };
             self.give(est);
             // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
             let back = |v: &[f32]| roll2(v, h, w, h - t % h, w - t % w);
@@ -611,6 +631,33 @@ fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
     out
 }
 
+/// The [`BlockIndex`] of one translation's matches, built on first use (only the paths for
+/// other geometries than the fixed-size ones need it).
+struct LazyIndex<'a> {
+    m: &'a Matches,
+    n: usize,
+    h: usize,
+    w: usize,
+    index: std::sync::OnceLock<BlockIndex>,
+}
+
+impl<'a> LazyIndex<'a> {
+    fn new(m: &'a Matches, n: usize, h: usize, w: usize) -> Self {
+        LazyIndex {
+            m,
+            n,
+            h,
+            w,
+            index: std::sync::OnceLock::new(),
+        }
+    }
+
+    fn get(&self) -> &BlockIndex {
+        self.index
+            .get_or_init(|| BlockIndex::new(self.m, self.n, self.h, self.w))
+    }
+}
+
 /// Wrapped row and column indices of the `n` pixels of every matched block (tile-major, then
 /// block, then pixel), computed once per translation and shared by assembly and aggregation.
 struct BlockIndex {
@@ -664,7 +711,7 @@ fn assemble(
     w: usize,
     n: usize,
     m: &Matches,
-    bi: &BlockIndex,
+    bi: &LazyIndex<'_>,
     vol: &mut [f32],
     shift: usize,
 ) {
@@ -672,7 +719,108 @@ fn assemble(
     if n == 8 && m.k == 16 && h >= n && w >= n {
         assemble_fixed::<8, 16>(g, h, w, m, vol, shift)
     } else {
-        assemble_impl(g, h, w, n, m.k, m, bi, vol, shift)
+        assemble_impl(g, h, w, n, m.k, m, bi.get(), vol, shift)
+    }
+}
+
+/// [`assemble_fixed`] for 8×8 blocks and 16 per group, followed at every pixel by the Haar
+/// step of [`VolumeTransform::leading_depth_haar`] (depths 2o, 2o+1 → `h·(a + b)` at o,
+/// `h·(a − b)` at 8 + o), done on whole block rows before they are transposed into depth runs
+/// (vertical vector operations instead of shuffles within each run).
+fn assemble_8x16_haar(g: &[f32], h: usize, w: usize, m: &Matches, vol: &mut [f32], shift: usize) {
+    const N: usize = 8;
+    const K: usize = 16;
+    let ew = w + N - 1;
+    let mut ext = vec![0f32; (h + N - 1) * ew];
+    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
+        let src = &g[(u % h) * w..(u % h + 1) * w];
+        row[..w].copy_from_slice(src);
+        row[w..].copy_from_slice(&src[..N - 1]);
+    }
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    let hs = std::f32::consts::FRAC_1_SQRT_2;
+    let (ty, tx) = m.tiles;
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        let group = m.group(t);
+        // the blocks in depth order: with shift 1 the depth index moves by one
+        let offs: [usize; K] = std::array::from_fn(|z| {
+            let (my, mx) = group[(z + K - shift) % K];
+            my as usize * ew + mx as usize
+        });
+        for a in 0..N {
+            let mut lo = [[0f32; N]; K / 2];
+            let mut hi = [[0f32; N]; K / 2];
+            for o in 0..K / 2 {
+                let p: &[f32; N] = ext[offs[2 * o] + a * ew..][..N]
+                    .try_into()
+                    .expect("N values");
+                let q: &[f32; N] = ext[offs[2 * o + 1] + a * ew..][..N]
+                    .try_into()
+                    .expect("N values");
+                for b in 0..N {
+                    lo[o][b] = hs * (p[b] + q[b]);
+                    hi[o][b] = hs * (p[b] - q[b]);
+                }
+            }
+            let (lo, hi) = (transpose8x8(&lo), transpose8x8(&hi));
+            let y = wrap(py + a + shift, h);
+            for b in 0..N {
+                let x = wrap(px + b + shift, w);
+                let dst = &mut vol[(y * w + x) * K..][..K];
+                dst[..N].copy_from_slice(&lo[b]);
+                dst[N..].copy_from_slice(&hi[b]);
+            }
+        }
+    }
+}
+
+/// `out[j][i] = rows[i][j]` for an 8×8 block.
+#[inline(always)]
+fn transpose8x8(rows: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        use std::arch::x86_64::*;
+        let mut out = [[0f32; 8]; 8];
+        // SAFETY: AVX2 is enabled for the whole build (the `cfg` above), so the intrinsics can
+        // run; every load and store addresses one `[f32; 8]` of `rows` or `out` (8 values).
+        unsafe {
+            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(rows[i].as_ptr()));
+            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+            let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+            let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+            let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+            let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+            let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+            let v = [
+                _mm256_permute2f128_ps::<0x20>(u0, u4),
+                _mm256_permute2f128_ps::<0x20>(u1, u5),
+                _mm256_permute2f128_ps::<0x20>(u2, u6),
+                _mm256_permute2f128_ps::<0x20>(u3, u7),
+                _mm256_permute2f128_ps::<0x31>(u0, u4),
+                _mm256_permute2f128_ps::<0x31>(u1, u5),
+                _mm256_permute2f128_ps::<0x31>(u2, u6),
+                _mm256_permute2f128_ps::<0x31>(u3, u7),
+            ];
+            for (o, x) in out.iter_mut().zip(v) {
+                _mm256_storeu_ps(o.as_mut_ptr(), x);
+            }
+        }
+        out
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    {
+        std::array::from_fn(|j| std::array::from_fn(|i| rows[i][j]))
     }
 }
 
@@ -856,14 +1004,342 @@ fn aggregate(
     n: usize,
     k: usize,
     m: &Matches,
-    bi: &BlockIndex,
+    bi: &LazyIndex<'_>,
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
-    if n == 8 && k == 16 {
-        aggregate_impl(est, spun, clip, h, w, 8, 16, m, bi, window, eps)
+    if n == 8 && k == 16 && h >= n && w >= n {
+        aggregate_fixed::<8, 16>(est, spun, clip, h, w, m, window, eps)
     } else {
-        aggregate_impl(est, spun, clip, h, w, n, k, m, bi, window, eps)
+        aggregate_impl(est, spun, clip, h, w, n, k, m, bi.get(), window, eps)
+    }
+}
+
+/// [`aggregate_impl`] for `N × N` blocks and `K` per group (`N ≤ h, w`), with the same
+/// arithmetic in the same order: each pixel's depth run is averaged with the un-shifted spun
+/// run as one fixed-length vector operation, and block rows and cols are wrapped from the
+/// matched positions directly.
+#[allow(clippy::too_many_arguments)]
+fn aggregate_fixed<const N: usize, const K: usize>(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut num = vec![0f32; h * w];
+    let mut wgt = vec![0f32; h * w];
+    let (ty, tx) = m.tiles;
+    let mut group = vec![[0f32; K]; N * N];
+    let mut gt = vec![0f32; K * N * N];
+    let mut ww = vec![0f32; N * N];
+    let mut acc = vec![0f32; 2 * K];
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        for a in 0..N {
+            let y = py + a;
+            let src = &est[(y * w + px) * K..][..N * K];
+            let dst = &mut group[a * N..(a + 1) * N];
+            match spun {
+                Some(c) => {
+                    let ys = wrap(y + 1, h);
+                    for (b, (e, o)) in src.chunks_exact(K).zip(dst.iter_mut()).enumerate() {
+                        let xs = wrap(px + b + 1, w);
+                        let base = (ys * w + xs) * K;
+                        let e: &[f32; K] = e.try_into().expect("K values");
+                        // the spun run's depth index is one ahead (see unshift_average_pixel):
+                        // o[z] uses run[z + 1], and o[K − 1] run[0]. The K values from run[1]
+                        // are one unaligned vector (its last lane, the next run's first value,
+                        // is then replaced); the volume's last run has nothing after it
+                        if base + K < c.len() {
+                            let sv: &[f32; K] = c[base + 1..][..K].try_into().expect("K values");
+                            for z in 0..K {
+                                o[z] = (e[z] + sv[z]) * 0.5;
+                            }
+                        } else {
+                            for z in 0..K - 1 {
+                                o[z] = (e[z] + c[base + z + 1]) * 0.5;
+                            }
+                        }
+                        o[K - 1] = (e[K - 1] + c[base]) * 0.5;
+                        if clip {
+                            for v in o.iter_mut() {
+                                *v = v.max(0.0);
+                            }
+                        }
+                    }
+                }
+                None => {
+                    for (e, o) in src.chunks_exact(K).zip(dst.iter_mut()) {
+                        o.copy_from_slice(e);
+                        if clip {
+                            for v in o.iter_mut() {
+                                *v = v.max(0.0);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let wt = 1.0 / (tv3d(group.as_flattened(), N, K, &mut acc) + eps);
+        for (o, &wv) in ww.iter_mut().zip(window) {
+            *o = wt * wv;
+        }
+        // [a][b][z] → [z][a][b], so each block row is contiguous
+        transpose_runs::<K>(&group, &mut gt);
+        for (z, &(my, mx)) in m.group(t).iter().enumerate() {
+            let (my, mx) = (my as usize, mx as usize);
+            let contiguous = mx + N <= w;
+            for a in 0..N {
+                let row = wrap(my + a, h) * w;
+                let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
+                let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
+                if contiguous {
+                    let o: &mut [f32; N] =
+                        (&mut num[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b] * blk[b];
+                    }
+                    let o: &mut [f32; N] =
+                        (&mut wgt[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b];
+                    }
+                } else {
+                    for b in 0..N {
+                        let i = row + wrap(mx + b, w);
+                        num[i] += win[b] * blk[b];
+                        wgt[i] += win[b];
+                    }
+                }
+            }
+        }
+    }
+    (num, wgt)
+}
+
+/// [`aggregate_fixed`] for 8×8 blocks and 16 per group, on volumes whose depth runs still have
+/// the Haar step of [`VolumeTransform::leading_depth_haar`] (as
+/// `inverse_before_depth_haar_unchecked` leaves them): each run is synthesised here, with the
+/// arithmetic of the transform's own last step, into its even depths (`h·(s + d)`) and odd
+/// depths (`h·(s − d)`), which the group keeps apart (`[even | odd]`): the cycle-spin average of
+/// depth z with the spun depth z + 1 is then a vertical operation, and the TV and the
+/// transposition read that order. Same results as the synthesis followed by [`aggregate_fixed`].
+#[allow(clippy::too_many_arguments)]
+fn aggregate_8x16_haar(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    const N: usize = 8;
+    const K: usize = 16;
+    const H: usize = K / 2;
+    let hs = std::f32::consts::FRAC_1_SQRT_2;
+    let mut num = vec![0f32; h * w];
+    let mut wgt = vec![0f32; h * w];
+    let (ty, tx) = m.tiles;
+    let mut group = vec![[0f32; K]; N * N];
+    let mut gt = vec![0f32; K * N * N];
+    let mut ww = vec![0f32; N * N];
+    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+    for t in 0..ty * tx {
+        let (py, px) = ((t / tx) * N, (t % tx) * N);
+        for a in 0..N {
+            let y = py + a;
+            let src = &est[(y * w + px) * K..][..N * K];
+            let ys = wrap(y + 1, h);
+            for (b, (e, o)) in src
+                .chunks_exact(K)
+                .zip(group[a * N..].iter_mut())
+                .enumerate()
+            {
+                let (el, eh) = e.split_at(H);
+                let el: &[f32; H] = el.try_into().expect("H values");
+                let eh: &[f32; H] = eh.try_into().expect("H values");
+                // even and odd depths of this pixel's run
+                let mut ev = [0f32; H];
+                let mut od = [0f32; H];
+                for i in 0..H {
+                    ev[i] = hs * (el[i] + eh[i]);
+                    od[i] = hs * (el[i] - eh[i]);
+                }
+                if let Some(c) = spun {
+                    // spun depth z + 1: its odd depths for z = 2i, its even depths i + 1
+                    // (mod H) for z = 2i + 1
+                    let xs = wrap(px + b + 1, w);
+                    let base = (ys * w + xs) * K;
+                    let sl: &[f32; H] = c[base..][..H].try_into().expect("H values");
+                    let sh: &[f32; H] = c[base + H..][..H].try_into().expect("H values");
+                    let last = (od[H - 1] + hs * (sl[0] + sh[0])) * 0.5;
+                    for i in 0..H {
+                        ev[i] = (ev[i] + hs * (sl[i] - sh[i])) * 0.5;
+                    }
+                    if base + K < c.len() {
+                        // from one value on: lane H − 1 (the next run's value) is replaced
+                        let s1: &[f32; H] = c[base + 1..][..H].try_into().expect("H values");
+                        let s2: &[f32; H] = c[base + H + 1..][..H].try_into().expect("H values");
+                        for i in 0..H {
+                            od[i] = (od[i] + hs * (s1[i] + s2[i])) * 0.5;
+                        }
+                    } else {
+                        for i in 0..H - 1 {
+                            od[i] = (od[i] + hs * (sl[i + 1] + sh[i + 1])) * 0.5;
+                        }
+                    }
+                    od[H - 1] = last;
+                }
+                if clip {
+                    for i in 0..H {
+                        ev[i] = ev[i].max(0.0);
+                        od[i] = od[i].max(0.0);
+                    }
+                }
+                o[..H].copy_from_slice(&ev);
+                o[H..].copy_from_slice(&od);
+            }
+        }
+        let wt = 1.0 / (tv3d_split(group.as_flattened(), N) + eps);
+        for (o, &wv) in ww.iter_mut().zip(window) {
+            *o = wt * wv;
+        }
+        // [a][b][even | odd] → [z][a][b]
+        for (a, row) in group.chunks_exact(N).enumerate() {
+            for half in 0..2 {
+                let blk: [[f32; 8]; 8] = std::array::from_fn(|b| {
+                    row[b][half * H..half * H + H].try_into().expect("8 values")
+                });
+                let tr = transpose8x8(&blk);
+                for (i, v) in tr.iter().enumerate() {
+                    let z = 2 * i + half;
+                    gt[(z * N + a) * N..][..N].copy_from_slice(v);
+                }
+            }
+        }
+        for (z, &(my, mx)) in m.group(t).iter().enumerate() {
+            let (my, mx) = (my as usize, mx as usize);
+            let contiguous = mx + N <= w;
+            for a in 0..N {
+                let row = wrap(my + a, h) * w;
+                let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
+                let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
+                if contiguous {
+                    let o: &mut [f32; N] =
+                        (&mut num[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b] * blk[b];
+                    }
+                    let o: &mut [f32; N] =
+                        (&mut wgt[row + mx..][..N]).try_into().expect("N values");
+                    for b in 0..N {
+                        o[b] += win[b];
+                    }
+                } else {
+                    for b in 0..N {
+                        let i = row + wrap(mx + b, w);
+                        num[i] += win[b] * blk[b];
+                        wgt[i] += win[b];
+                    }
+                }
+            }
+        }
+    }
+    (num, wgt)
+}
+
+/// [`tv3d`] of a group of `n × n` runs of 16 that hold the even depths, then the odd ones
+/// (`[even | odd]`, see [`aggregate_8x16_haar`]): the same sums in the same order.
+#[inline(always)]
+fn tv3d_split(group: &[f32], n: usize) -> f32 {
+    const K: usize = 16;
+    const H: usize = K / 2;
+    // lanes in the group's order: lane z/2 holds even depth z, lane H + z/2 odd depth z
+    let mut acc_xy = [0f32; K];
+    // depth differences at z = 2i + 1 (odd − even) and z = 2i, i ≥ 1 (even − previous odd);
+    // lane 0 of `acc_e` (z = 0) stays 0, as in `tv3d`
+    let mut acc_o = [0f32; H];
+    let mut acc_e = [0f32; H];
+    let at = |a: usize, b: usize| -> &[f32; K] {
+        group[(a * n + b) * K..][..K].try_into().expect("K values")
+    };
+    #[inline(always)]
+    fn third(acc: &mut [f32; 16], p: &[f32; 16], q: &[f32; 16], r: &[f32; 16], s: &[f32; 16]) {
+        for z in 0..16 {
+            acc[z] += (s[z] - 3.0 * r[z] + 3.0 * q[z] - p[z]).abs();
+        }
+    }
+    for a in 0..n {
+        for b in 0..n.saturating_sub(3) {
+            third(
+                &mut acc_xy,
+                at(a, b),
+                at(a, b + 1),
+                at(a, b + 2),
+                at(a, b + 3),
+            );
+            third(
+                &mut acc_xy,
+                at(b, a),
+                at(b + 1, a),
+                at(b + 2, a),
+                at(b + 3, a),
+            );
+        }
+        for b in 0..n {
+            let (ev, od) = at(a, b).split_at(H);
+            for i in 0..H {
+                acc_o[i] += (od[i] - ev[i]).abs();
+            }
+            for i in 1..H {
+                acc_e[i] += (ev[i] - od[i - 1]).abs();
+            }
+        }
+    }
+    let xy = (0..K)
+        .map(|z| acc_xy[if z % 2 == 0 { z / 2 } else { H + z / 2 }])
+        .sum::<f32>();
+    let zs = (0..K)
+        .map(|z| {
+            if z % 2 == 0 {
+                acc_e[z / 2]
+            } else {
+                acc_o[z / 2]
+            }
+        })
+        .sum::<f32>();
+    0.25 * xy + zs
+}
+
+/// `out[z·P + p] = runs[p][z]` for the `P = runs.len()` depth runs of a group.
+fn transpose_runs<const K: usize>(runs: &[[f32; K]], out: &mut [f32]) {
+    let p = runs.len();
+    if K == 16 && p == 64 {
+        // 8×8 groups: blocks of 8 runs × 8 depths
+        for (a, row) in runs.chunks_exact(8).enumerate() {
+            for zh in 0..2 {
+                let blk: [[f32; 8]; 8] = std::array::from_fn(|b| {
+                    row[b][zh * 8..zh * 8 + 8].try_into().expect("8 values")
+                });
+                let t = transpose8x8(&blk);
+                for (i, v) in t.iter().enumerate() {
+                    out[(zh * 8 + i) * 64 + a * 8..][..8].copy_from_slice(v);
+                }
+            }
+        }
+        return;
+    }
+    for (ab, g) in runs.iter().enumerate() {
+        for (z, v) in g.iter().enumerate() {
+            out[z * p + ab] = *v;
+        }
     }
 }
 
@@ -1011,13 +1487,137 @@ mod tests {
             tiles: (h / n, w / n),
             positions,
         };
-        let bi = BlockIndex::new(&m, n, h, w);
+        let bi = LazyIndex::new(&m, n, h, w);
         for shift in [0, 1] {
             let mut fast = vec![0f32; h * w * k];
             let mut generic = vec![1f32; h * w * k];
             assemble(&g, h, w, n, &m, &bi, &mut fast, shift);
-            assemble_impl(&g, h, w, n, k, &m, &bi, &mut generic, shift);
+            assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut generic, shift);
             assert_eq!(fast, generic, "shift {shift}");
+        }
+    }
+
+    #[test]
+    fn assembly_with_the_depth_haar_step_equals_assembly_then_the_step() {
+        let (h, w, n, k) = (16, 24, 8, 16);
+        let g: Vec<f32> = (0..h * w)
+            .map(|i| (i * 7 % 23) as f32 * 0.61 - 3.5)
+            .collect();
+        let positions = (0..(h / n) * (w / n) * k)
+            .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
+            .collect();
+        let m = Matches {
+            k,
+            tiles: (h / n, w / n),
+            positions,
+        };
+        let bi = LazyIndex::new(&m, n, h, w);
+        let hs = std::f32::consts::FRAC_1_SQRT_2;
+        for shift in [0, 1] {
+            let mut fused = vec![0f32; h * w * k];
+            let mut plain = vec![1f32; h * w * k];
+            assemble_8x16_haar(&g, h, w, &m, &mut fused, shift);
+            assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut plain, shift);
+            for run in plain.chunks_exact_mut(k) {
+                let x = run.to_vec();
+                for o in 0..k / 2 {
+                    run[o] = hs * (x[2 * o] + x[2 * o + 1]);
+                    run[k / 2 + o] = hs * (x[2 * o] - x[2 * o + 1]);
+                }
+            }
+            assert_eq!(fused, plain, "shift {shift}");
+        }
+        // and the transform's forward from there equals the whole forward
+        let shape = VolumeShape {
+            depth: k,
+            rows: h,
+            cols: w,
+        };
+        let plan = tetrad_bases::BasisKind::Bior15
+            .build(n, 3, 3)
+            .plan(shape)
+            .unwrap();
+        assert!(plan.leading_depth_haar());
+        let mut raw = vec![0f32; shape.len()];
+        assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut raw, 0);
+        let mut pre = vec![0f32; shape.len()];
+        assemble_8x16_haar(&g, h, w, &m, &mut pre, 0);
+        let mut scratch = Vec::new();
+        plan.forward_unchecked(&mut raw, &mut scratch);
+        plan.forward_after_depth_haar_unchecked(&mut pre, &mut scratch);
+        assert_eq!(raw, pre);
+        // the inverse without its last depth step, then that step, is the whole inverse
+        let mut whole = raw.clone();
+        plan.inverse_unchecked(&mut whole, &mut scratch);
+        plan.inverse_before_depth_haar_unchecked(&mut pre, &mut scratch);
+        for run in pre.chunks_exact_mut(k) {
+            let x = run.to_vec();
+            for o in 0..k / 2 {
+                run[2 * o] = hs * (x[o] + x[k / 2 + o]);
+                run[2 * o + 1] = hs * (x[o] - x[k / 2 + o]);
+            }
+        }
+        assert_eq!(whole, pre);
+    }
+
+    #[test]
+    fn fixed_size_aggregation_equals_the_generic_one() {
+        // blocks wrapping at the bottom and right edges, negative values (clip), both spins
+        let (h, w, n, k) = (16, 24, 8, 16);
+        let positions = (0..(h / n) * (w / n) * k)
+            .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
+            .collect();
+        let m = Matches {
+            k,
+            tiles: (h / n, w / n),
+            positions,
+        };
+        let vol = |seed: usize| -> Vec<f32> {
+            (0..h * w * k)
+                .map(|i| ((i * 7 + seed) % 29) as f32 * 0.37 - 2.0)
+                .collect()
+        };
+        let (est, spun) = (vol(1), vol(5));
+        let window: Vec<f32> = (0..n * n).map(|i| 0.2 + (i % 5) as f32 * 0.1).collect();
+        let bi = LazyIndex::new(&m, n, h, w);
+        for s in [None, Some(&spun[..])] {
+            for clip in [false, true] {
+                let fast = aggregate(&est, s, clip, h, w, n, k, &m, &bi, &window, 0.3);
+                let generic = aggregate_impl(&est, s, clip, h, w, n, k, &m, bi.get(), &window, 0.3);
+                assert_eq!(fast, generic, "spun {} clip {clip}", s.is_some());
+            }
+        }
+        // volumes that still carry the depth Haar step, synthesised as they are read
+        let hs = std::f32::consts::FRAC_1_SQRT_2;
+        let haar = |v: &[f32]| -> Vec<f32> {
+            let mut out = v.to_vec();
+            for (run, src) in out.chunks_exact_mut(k).zip(v.chunks_exact(k)) {
+                for o in 0..k / 2 {
+                    run[o] = hs * (src[2 * o] + src[2 * o + 1]);
+                    run[k / 2 + o] = hs * (src[2 * o] - src[2 * o + 1]);
+                }
+            }
+            out
+        };
+        // the reference: the runs synthesised back exactly as the transform's last step does
+        let synth = |c: &[f32]| -> Vec<f32> {
+            let mut out = c.to_vec();
+            for (run, src) in out.chunks_exact_mut(k).zip(c.chunks_exact(k)) {
+                for o in 0..k / 2 {
+                    run[2 * o] = hs * (src[o] + src[k / 2 + o]);
+                    run[2 * o + 1] = hs * (src[o] - src[k / 2 + o]);
+                }
+            }
+            out
+        };
+        let (ce, cs) = (haar(&est), haar(&spun));
+        let (se, ss) = (synth(&ce), synth(&cs));
+        for s in [None, Some((&cs[..], &ss[..]))] {
+            for clip in [false, true] {
+                let fused = aggregate_8x16_haar(&ce, s.map(|p| p.0), clip, h, w, &m, &window, 0.3);
+                let plain = aggregate(&se, s.map(|p| p.1), clip, h, w, n, k, &m, &bi, &window, 0.3);
+                assert_eq!(fused, plain, "spun {} clip {clip}", s.is_some());
+            }
         }
     }
 
@@ -1038,7 +1638,7 @@ mod tests {
         };
         let mut v0 = vec![0f32; shape.len()];
         let mut v1 = vec![0f32; shape.len()];
-        let bi = BlockIndex::new(&m, n, h, w);
+        let bi = LazyIndex::new(&m, n, h, w);
         assemble(&g, h, w, n, &m, &bi, &mut v0, 0);
         assemble(&g, h, w, n, &m, &bi, &mut v1, 1);
         assert_ne!(v0, v1);

@@ -190,11 +190,17 @@ impl Matcher {
 
     /// Match every non-overlapping tile of `frame` (row-major `rows × cols`, periodic).
     pub fn match_frame(&self, frame: &[f32]) -> Matches {
+        self.match_frame_with_norms(frame, &self.norm_map(frame))
+    }
+
+    /// [`Matcher::match_frame`] with the frame's [`Matcher::norm_map`] given (e.g. a norm map
+    /// rolled with the frame: the norms of a circularly shifted frame are those of the frame,
+    /// shifted, bit for bit). `norms` must have the frame's length.
+    pub fn match_frame_with_norms(&self, frame: &[f32], norms: &[f32]) -> Matches {
         let (h, w, n, k) = (self.rows, self.cols, self.block, self.k);
-        let norms = self.norm_map(frame);
         let (ext, ew) = self.extend(frame);
         // the norm map extended like the frame: window norms of a tile are plain sub-rows
-        let (norms_ext, _) = self.extend(&norms);
+        let (norms_ext, _) = self.extend(norms);
         let (ty, tx) = (h / n, w / n);
         let (my, mx) = self.win;
         // bits of a column index (the frame holds fewer than 2^31 pixels, as the u32 keys assume)
@@ -335,17 +341,43 @@ fn direct_inner_products(
 ) {
     // the default block size gets constant loop bounds (fully unrolled tap loop)
     if n == 8 {
-        inner_products_impl::<8>(r, 8, ext, ew, py, px, my, mx, ip)
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above), the only requirement of
+            // the `target_feature` function; it is otherwise safe code (bounds-checked slices).
+            unsafe { inner_products_8_avx512(r, ext, ew, py, px, my, mx, ip) };
+            return;
+        }
+        inner_products_impl::<8, false>(r, 8, ext, ew, py, px, my, mx, ip)
     } else {
-        inner_products_impl::<0>(r, n, ext, ew, py, px, my, mx, ip)
+        inner_products_impl::<0, false>(r, n, ext, ew, py, px, my, mx, ip)
     }
 }
 
+/// [`inner_products_impl`] for 8×8 blocks compiled for AVX-512: 512-bit FMAs (the same fused
+/// multiply-adds in the same order, so the same results) and four window rows at a time, which
+/// keeps 8 accumulation chains of 16 lanes in flight.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+fn inner_products_8_avx512(
+    r: &[f32],
+    ext: &[f32],
+    ew: usize,
+    py: usize,
+    px: usize,
+    my: usize,
+    mx: usize,
+    ip: &mut [f32],
+) {
+    inner_products_impl::<8, true>(r, 8, ext, ew, py, px, my, mx, ip)
+}
+
 /// [`direct_inner_products`] with the block size `N` fixed at compile time (`N` = 0: `n` given
-/// at run time).
+/// at run time); `QUAD`: blocks of four window rows first (for 512-bit vectors).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn inner_products_impl<const N: usize>(
+fn inner_products_impl<const N: usize, const QUAD: bool>(
     r: &[f32],
     n: usize,
     ext: &[f32],
@@ -358,6 +390,19 @@ fn inner_products_impl<const N: usize>(
 ) {
     let n = if N > 0 { N } else { n };
     let mut i = 0;
+    // whole window rows of 32-column blocks, four rows at a time
+    if QUAD && mx.is_multiple_of(32) {
+        while i + 4 <= my {
+            for j0 in (0..mx).step_by(32) {
+                let (o0, rest) = ip[i * mx..].split_at_mut(mx);
+                let (o1, rest) = rest.split_at_mut(mx);
+                let (o2, o3) = rest.split_at_mut(mx);
+                let outs = [&mut o0[j0..], &mut o1[j0..], &mut o2[j0..], &mut o3[j0..]];
+                dot_block4::<32>(r, n, ext, ew, py + i, px + j0, outs);
+            }
+            i += 4;
+        }
+    }
     // two rows at a time: 8 independent FMA chains hide the FMA latency
     while i + 2 <= my {
         let mut j0 = 0;
@@ -421,6 +466,44 @@ fn dot_block2<const L: usize>(
     }
     out0[..L].copy_from_slice(&acc0);
     out1[..L].copy_from_slice(&acc1);
+}
+
+/// [`dot_block`] for four consecutive window rows at once (same per-element arithmetic).
+#[inline(always)]
+fn dot_block4<const L: usize>(
+    r: &[f32],
+    n: usize,
+    ext: &[f32],
+    ew: usize,
+    y: usize,
+    x: usize,
+    out: [&mut [f32]; 4],
+) {
+    let (mut acc0, mut acc1, mut acc2, mut acc3) = ([0f32; L], [0f32; L], [0f32; L], [0f32; L]);
+    for a in 0..n {
+        let ra = &r[a * n..(a + 1) * n];
+        let row0 = &ext[(y + a) * ew + x..][..L + n - 1];
+        let row1 = &ext[(y + 1 + a) * ew + x..][..L + n - 1];
+        let row2 = &ext[(y + 2 + a) * ew + x..][..L + n - 1];
+        let row3 = &ext[(y + 3 + a) * ew + x..][..L + n - 1];
+        for (b, &c) in ra.iter().enumerate() {
+            let e0: &[f32; L] = row0[b..b + L].try_into().expect("L values");
+            let e1: &[f32; L] = row1[b..b + L].try_into().expect("L values");
+            let e2: &[f32; L] = row2[b..b + L].try_into().expect("L values");
+            let e3: &[f32; L] = row3[b..b + L].try_into().expect("L values");
+            for l in 0..L {
+                acc0[l] = c.mul_add(e0[l], acc0[l]);
+                acc1[l] = c.mul_add(e1[l], acc1[l]);
+                acc2[l] = c.mul_add(e2[l], acc2[l]);
+                acc3[l] = c.mul_add(e3[l], acc3[l]);
+            }
+        }
+    }
+    let [o0, o1, o2, o3] = out;
+    o0[..L].copy_from_slice(&acc0);
+    o1[..L].copy_from_slice(&acc1);
+    o2[..L].copy_from_slice(&acc2);
+    o3[..L].copy_from_slice(&acc3);
 }
 
 /// `L` consecutive inner products held in registers (independent accumulation chains).
@@ -667,6 +750,39 @@ mod tests {
         all.sort_unstable();
         all.truncate(keep);
         all
+    }
+
+    #[test]
+    fn inner_product_kernels_agree_bit_for_bit() {
+        // the runtime-dispatched kernel (AVX-512 where the CPU has it), the four-row blocking
+        // and the two-row one, against the scalar reference, on a window of 32 × 32 and 5 × 13
+        let (n, ew) = (8, 32 + 8 + 16);
+        let ext: Vec<f32> = (0..ew * ew)
+            .map(|i| ((i * 7919) % 1013) as f32 * 0.0137 - 5.0)
+            .collect();
+        let r: Vec<f32> = (0..n * n)
+            .map(|i| ((i * 31) % 17) as f32 * 0.21 - 1.3)
+            .collect();
+        for (my, mx) in [(32, 32), (5, 13)] {
+            let mut reference = vec![0f32; my * mx];
+            for i in 0..my {
+                for j in 0..mx {
+                    reference[i * mx + j] = direct_dot(&r, n, &ext, ew, 3 + i, 5 + j);
+                }
+            }
+            let mut a = vec![0f32; my * mx];
+            direct_inner_products(&r, n, &ext, ew, 3, 5, my, mx, &mut a);
+            let mut b = vec![0f32; my * mx];
+            inner_products_impl::<8, false>(&r, n, &ext, ew, 3, 5, my, mx, &mut b);
+            let mut c = vec![0f32; my * mx];
+            inner_products_impl::<8, true>(&r, n, &ext, ew, 3, 5, my, mx, &mut c);
+            let mut d = vec![0f32; my * mx];
+            inner_products_impl::<0, false>(&r, n, &ext, ew, 3, 5, my, mx, &mut d);
+            assert_eq!(a, reference);
+            assert_eq!(b, reference);
+            assert_eq!(c, reference);
+            assert_eq!(d, reference);
+        }
     }
 
     #[test]

@@ -118,30 +118,61 @@ impl Lags {
         for r in 0..rows {
             let src = &centred[r * cols..(r + 1) * cols];
             let dst = &mut ext[r * width..(r + 1) * width];
-            for (k, slot) in dst.iter_mut().enumerate() {
-                // (k − halo) mod cols, with k + cols − halo ≥ 0 because cols ≥ p > halo.
-                *slot = src[(k + cols - halo) % cols];
+            // dst[k] = src[(k − halo) mod cols] (k + cols − halo ≥ 0 because cols ≥ p > halo),
+            // as runs of whole periods
+            let mut from = cols - halo;
+            let mut pos = 0;
+            while pos < width {
+                let len = (cols - from).min(width - pos);
+                dst[pos..pos + len].copy_from_slice(&src[from..from + len]);
+                pos += len;
+                from = 0;
             }
         }
 
         // For a fixed row pair, `LAG_BLOCK` neighbouring shifts are accumulated together so
-        // that each a[c] is loaded once and the accumulators stay in registers.
+        // that each a[c] is loaded once and the accumulators stay in registers. Every
+        // (row lag u, block of shifts) is a "job"; `JOBS` jobs run side by side over the
+        // columns (independent addition chains: the loop is not bound by the add latency).
+        // Each entry is still the sum over rows r, in order, of the sum over columns c, in
+        // order, of the rounded products.
+        const JOBS: usize = 4;
+        let blocks = stride / LAG_BLOCK;
+        let jobs: Vec<(usize, usize)> = (0..p)
+            .flat_map(|u| (0..blocks).map(move |block| (u, block)))
+            .collect();
         let mut table = vec![0.0; p * stride];
-        for u in 0..p {
-            let acc_row = &mut table[u * stride..(u + 1) * stride];
-            for r in 0..rows {
-                let a = &centred[r * cols..(r + 1) * cols];
-                let r2 = (r + u) % rows;
-                let b = &ext[r2 * width..(r2 + 1) * width];
-                for (block, out) in acc_row.chunks_exact_mut(LAG_BLOCK).enumerate() {
-                    let b = &b[block * LAG_BLOCK..];
-                    let mut acc = [0.0f64; LAG_BLOCK];
-                    for (c, &ac) in a.iter().enumerate() {
-                        let window = &b[c..c + LAG_BLOCK];
-                        for (slot, &bv) in acc.iter_mut().zip(window) {
-                            *slot += ac * bv;
-                        }
+        for r in 0..rows {
+            let a = &centred[r * cols..(r + 1) * cols];
+            for chunk in jobs.chunks(JOBS) {
+                // the windows of the jobs (a job past the end repeats the first, discarded)
+                let win: [&[f64]; JOBS] = std::array::from_fn(|j| {
+                    let (u, block) = chunk[j.min(chunk.len() - 1)];
+                    let r2 = (r + u) % rows;
+                    &ext[r2 * width + block * LAG_BLOCK..(r2 + 1) * width]
+                });
+                // slices of exactly the length read: the bounds checks fold away
+                let n = cols + LAG_BLOCK - 1;
+                let (w0, w1, w2, w3) = (&win[0][..n], &win[1][..n], &win[2][..n], &win[3][..n]);
+                let mut acc0 = [0.0f64; LAG_BLOCK];
+                let mut acc1 = [0.0f64; LAG_BLOCK];
+                let mut acc2 = [0.0f64; LAG_BLOCK];
+                let mut acc3 = [0.0f64; LAG_BLOCK];
+                for (c, &ac) in a.iter().enumerate() {
+                    let b0: &[f64; LAG_BLOCK] = w0[c..c + LAG_BLOCK].try_into().expect("block");
+                    let b1: &[f64; LAG_BLOCK] = w1[c..c + LAG_BLOCK].try_into().expect("block");
+                    let b2: &[f64; LAG_BLOCK] = w2[c..c + LAG_BLOCK].try_into().expect("block");
+                    let b3: &[f64; LAG_BLOCK] = w3[c..c + LAG_BLOCK].try_into().expect("block");
+                    for l in 0..LAG_BLOCK {
+                        acc0[l] += ac * b0[l];
+                        acc1[l] += ac * b1[l];
+                        acc2[l] += ac * b2[l];
+                        acc3[l] += ac * b3[l];
                     }
+                }
+                let acc = [acc0, acc1, acc2, acc3];
+                for (&(u, block), acc) in chunk.iter().zip(&acc) {
+                    let out = &mut table[u * stride + block * LAG_BLOCK..][..LAG_BLOCK];
                     for (o, v) in out.iter_mut().zip(acc) {
                         *o += v;
                     }
@@ -158,9 +189,13 @@ impl Lags {
     #[inline]
     fn cov(&self, i: usize, j: usize) -> f64 {
         let p = self.p;
-        let (a, b) = (i / p, i % p);
-        let (c, e) = (j / p, j % p);
-        let halo = p - 1;
+        self.cov_at((i / p, i % p), (j / p, j % p))
+    }
+
+    /// [`Lags::cov`] between the patch offsets `(a, b)` and `(c, e)`.
+    #[inline]
+    fn cov_at(&self, (a, b): (usize, usize), (c, e): (usize, usize)) -> f64 {
+        let halo = self.p - 1;
         if c >= a {
             self.table[(c - a) * self.stride + (e + halo - b)]
         } else {
@@ -185,11 +220,13 @@ fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
     let hs = h + usize::from(centre);
     let mut sym = vec![0.0; hs * hs];
     let mut anti = vec![0.0; h * h];
+    // patch offsets (row, col) of every index, without a division per entry
+    let offsets: Vec<(usize, usize)> = (0..d).map(|i| (i / lags.p, i % lags.p)).collect();
     // Only the lower triangles are read by the eigenvalue routine.
     for i in 0..h {
         for j in 0..=i {
-            let direct = lags.cov(i, j);
-            let mirrored = lags.cov(i, d - 1 - j);
+            let direct = lags.cov_at(offsets[i], offsets[j]);
+            let mirrored = lags.cov_at(offsets[i], offsets[d - 1 - j]);
             sym[i * hs + j] = direct + mirrored;
             anti[i * h + j] = direct - mirrored;
         }
