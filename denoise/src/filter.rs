@@ -1091,35 +1091,55 @@ fn aggregate_fixed<const N: usize, const K: usize>(
         }
         // [a][b][z] → [z][a][b], so each block row is contiguous
         transpose_runs::<K>(&group, &mut gt);
-        for (z, &(my, mx)) in m.group(t).iter().enumerate() {
-            let (my, mx) = (my as usize, mx as usize);
-            let contiguous = mx + N <= w;
-            for a in 0..N {
-                let row = wrap(my + a, h) * w;
-                let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
-                let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
-                if contiguous {
-                    let o: &mut [f32; N] =
-                        (&mut num[row + mx..][..N]).try_into().expect("N values");
-                    for b in 0..N {
-                        o[b] += win[b] * blk[b];
-                    }
-                    let o: &mut [f32; N] =
-                        (&mut wgt[row + mx..][..N]).try_into().expect("N values");
-                    for b in 0..N {
-                        o[b] += win[b];
-                    }
-                } else {
-                    for b in 0..N {
-                        let i = row + wrap(mx + b, w);
-                        num[i] += win[b] * blk[b];
-                        wgt[i] += win[b];
-                    }
+        scatter_group::<N>(m.group(t), &gt, &ww, (h, w), &mut num, &mut wgt);
+    }
+    (num, wgt)
+}
+
+/// `i mod len` for `i < 2·len`.
+#[inline(always)]
+fn wrap_once(i: usize, len: usize) -> usize {
+    if i >= len { i - len } else { i }
+}
+
+/// Add one filtered group back into the aggregation images: block `z` of `gt` (`[z][a][b]`,
+/// rows contiguous) at its matched position `group[z]`, weighted by `ww` (`[a][b]`), with
+/// periodic wrap; `num += ww·block`, `wgt += ww`.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn scatter_group<const N: usize>(
+    group: &[(u32, u32)],
+    gt: &[f32],
+    ww: &[f32],
+    (h, w): (usize, usize),
+    num: &mut [f32],
+    wgt: &mut [f32],
+) {
+    for (z, &(my, mx)) in group.iter().enumerate() {
+        let (my, mx) = (my as usize, mx as usize);
+        let contiguous = mx + N <= w;
+        for a in 0..N {
+            let row = wrap_once(my + a, h) * w;
+            let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
+            let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
+            if contiguous {
+                let o: &mut [f32; N] = (&mut num[row + mx..][..N]).try_into().expect("N values");
+                for b in 0..N {
+                    o[b] += win[b] * blk[b];
+                }
+                let o: &mut [f32; N] = (&mut wgt[row + mx..][..N]).try_into().expect("N values");
+                for b in 0..N {
+                    o[b] += win[b];
+                }
+            } else {
+                for b in 0..N {
+                    let i = row + wrap_once(mx + b, w);
+                    num[i] += win[b] * blk[b];
+                    wgt[i] += win[b];
                 }
             }
         }
     }
-    (num, wgt)
 }
 
 /// [`aggregate_fixed`] for 8×8 blocks and 16 per group, on volumes whose depth runs still have
@@ -1224,33 +1244,7 @@ fn aggregate_8x16_haar(
                 }
             }
         }
-        for (z, &(my, mx)) in m.group(t).iter().enumerate() {
-            let (my, mx) = (my as usize, mx as usize);
-            let contiguous = mx + N <= w;
-            for a in 0..N {
-                let row = wrap(my + a, h) * w;
-                let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
-                let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
-                if contiguous {
-                    let o: &mut [f32; N] =
-                        (&mut num[row + mx..][..N]).try_into().expect("N values");
-                    for b in 0..N {
-                        o[b] += win[b] * blk[b];
-                    }
-                    let o: &mut [f32; N] =
-                        (&mut wgt[row + mx..][..N]).try_into().expect("N values");
-                    for b in 0..N {
-                        o[b] += win[b];
-                    }
-                } else {
-                    for b in 0..N {
-                        let i = row + wrap(mx + b, w);
-                        num[i] += win[b] * blk[b];
-                        wgt[i] += win[b];
-                    }
-                }
-            }
-        }
+        scatter_group::<N>(m.group(t), &gt, &ww, (h, w), &mut num, &mut wgt);
     }
     (num, wgt)
 }
