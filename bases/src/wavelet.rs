@@ -252,7 +252,6 @@ fn lifting_rows(
 ) {
     let (n, w) = (l.n, l.width);
     let m = n / 2;
-    let h = std::f32::consts::FRAC_1_SQRT_2;
     let lifted = c1 != 0.0 || c2 != 0.0;
     // rows of one group are one contiguous block when the stride equals the width
     let packed = l.stride == w;
@@ -264,11 +263,7 @@ fn lifting_rows(
             for o in 0..m {
                 let (ra, rb) = (&data[row(2 * o)..][..w], &data[row(2 * o + 1)..][..w]);
                 let (sl, dl) = (&mut lo[o * w..][..w], &mut hi[o * w..][..w]);
-                for i in 0..w {
-                    let (a, b) = (ra[i], rb[i]);
-                    sl[i] = h * (a + b);
-                    dl[i] = h * (a - b);
-                }
+                haar_analyse(ra, rb, sl, dl);
             }
             if lifted {
                 lift_update(lo, hi, m, w, (c1, c2), 1.0);
@@ -297,13 +292,29 @@ fn lifting_rows(
                 let (e, od) = (row(2 * o), row(2 * o + 1));
                 // rows 2o and 2o+1 are disjoint (stride ≥ width)
                 let (first, second) = data.split_at_mut(od);
-                let (de, dd) = (&mut first[e..e + w], &mut second[..w]);
-                for i in 0..w {
-                    de[i] = h * (sl[i] + dl[i]);
-                    dd[i] = h * (sl[i] - dl[i]);
-                }
+                haar_synthesise(sl, dl, &mut first[e..e + w], &mut second[..w]);
             }
         }
+    }
+}
+
+/// One Haar analysis step on two rows: `s = (a + b)/√2`, `d = (a − b)/√2`.
+#[inline(always)]
+fn haar_analyse(ra: &[f32], rb: &[f32], sl: &mut [f32], dl: &mut [f32]) {
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    for (((&a, &b), s), d) in ra.iter().zip(rb).zip(sl.iter_mut()).zip(dl.iter_mut()) {
+        *s = h * (a + b);
+        *d = h * (a - b);
+    }
+}
+
+/// The inverse of [`haar_analyse`]: `a = (s + d)/√2`, `b = (s − d)/√2`.
+#[inline(always)]
+fn haar_synthesise(sl: &[f32], dl: &[f32], de: &mut [f32], dd: &mut [f32]) {
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    for (((&s, &d), a), b) in sl.iter().zip(dl).zip(de.iter_mut()).zip(dd.iter_mut()) {
+        *a = h * (s + d);
+        *b = h * (s - d);
     }
 }
 
@@ -321,7 +332,6 @@ pub(crate) fn lifting_rows_into(
     let (n, w) = (l.n, l.width);
     debug_assert_eq!(l.stride, w);
     let m = n / 2;
-    let h = std::f32::consts::FRAC_1_SQRT_2;
     let lifted = c1 != 0.0 || c2 != 0.0;
     for g in 0..l.groups {
         let base = g * l.group_stride;
@@ -335,11 +345,7 @@ pub(crate) fn lifting_rows_into(
                 .zip(hi.chunks_exact_mut(w))
             {
                 let (ra, rb) = pair.split_at(w);
-                for i in 0..w {
-                    let (a, b) = (ra[i], rb[i]);
-                    sl[i] = h * (a + b);
-                    dl[i] = h * (a - b);
-                }
+                haar_analyse(ra, rb, sl, dl);
             }
             if lifted {
                 lift_update(lo, hi, m, w, (c1, c2), 1.0);
@@ -355,10 +361,7 @@ pub(crate) fn lifting_rows_into(
                 .zip(hi.chunks_exact(w))
             {
                 let (de, dd) = pair.split_at_mut(w);
-                for i in 0..w {
-                    de[i] = h * (sl[i] + dl[i]);
-                    dd[i] = h * (sl[i] - dl[i]);
-                }
+                haar_synthesise(sl, dl, de, dd);
             }
         }
     }

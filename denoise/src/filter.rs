@@ -670,11 +670,10 @@ impl BlockIndex {
         let mut ys = Vec::with_capacity(m.positions.len() * n);
         let mut xs = Vec::with_capacity(m.positions.len() * n);
         // positions are inside the frame and n ≤ h, w: one conditional subtraction wraps
-        let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
         for &(my, mx) in &m.positions {
             let (my, mx) = (my as usize, mx as usize);
-            ys.extend((0..n).map(|a| wrap(my + a, h)));
-            xs.extend((0..n).map(|b| wrap(mx + b, w)));
+            ys.extend((0..n).map(|a| wrap_once(my + a, h)));
+            xs.extend((0..n).map(|b| wrap_once(mx + b, w)));
         }
         BlockIndex { ys, xs }
     }
@@ -737,7 +736,6 @@ fn assemble_8x16_haar(g: &[f32], h: usize, w: usize, m: &Matches, vol: &mut [f32
         row[..w].copy_from_slice(src);
         row[w..].copy_from_slice(&src[..N - 1]);
     }
-    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
     let hs = std::f32::consts::FRAC_1_SQRT_2;
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
@@ -764,9 +762,9 @@ fn assemble_8x16_haar(g: &[f32], h: usize, w: usize, m: &Matches, vol: &mut [f32
                 }
             }
             let (lo, hi) = (transpose8x8(&lo), transpose8x8(&hi));
-            let y = wrap(py + a + shift, h);
+            let y = wrap_once(py + a + shift, h);
             for b in 0..N {
-                let x = wrap(px + b + shift, w);
+                let x = wrap_once(px + b + shift, w);
                 let dst = &mut vol[(y * w + x) * K..][..K];
                 dst[..N].copy_from_slice(&lo[b]);
                 dst[N..].copy_from_slice(&hi[b]);
@@ -844,7 +842,6 @@ fn assemble_fixed<const N: usize, const K: usize>(
         row[..w].copy_from_slice(src);
         row[w..].copy_from_slice(&src[..N - 1]);
     }
-    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * N, (t % tx) * N);
@@ -856,9 +853,9 @@ fn assemble_fixed<const N: usize, const K: usize>(
         for a in 0..N {
             let rows: [&[f32; N]; K] =
                 std::array::from_fn(|z| ext[offs[z] + a * ew..][..N].try_into().expect("N values"));
-            let y = wrap(py + a + shift, h);
+            let y = wrap_once(py + a + shift, h);
             for b in 0..N {
-                let x = wrap(px + b + shift, w);
+                let x = wrap_once(px + b + shift, w);
                 let dst: &mut [f32; K] = (&mut vol[(y * w + x) * K..][..K])
                     .try_into()
                     .expect("K values");
@@ -1037,7 +1034,6 @@ fn aggregate_fixed<const N: usize, const K: usize>(
     let mut gt = vec![0f32; K * N * N];
     let mut ww = vec![0f32; N * N];
     let mut acc = vec![0f32; 2 * K];
-    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * N, (t % tx) * N);
         for a in 0..N {
@@ -1046,9 +1042,9 @@ fn aggregate_fixed<const N: usize, const K: usize>(
             let dst = &mut group[a * N..(a + 1) * N];
             match spun {
                 Some(c) => {
-                    let ys = wrap(y + 1, h);
+                    let ys = wrap_once(y + 1, h);
                     for (b, (e, o)) in src.chunks_exact(K).zip(dst.iter_mut()).enumerate() {
-                        let xs = wrap(px + b + 1, w);
+                        let xs = wrap_once(px + b + 1, w);
                         let base = (ys * w + xs) * K;
                         let e: &[f32; K] = e.try_into().expect("K values");
                         // the spun run's depth index is one ahead (see unshift_average_pixel):
@@ -1170,13 +1166,12 @@ fn aggregate_8x16_haar(
     let mut group = vec![[0f32; K]; N * N];
     let mut gt = vec![0f32; K * N * N];
     let mut ww = vec![0f32; N * N];
-    let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * N, (t % tx) * N);
         for a in 0..N {
             let y = py + a;
             let src = &est[(y * w + px) * K..][..N * K];
-            let ys = wrap(y + 1, h);
+            let ys = wrap_once(y + 1, h);
             for (b, (e, o)) in src
                 .chunks_exact(K)
                 .zip(group[a * N..].iter_mut())
@@ -1195,7 +1190,7 @@ fn aggregate_8x16_haar(
                 if let Some(c) = spun {
                     // spun depth z + 1: its odd depths for z = 2i, its even depths i + 1
                     // (mod H) for z = 2i + 1
-                    let xs = wrap(px + b + 1, w);
+                    let xs = wrap_once(px + b + 1, w);
                     let base = (ys * w + xs) * K;
                     let sl: &[f32; H] = c[base..][..H].try_into().expect("H values");
                     let sh: &[f32; H] = c[base + H..][..H].try_into().expect("H values");

@@ -43,74 +43,53 @@ pub fn check_even((rows, cols): (usize, usize)) -> Result<(), DenoiseError> {
     Ok(())
 }
 
-/// The four quadrant views of `(r, c)`: (Q1, Q2, Q3, Q4) positions.
-#[inline]
-fn quad(r: usize, c: usize, hr: usize, hc: usize) -> [(usize, usize); 4] {
-    [(r, c), (r, c + hc), (r + hr, c + hc), (r + hr, c)]
-}
-
-/// Forward transform (pixel quadrants → Hadamard channels). The frame must have even sides
-/// ([`check_even`]).
-pub fn forward(frame: ArrayView2<'_, f32>) -> Array2<f32> {
-    let (h, w) = frame.dim();
+/// Apply `f` to the four values at each point of the quadrants, in the order Q1 (top-left), Q2
+/// (top-right), Q3 (bottom-right), Q4 (bottom-left), writing its four results to the same
+/// positions of a new image. The image must have even sides ([`check_even`]).
+fn map_quadrants(image: ArrayView2<'_, f32>, f: impl Fn([f32; 4]) -> [f32; 4]) -> Array2<f32> {
+    let (h, w) = image.dim();
     let (hr, hc) = (h / 2, w / 2);
     let mut out = Array2::<f32>::zeros((h, w));
     for r in 0..hr {
         for c in 0..hc {
-            let p = quad(r, c, hr, hc);
-            let q = p.map(|i| frame[i]);
-            let s = 0.5 * ((q[0] + q[1]) + (q[2] + q[3]));
-            let x = 0.5 * ((q[0] - q[1]) - (q[2] - q[3]));
-            let y = 0.5 * ((q[0] + q[1]) - (q[2] + q[3]));
-            let cc = 0.5 * ((q[0] - q[1]) + (q[2] - q[3]));
-            out[p[0]] = s;
-            out[p[1]] = x;
-            out[p[2]] = cc;
-            out[p[3]] = y;
+            let p = [(r, c), (r, c + hc), (r + hr, c + hc), (r + hr, c)];
+            for (i, v) in p.into_iter().zip(f(p.map(|i| image[i]))) {
+                out[i] = v;
+            }
         }
     }
     out
+}
+
+/// Forward transform (pixel quadrants → Hadamard channels: S top-left, X top-right, C
+/// bottom-right, Y bottom-left). The frame must have even sides ([`check_even`]).
+pub fn forward(frame: ArrayView2<'_, f32>) -> Array2<f32> {
+    map_quadrants(frame, |q| {
+        [
+            0.5 * ((q[0] + q[1]) + (q[2] + q[3])),
+            0.5 * ((q[0] - q[1]) - (q[2] - q[3])),
+            0.5 * ((q[0] - q[1]) + (q[2] - q[3])),
+            0.5 * ((q[0] + q[1]) - (q[2] + q[3])),
+        ]
+    })
 }
 
 /// Inverse transform (Hadamard channels → pixel quadrants), the transpose of [`forward`].
 pub fn inverse(channels: ArrayView2<'_, f32>) -> Array2<f32> {
-    let (h, w) = channels.dim();
-    let (hr, hc) = (h / 2, w / 2);
-    let mut out = Array2::<f32>::zeros((h, w));
-    for r in 0..hr {
-        for c in 0..hc {
-            let p = quad(r, c, hr, hc);
-            let (s, x, cc, y) = (
-                channels[p[0]],
-                channels[p[1]],
-                channels[p[2]],
-                channels[p[3]],
-            );
-            out[p[0]] = 0.5 * ((s + x) + (y + cc));
-            out[p[1]] = 0.5 * ((s - x) + (y - cc));
-            out[p[2]] = 0.5 * ((s - x) - (y - cc));
-            out[p[3]] = 0.5 * ((s + x) - (y + cc));
-        }
-    }
-    out
+    map_quadrants(channels, |[s, x, cc, y]| {
+        [
+            0.5 * ((s + x) + (y + cc)),
+            0.5 * ((s - x) + (y - cc)),
+            0.5 * ((s - x) - (y - cc)),
+            0.5 * ((s + x) - (y + cc)),
+        ]
+    })
 }
 
 /// Per-pixel variance map → the variance of every channel: the mean of the four quadrant
 /// variances at that point, in all four channels.
 pub fn variance(v: ArrayView2<'_, f32>) -> Array2<f32> {
-    let (h, w) = v.dim();
-    let (hr, hc) = (h / 2, w / 2);
-    let mut out = Array2::<f32>::zeros((h, w));
-    for r in 0..hr {
-        for c in 0..hc {
-            let p = quad(r, c, hr, hc);
-            let m = 0.25 * ((v[p[0]] + v[p[1]]) + (v[p[2]] + v[p[3]]));
-            for i in p {
-                out[i] = m;
-            }
-        }
-    }
-    out
+    map_quadrants(v, |q| [0.25 * ((q[0] + q[1]) + (q[2] + q[3])); 4])
 }
 
 #[cfg(test)]

@@ -61,9 +61,7 @@ pub struct TrainArgs {
 /// metadata describing them.
 fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
     let (mut frames, dims, meta) = raw_frames(a)?;
-    if a.pupils == PupilTransform::Hadamard {
-        to_pupils(&mut frames, dims, a.pupils)?;
-    }
+    to_pupils(&mut frames, dims, a.pupils)?;
     Ok((frames, dims, meta))
 }
 
@@ -165,12 +163,11 @@ fn fit(
     let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
     let t0 = Instant::now();
     let pb = progress_bar(0, label, "");
-    let lb = train_basis(frames, dims, block, &sh, trainer, training, |i, n| {
+    let mut lb = train_basis(frames, dims, block, &sh, trainer, training, |i, n| {
         pb.set_length(n as u64);
         pb.set_position(i as u64);
     })?;
     pb.finish_and_clear();
-    let mut lb = lb;
     if pupils != PupilTransform::Frame {
         lb.metadata.pupils = Some(pupils.name().into());
     }

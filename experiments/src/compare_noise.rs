@@ -28,7 +28,7 @@ use tetrad_denoise::{DenoiseConfig, Denoiser, NoiseKind, PilotKind};
 use tetrad_noise::{DetectorNoise, rounded_normal_variance};
 use tetrad_sim::SlopeGeometry;
 
-use crate::reference::{ModalProjector, ModalTally, ReferenceError};
+use crate::reference::{MagnitudeSet, ModalProjector, ModalTally, OopaoReference, ReferenceError};
 
 /// Errors of the comparison.
 #[derive(Debug, thiserror::Error)]
@@ -171,6 +171,25 @@ pub struct Truth<'a> {
     pub modal: Vec<Vec<f64>>,
     /// Noiseless valid flux per frame.
     pub flux: Vec<f64>,
+}
+
+impl<'a> Truth<'a> {
+    /// The first `frames` frames of an OOPAO magnitude set, projected with `projector`.
+    pub fn of_oopao(
+        projector: &'a ModalProjector,
+        reference: &'a OopaoReference,
+        set: &MagnitudeSet,
+        frames: usize,
+    ) -> Self {
+        Truth {
+            projector,
+            geometry: &reference.geometry,
+            modal: (0..frames)
+                .map(|i| projector.project(&set.noiseless_slopes.row(i).to_vec()))
+                .collect(),
+            flux: set.noiseless_valid_flux[..frames].to_vec(),
+        }
+    }
 }
 
 /// Scores of one model on one case.

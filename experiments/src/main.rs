@@ -613,14 +613,7 @@ fn cmd_compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64)
         let set = reference.magnitude(mag)?;
         let proj = ModalProjector::new(reference.im.view(), set.n_modes)?;
         let nf = n_frames.min(set.noisy.dim().0);
-        let truth = Truth {
-            projector: &proj,
-            geometry: &reference.geometry,
-            modal: (0..nf)
-                .map(|i| proj.project(&set.noiseless_slopes.row(i).to_vec()))
-                .collect(),
-            flux: set.noiseless_valid_flux[..nf].to_vec(),
-        };
+        let truth = Truth::of_oopao(&proj, &reference, &set, nf);
         let views: Vec<_> = set.noisy.axis_iter(Axis(0)).take(nf).collect();
         let specs = models(&base, oopao_detector());
         rows.extend(run_case(

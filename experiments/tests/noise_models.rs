@@ -12,14 +12,7 @@ fn five_hot_pixels_with_the_bad_pixel_map_stay_within_10_percent() {
     let set = reference.magnitude(14).unwrap();
     let proj = ModalProjector::new(reference.im.view(), set.n_modes).unwrap();
     let nf = 20;
-    let truth = Truth {
-        projector: &proj,
-        geometry: &reference.geometry,
-        modal: (0..nf)
-            .map(|i| proj.project(&set.noiseless_slopes.row(i).to_vec()))
-            .collect(),
-        flux: set.noiseless_valid_flux[..nf].to_vec(),
-    };
+    let truth = Truth::of_oopao(&proj, &reference, &set, nf);
     let views: Vec<_> = set.noisy.axis_iter(ndarray::Axis(0)).take(nf).collect();
     let cfg = DenoiseConfig {
         noise: NoiseKind::Map,
