@@ -217,6 +217,7 @@ impl Matcher {
             let mut reference = vec![0f32; n * n];
             let mut fft_buf = FftBuffers::default();
             let mut keys: Vec<u64> = Vec::with_capacity(my * mx);
+            let mut short = Shortlist::new();
             let (mut rowpos, mut colpos) = (Vec::with_capacity(my), Vec::with_capacity(mx));
             for txi in 0..tx {
                 let (py, px) = (tyi * n, txi * n);
@@ -289,7 +290,9 @@ impl Matcher {
                     }
                 }
                 dist[centre] = f32::INFINITY;
-                select_nearest(&dist, mx, centre, keep, &rowpos, &colpos, &mut keys);
+                select_nearest(
+                    &dist, mx, centre, keep, &rowpos, &colpos, &mut keys, &mut short,
+                );
                 positions.push((py as u32, px as u32));
                 for &kk in &keys {
                     let pos = kk as u32;
@@ -538,10 +541,12 @@ fn dot_block<const L: usize>(
 ///    keeps its 4 smallest values by a branch-free min/max insertion (vectorised), and `T` is the
 ///    `keep`-th smallest of those 32 distinct candidates. At least `keep` candidates are ≤ `T`,
 ///    so the `keep` nearest all are; `T` is exact unless one lane holds more than 4 of them.
-/// 2. every candidate with a distance ≤ `T` (tested 8 at a time) is keyed by (distance,
+/// 2. every candidate with a distance ≤ `T` (tested 8 at a time; on CPUs with AVX-512, 16 at a
+///    time and compressed into `short` without a branch per hit) is keyed by (distance,
 ///    position); the keys are sorted and the first `keep` kept.
 ///
 /// The result is exactly that of sorting all candidates by (distance, position).
+#[allow(clippy::too_many_arguments)]
 fn select_nearest(
     dist: &[f32],
     mx: usize,
@@ -550,6 +555,7 @@ fn select_nearest(
     rowpos: &[u32],
     colpos: &[u32],
     keys: &mut Vec<u64>,
+    short: &mut Shortlist,
 ) {
     keys.clear();
     if keep == 0 {
@@ -560,6 +566,27 @@ fn select_nearest(
     } else {
         f32::INFINITY
     };
+    // pass 2 with 512-bit compares and compressed stores (no branch per hit); a finite bound
+    // leaves the centre (+∞) out by itself
+    #[cfg(target_arch = "x86_64")]
+    if short.avx512 && bound != f32::INFINITY {
+        let need = dist.len() + 16;
+        if short.d.len() < need {
+            short.d.resize(need, 0.0);
+            short.pos.resize(need, 0);
+        }
+        // SAFETY: `short.avx512` is set only when the CPU supports AVX-512F (see
+        // `Shortlist::new`), the only requirement of the `target_feature` function.
+        let n = unsafe { shortlist_avx512(dist, mx, rowpos, colpos, bound, short) };
+        keys.extend(
+            short.d[..n]
+                .iter()
+                .zip(&short.pos[..n])
+                .map(|(&d, &pos)| key(d, pos)),
+        );
+        finish_selection(keys, keep);
+        return;
+    }
     // pass 2, row by row (positions without divisions)
     for (i, (drow, &rp)) in dist.chunks_exact(mx).zip(rowpos).enumerate() {
         let mut push = |j: usize, d: f32| {
@@ -581,11 +608,93 @@ fn select_nearest(
             push(tail + l, d);
         }
     }
+    finish_selection(keys, keep);
+}
+
+/// The `keep` smallest of `keys`, ascending.
+fn finish_selection(keys: &mut Vec<u64>, keep: usize) {
     if keys.len() > keep {
         keys.select_nth_unstable(keep - 1);
         keys.truncate(keep);
     }
     keys.sort_unstable();
+}
+
+/// Scratch of [`select_nearest`]'s vector pass: distances and positions of the candidates
+/// within the bound, and whether the CPU has AVX-512F for it.
+struct Shortlist {
+    avx512: bool,
+    d: Vec<f32>,
+    pos: Vec<u32>,
+}
+
+impl Shortlist {
+    fn new() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        let avx512 = std::arch::is_x86_feature_detected!("avx512f");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx512 = false;
+        Self {
+            avx512,
+            d: Vec::new(),
+            pos: Vec::new(),
+        }
+    }
+}
+
+/// Pass 2 of [`select_nearest`] with AVX-512: every candidate with a distance ≤ `bound`, in
+/// row-major order, compressed into `short.d` (distance) and `short.pos` (position key
+/// `rowpos[i] + colpos[j]`); returns their number. `short.d` and `short.pos` must hold
+/// `dist.len() + 16` values (each compressed store writes 16).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn shortlist_avx512(
+    dist: &[f32],
+    mx: usize,
+    rowpos: &[u32],
+    colpos: &[u32],
+    bound: f32,
+    short: &mut Shortlist,
+) -> usize {
+    use std::arch::x86_64::*;
+    assert!(short.d.len() >= dist.len() + 16 && short.pos.len() >= dist.len() + 16);
+    assert!(colpos.len() >= mx && rowpos.len() * mx >= dist.len());
+    let b = _mm512_set1_ps(bound);
+    let mut n = 0usize;
+    for (drow, &rp) in dist.chunks_exact(mx).zip(rowpos) {
+        let rpv = _mm512_set1_epi32(rp as i32);
+        let mut j = 0;
+        while j < mx {
+            let lanes = (mx - j).min(16);
+            let live: __mmask16 = if lanes == 16 {
+                0xffff
+            } else {
+                (1u16 << lanes) - 1
+            };
+            // SAFETY: the masked loads read only the `lanes` values at `drow[j..]` and
+            // `colpos[j..]`, inside the slices (j + lanes ≤ mx ≤ their lengths); masked-off
+            // lanes are not accessed. The full 16-value stores at `n` stay inside the scratch
+            // (n ≤ dist.len() − lanes before the store, and the scratch holds dist.len() + 16).
+            unsafe {
+                let d = _mm512_maskz_loadu_ps(live, drow.as_ptr().add(j));
+                let hit = _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(live, d, b);
+                // stored whether or not there is a hit: no branch to mispredict
+                let c = _mm512_maskz_loadu_epi32(live, colpos.as_ptr().add(j) as *const i32);
+                let pos = _mm512_add_epi32(rpv, c);
+                _mm512_storeu_ps(
+                    short.d.as_mut_ptr().add(n),
+                    _mm512_maskz_compress_ps(hit, d),
+                );
+                _mm512_storeu_si512(
+                    short.pos.as_mut_ptr().add(n) as *mut __m512i,
+                    _mm512_maskz_compress_epi32(hit, pos),
+                );
+                n += hit.count_ones() as usize;
+            }
+            j += lanes;
+        }
+    }
+    n
 }
 
 /// Lanes of the bound pass of [`select_nearest`].
@@ -814,12 +923,17 @@ mod tests {
                 .collect();
             let cp: Vec<u32> = (0..mx as u32).map(|j| (j + 3) % mx as u32).collect();
             for keep in [0, 1, 15.min(len - 1), len - 1] {
-                select_nearest(&dist, mx, centre, keep, &rp, &cp, &mut keys);
-                assert_eq!(
-                    keys,
-                    brute(&dist, mx, centre, keep, &rp, &cp),
-                    "case {case} keep {keep}"
-                );
+                // the portable pass and (where the CPU has it) the AVX-512 one
+                for avx512 in [false, Shortlist::new().avx512] {
+                    let mut short = Shortlist::new();
+                    short.avx512 = avx512;
+                    select_nearest(&dist, mx, centre, keep, &rp, &cp, &mut keys, &mut short);
+                    assert_eq!(
+                        keys,
+                        brute(&dist, mx, centre, keep, &rp, &cp),
+                        "case {case} keep {keep} avx512 {avx512}"
+                    );
+                }
             }
         }
     }
