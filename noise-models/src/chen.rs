@@ -49,7 +49,7 @@
 use ndarray::ArrayView2;
 
 use crate::error::NoiseError;
-use crate::linalg::symmetric_eigenvalues_in_place;
+use crate::linalg::symmetric_eigenvalues_pair_in_place;
 use crate::plane::{Plane, require_size};
 
 /// Default patch side of the Chen estimator.
@@ -237,8 +237,8 @@ fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
         }
         sym[h * hs + h] = lags.cov(h, h);
     }
-    let mut eig = symmetric_eigenvalues_in_place(&mut sym, hs)?;
-    eig.extend(symmetric_eigenvalues_in_place(&mut anti, h)?);
+    let (mut eig, anti_eig) = symmetric_eigenvalues_pair_in_place(&mut sym, hs, &mut anti, h)?;
+    eig.extend(anti_eig);
     eig.sort_unstable_by(f64::total_cmp);
     Ok(eig)
 }

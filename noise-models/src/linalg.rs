@@ -10,8 +10,10 @@
 //!
 //! The cost is about `4n³/3` flops for the reduction (only the lower triangle is updated)
 //! plus `O(n²)` for the QL stage; for the two 32×32 blocks of an 8×8-patch Chen covariance this
-//! is about 50 µs. Everything is sequential and in a fixed order, so results are bit-for-bit
-//! reproducible.
+//! is about 50 µs. The QL stage is bound by the latency of its divisions, so two independent
+//! problems ([`symmetric_eigenvalues_pair_in_place`]) run their rotations interleaved, which
+//! almost halves its time. Everything is sequential and in a fixed order per problem, so
+//! results are bit-for-bit reproducible (and equal to the one-problem path).
 
 use crate::error::NoiseError;
 
@@ -152,9 +154,61 @@ pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64
 /// [`NoiseError::InvalidParameter`] on mismatched lengths or non-finite entries,
 /// [`NoiseError::NoConvergence`] if the iteration budget is exhausted.
 pub fn tridiagonal_eigenvalues(diag: &mut [f64], off: &mut [f64]) -> Result<(), NoiseError> {
+    let Some(scale) = prepare_tridiagonal(diag, off)? else {
+        return Ok(());
+    };
+    let n = diag.len();
+    let result = root_free_ql(diag, &mut off[..n - 1]);
+    finish_tridiagonal(diag, off, scale, result)
+}
+
+/// The spectra of two symmetric matrices (row-major, `na × na` and `nb × nb`, lower triangles
+/// read, contents destroyed), each in ascending order: the same numbers as two calls of
+/// [`symmetric_eigenvalues_in_place`], with the two QL iterations run side by side (each
+/// problem's arithmetic unchanged; the independent chains overlap in the CPU).
+///
+/// # Errors
+/// As [`symmetric_eigenvalues`], for either matrix.
+pub fn symmetric_eigenvalues_pair_in_place(
+    a: &mut [f64],
+    na: usize,
+    b: &mut [f64],
+    nb: usize,
+) -> Result<(Vec<f64>, Vec<f64>), NoiseError> {
+    check_square(a, na)?;
+    check_square(b, nb)?;
+    let (mut da, mut oa) = tridiagonalize(a, na)?;
+    let (mut db, mut ob) = tridiagonalize(b, nb)?;
+    let sa = prepare_tridiagonal(&mut da, &mut oa)?;
+    let sb = prepare_tridiagonal(&mut db, &mut ob)?;
+    match (sa, sb) {
+        (Some(scale_a), Some(scale_b)) => {
+            let result =
+                root_free_ql_pair((&mut da, &mut oa[..na - 1]), (&mut db, &mut ob[..nb - 1]));
+            finish_tridiagonal(&mut da, &mut oa, scale_a, result)?;
+            finish_tridiagonal(&mut db, &mut ob, scale_b, Ok(()))?;
+        }
+        (Some(scale_a), None) => {
+            let result = root_free_ql(&mut da, &mut oa[..na - 1]);
+            finish_tridiagonal(&mut da, &mut oa, scale_a, result)?;
+        }
+        (None, Some(scale_b)) => {
+            let result = root_free_ql(&mut db, &mut ob[..nb - 1]);
+            finish_tridiagonal(&mut db, &mut ob, scale_b, result)?;
+        }
+        (None, None) => {}
+    }
+    Ok((da, db))
+}
+
+/// Check a tridiagonal problem and bring it to the form [`root_free_ql`] works on: scaled by a
+/// power of two, off-diagonal squared. `None`: nothing to iterate (empty or all zero; the
+/// result is already in place and `off` zeroed); `Some(scale)`: undo with
+/// [`finish_tridiagonal`].
+fn prepare_tridiagonal(diag: &mut [f64], off: &mut [f64]) -> Result<Option<f64>, NoiseError> {
     let n = diag.len();
     if n == 0 {
-        return Ok(());
+        return Ok(None);
     }
     if off.len() + 1 != n && off.len() != n {
         return Err(NoiseError::InvalidParameter {
@@ -180,7 +234,7 @@ pub fn tridiagonal_eigenvalues(diag: &mut [f64], off: &mut [f64]) -> Result<(), 
         .fold(0.0f64, |m, v| m.max(v.abs()));
     if largest == 0.0 {
         off.iter_mut().for_each(|e| *e = 0.0);
-        return Ok(());
+        return Ok(None);
     }
     let exponent = (largest.log2().round() as i32).clamp(-1000, 1000);
     let scale = if (-100..=100).contains(&exponent) {
@@ -193,7 +247,16 @@ pub fn tridiagonal_eigenvalues(diag: &mut [f64], off: &mut [f64]) -> Result<(), 
         let scaled = *e * scale;
         *e = scaled * scaled;
     }
-    let result = root_free_ql(diag, &mut off[..n - 1]);
+    Ok(Some(scale))
+}
+
+/// Undo [`prepare_tridiagonal`] after the QL `result`: unscale, zero `off`, sort.
+fn finish_tridiagonal(
+    diag: &mut [f64],
+    off: &mut [f64],
+    scale: f64,
+    result: Result<(), NoiseError>,
+) -> Result<(), NoiseError> {
     if scale != 1.0 {
         diag.iter_mut().for_each(|d| *d /= scale);
     }
@@ -211,68 +274,173 @@ pub fn tridiagonal_eigenvalues(diag: &mut [f64], off: &mut [f64]) -> Result<(), 
 /// cosine and sine it carries their squares `c`, `s` and `p = γ²/c`, with `γ` the running
 /// shifted diagonal, so a rotation costs two divisions and no square root.
 fn root_free_ql(d: &mut [f64], e2: &mut [f64]) -> Result<(), NoiseError> {
-    let n = d.len();
-    let budget = STEPS_PER_EIGENVALUE * n;
-    let mut steps = 0usize;
-    let eps2 = f64::EPSILON * f64::EPSILON;
-    let negligible = |d: &[f64], e2: &[f64], k: usize| {
-        let scale = d[k].abs() + d[k + 1].abs();
-        e2[k] <= eps2 * scale * scale
-    };
-    let mut l = 0;
-    while l + 1 < n {
-        // m: end of the unreduced block starting at l.
-        let mut m = l;
-        while m + 1 < n && !negligible(d, e2, m) {
-            m += 1;
+    let mut ql = Ql::new(d.len());
+    while let Some(mut sweep) = ql.next_sweep(d, e2)? {
+        while sweep.remaining() > 0 {
+            sweep.rotate(d, e2);
         }
-        if m == l {
-            e2[l] = 0.0;
-            l += 1;
-            continue;
-        }
-        if m + 1 < n {
-            e2[m] = 0.0;
-        }
-        if steps == budget {
-            return Err(NoiseError::NoConvergence { iterations: steps });
-        }
-        steps += 1;
-
-        // Wilkinson shift: eigenvalue of [[d_l, e_l], [e_l, d_{l+1}]] closer to d_l.
-        let e_l = e2[l].sqrt();
-        let g = (d[l + 1] - d[l]) / (2.0 * e_l);
-        let root = norm2(g, 1.0);
-        let shift = d[l] - e_l / (if g >= 0.0 { g + root } else { g - root });
-
-        let mut c = 1.0;
-        let mut s = 0.0;
-        let mut gamma = d[m] - shift;
-        let mut p = gamma * gamma;
-        for i in (l..m).rev() {
-            let bb = e2[i];
-            let r = p + bb;
-            if i + 1 != m {
-                e2[i + 1] = s * r;
-            }
-            let old_c = c;
-            let inv_r = 1.0 / r;
-            c = p * inv_r;
-            s = bb * inv_r;
-            let old_gamma = gamma;
-            let alpha = d[i];
-            gamma = c * (alpha - shift) - s * old_gamma;
-            d[i + 1] = old_gamma + (alpha - gamma);
-            p = if c != 0.0 {
-                gamma * gamma / c
-            } else {
-                old_c * bb
-            };
-        }
-        e2[l] = s * p;
-        d[l] = shift + gamma;
+        sweep.finish(d, e2);
     }
     Ok(())
+}
+
+/// [`root_free_ql`] on two independent problems, their rotations interleaved one for one: a
+/// rotation waits on two dependent divisions, so a single chain leaves the divider idle most
+/// of the time. Each problem sees exactly the operations of [`root_free_ql`].
+fn root_free_ql_pair(
+    (da, ea): (&mut [f64], &mut [f64]),
+    (db, eb): (&mut [f64], &mut [f64]),
+) -> Result<(), NoiseError> {
+    let (mut qa, mut qb) = (Ql::new(da.len()), Ql::new(db.len()));
+    let mut sa = qa.next_sweep(da, ea)?;
+    let mut sb = qb.next_sweep(db, eb)?;
+    while let (Some(x), Some(y)) = (sa.as_mut(), sb.as_mut()) {
+        for _ in 0..x.remaining().min(y.remaining()) {
+            x.rotate(da, ea);
+            y.rotate(db, eb);
+        }
+        if x.remaining() == 0 {
+            x.finish(da, ea);
+            sa = qa.next_sweep(da, ea)?;
+        }
+        if let Some(y) = sb.as_mut().filter(|y| y.remaining() == 0) {
+            y.finish(db, eb);
+            sb = qb.next_sweep(db, eb)?;
+        }
+    }
+    // one problem is done: the other goes on alone
+    for (q, s, d, e) in [(&mut qa, sa, da, ea), (&mut qb, sb, db, eb)] {
+        let mut current = s;
+        while let Some(mut sweep) = current {
+            while sweep.remaining() > 0 {
+                sweep.rotate(d, e);
+            }
+            sweep.finish(d, e);
+            current = q.next_sweep(d, e)?;
+        }
+    }
+    Ok(())
+}
+
+/// Progress of [`root_free_ql`] on one problem: the start `l` of the unreduced part and the
+/// sweeps spent against the budget.
+struct Ql {
+    l: usize,
+    steps: usize,
+    budget: usize,
+}
+
+/// One QL sweep over the unreduced block `[l, m]`, rotation `i − 1` next.
+#[derive(Clone, Copy)]
+struct Sweep {
+    l: usize,
+    m: usize,
+    i: usize,
+    shift: f64,
+    c: f64,
+    s: f64,
+    gamma: f64,
+    p: f64,
+}
+
+impl Ql {
+    fn new(n: usize) -> Self {
+        Self {
+            l: 0,
+            steps: 0,
+            budget: STEPS_PER_EIGENVALUE * n,
+        }
+    }
+
+    /// Deflate the negligible off-diagonal entries and start the next sweep (`None`: every
+    /// eigenvalue has converged).
+    fn next_sweep(&mut self, d: &mut [f64], e2: &mut [f64]) -> Result<Option<Sweep>, NoiseError> {
+        let n = d.len();
+        let eps2 = f64::EPSILON * f64::EPSILON;
+        let negligible = |d: &[f64], e2: &[f64], k: usize| {
+            let scale = d[k].abs() + d[k + 1].abs();
+            e2[k] <= eps2 * scale * scale
+        };
+        while self.l + 1 < n {
+            let l = self.l;
+            // m: end of the unreduced block starting at l.
+            let mut m = l;
+            while m + 1 < n && !negligible(d, e2, m) {
+                m += 1;
+            }
+            if m == l {
+                e2[l] = 0.0;
+                self.l += 1;
+                continue;
+            }
+            if m + 1 < n {
+                e2[m] = 0.0;
+            }
+            if self.steps == self.budget {
+                return Err(NoiseError::NoConvergence {
+                    iterations: self.steps,
+                });
+            }
+            self.steps += 1;
+
+            // Wilkinson shift: eigenvalue of [[d_l, e_l], [e_l, d_{l+1}]] closer to d_l.
+            let e_l = e2[l].sqrt();
+            let g = (d[l + 1] - d[l]) / (2.0 * e_l);
+            let root = norm2(g, 1.0);
+            let shift = d[l] - e_l / (if g >= 0.0 { g + root } else { g - root });
+            let gamma = d[m] - shift;
+            return Ok(Some(Sweep {
+                l,
+                m,
+                i: m,
+                shift,
+                c: 1.0,
+                s: 0.0,
+                gamma,
+                p: gamma * gamma,
+            }));
+        }
+        Ok(None)
+    }
+}
+
+impl Sweep {
+    /// Rotations left in this sweep.
+    #[inline(always)]
+    fn remaining(&self) -> usize {
+        self.i - self.l
+    }
+
+    /// The next rotation, `i − 1`, chasing the bulge up.
+    #[inline(always)]
+    fn rotate(&mut self, d: &mut [f64], e2: &mut [f64]) {
+        let i = self.i - 1;
+        let bb = e2[i];
+        let r = self.p + bb;
+        if i + 1 != self.m {
+            e2[i + 1] = self.s * r;
+        }
+        let old_c = self.c;
+        let inv_r = 1.0 / r;
+        self.c = self.p * inv_r;
+        self.s = bb * inv_r;
+        let old_gamma = self.gamma;
+        let alpha = d[i];
+        self.gamma = self.c * (alpha - self.shift) - self.s * old_gamma;
+        d[i + 1] = old_gamma + (alpha - self.gamma);
+        self.p = if self.c != 0.0 {
+            self.gamma * self.gamma / self.c
+        } else {
+            old_c * bb
+        };
+        self.i = i;
+    }
+
+    /// Close the sweep at the top of its block.
+    fn finish(&self, d: &mut [f64], e2: &mut [f64]) {
+        e2[self.l] = self.s * self.p;
+        d[self.l] = self.shift + self.gamma;
+    }
 }
 
 /// `√(x² + z²)`: a plain square root when the sum of squares is safely in range, `hypot`
@@ -338,6 +506,46 @@ mod tests {
                 assert!((got - want).abs() < 1e-12, "n={n}: {got} vs {want}");
             }
         }
+    }
+
+    #[test]
+    fn paired_problems_equal_two_single_ones_bit_for_bit() {
+        let mut rng = Pcg64Mcg::seed_from_u64(0x9a12_u64);
+        let mut random = |n: usize| {
+            let mut a = vec![0.0; n * n];
+            for i in 0..n {
+                for j in 0..=i {
+                    let v: f64 = rng.random_range(-1.0..1.0);
+                    a[i * n + j] = v;
+                    a[j * n + i] = v;
+                }
+            }
+            a
+        };
+        // equal and unequal sizes, empty, 1×1, all zero, huge scale (rescaled path)
+        let mut cases: Vec<(Vec<f64>, usize, Vec<f64>, usize)> = Vec::new();
+        for (na, nb) in [(32, 32), (32, 31), (5, 17), (0, 8), (8, 0), (1, 2), (3, 3)] {
+            cases.push((random(na), na, random(nb), nb));
+        }
+        cases.push((vec![0.0; 16], 4, random(6), 6));
+        cases.push((
+            random(6).iter().map(|v| v * 1e200).collect(),
+            6,
+            vec![0.0; 9],
+            3,
+        ));
+        for (a, na, b, nb) in cases {
+            let single_a = symmetric_eigenvalues(&a, na).unwrap();
+            let single_b = symmetric_eigenvalues(&b, nb).unwrap();
+            let (mut wa, mut wb) = (a.clone(), b.clone());
+            let (pa, pb) = symmetric_eigenvalues_pair_in_place(&mut wa, na, &mut wb, nb).unwrap();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&pa), bits(&single_a), "sizes {na}, {nb}");
+            assert_eq!(bits(&pb), bits(&single_b), "sizes {na}, {nb}");
+        }
+        // a bad matrix in either place is the same error as alone
+        let mut bad = vec![f64::NAN; 4];
+        assert!(symmetric_eigenvalues_pair_in_place(&mut random(3), 3, &mut bad, 2).is_err());
     }
 
     #[test]
