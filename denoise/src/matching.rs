@@ -373,7 +373,95 @@ fn inner_products_8_avx512(
     mx: usize,
     ip: &mut [f32],
 ) {
-    inner_products_impl::<8, true>(r, 8, ext, ew, py, px, my, mx, ip)
+    // blocks of 8 window rows × 32 columns, then the rest as before
+    let mut i = 0;
+    if mx.is_multiple_of(32) {
+        while i + 8 <= my {
+            for j0 in (0..mx).step_by(32) {
+                dot_rows8x32_avx512(r, ext, ew, py + i, px + j0, &mut ip[i * mx + j0..], mx);
+            }
+            i += 8;
+        }
+    }
+    inner_products_impl::<8, true>(r, 8, ext, ew, py + i, px, my - i, mx, &mut ip[i * mx..])
+}
+
+/// Inner products of an 8×8 reference `r` with the candidates of 8 window rows × 32 columns
+/// (top-left candidate at `ext` row `y`, column `x`), into `out[i·mx + j]`.
+///
+/// The 15 frame rows involved are read in order, each shifted row segment loaded once and used
+/// by every window row it belongs to (row `i` with tap row `a = rr − i`), instead of once per
+/// (window row, tap row): a quarter of the loads, most of which straddle a cache line. For each
+/// output the fused multiply-adds still run over `a`, then `b`, ascending, from 0: the results
+/// are bit for bit those of [`direct_dot`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn dot_rows8x32_avx512(
+    r: &[f32],
+    ext: &[f32],
+    ew: usize,
+    y: usize,
+    x: usize,
+    out: &mut [f32],
+    mx: usize,
+) {
+    use std::arch::x86_64::*;
+    let r: &[f32; 64] = r[..64].try_into().expect("an 8x8 reference");
+    let rows: [&[f32; 39]; 15] = std::array::from_fn(|rr| {
+        ext[(y + rr) * ew + x..][..39]
+            .try_into()
+            .expect("39 values")
+    });
+    let mut acc = [_mm512_setzero_ps(); 16];
+    macro_rules! tap_rows {
+        ($($rr:literal)*) => { $( tap_row::<$rr>(r, rows[$rr], &mut acc); )* };
+    }
+    tap_rows!(0 1 2 3 4 5 6 7 8 9 10 11 12 13 14);
+    let out = &mut out[..7 * mx + 32];
+    for (i, pair) in acc.chunks_exact(2).enumerate() {
+        let o = &mut out[i * mx..][..32];
+        // SAFETY: `o` holds 32 values, the two 16-value unaligned stores.
+        unsafe {
+            _mm512_storeu_ps(o.as_mut_ptr(), pair[0]);
+            _mm512_storeu_ps(o.as_mut_ptr().add(16), pair[1]);
+        }
+    }
+}
+
+/// Frame row `RR` of [`dot_rows8x32_avx512`]: for each tap `b`, the two 16-column segments
+/// starting at `b` feed window rows `i` with `0 ≤ RR − i < 8` (tap row `RR − i`; the test is
+/// resolved at compile time).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn tap_row<const RR: usize>(
+    r: &[f32; 64],
+    row: &[f32; 39],
+    acc: &mut [std::arch::x86_64::__m512; 16],
+) {
+    use std::arch::x86_64::*;
+    // a loop kept as a loop (not unrolled across the frame rows, which makes the compiler keep
+    // every loaded segment alive and spill), one tap per iteration
+    let taps = std::hint::black_box(8usize).min(8);
+    for b in 0..taps {
+        // SAFETY: b + 32 ≤ 39: both 16-value loads lie inside `row`.
+        let (s0, s1) = unsafe {
+            (
+                _mm512_loadu_ps(row.as_ptr().add(b)),
+                _mm512_loadu_ps(row.as_ptr().add(b + 16)),
+            )
+        };
+        macro_rules! window_rows {
+            ($($i:literal)*) => { $(
+                if RR.wrapping_sub($i) < 8 {
+                    let c = _mm512_set1_ps(r[(RR.wrapping_sub($i)) * 8 + b]);
+                    acc[2 * $i] = _mm512_fmadd_ps(c, s0, acc[2 * $i]);
+                    acc[2 * $i + 1] = _mm512_fmadd_ps(c, s1, acc[2 * $i + 1]);
+                }
+            )* };
+        }
+        window_rows!(0 1 2 3 4 5 6 7);
+    }
 }
 
 /// [`direct_inner_products`] with the block size `N` fixed at compile time (`N` = 0: `n` given
@@ -865,14 +953,14 @@ mod tests {
     fn inner_product_kernels_agree_bit_for_bit() {
         // the runtime-dispatched kernel (AVX-512 where the CPU has it), the four-row blocking
         // and the two-row one, against the scalar reference, on a window of 32 × 32 and 5 × 13
-        let (n, ew) = (8, 32 + 8 + 16);
+        let (n, ew) = (8, 64 + 8 + 16);
         let ext: Vec<f32> = (0..ew * ew)
             .map(|i| ((i * 7919) % 1013) as f32 * 0.0137 - 5.0)
             .collect();
         let r: Vec<f32> = (0..n * n)
             .map(|i| ((i * 31) % 17) as f32 * 0.21 - 1.3)
             .collect();
-        for (my, mx) in [(32, 32), (5, 13)] {
+        for (my, mx) in [(32, 32), (5, 13), (13, 64), (8, 32)] {
             let mut reference = vec![0f32; my * mx];
             for i in 0..my {
                 for j in 0..mx {
