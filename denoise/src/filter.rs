@@ -154,8 +154,12 @@ impl Denoiser {
     /// A buffer of `len` values with arbitrary contents, from the pool.
     fn take(&self, len: usize) -> Vec<f32> {
         let mut pool = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
-        // the most recently returned buffer that is large enough (no reallocation), else any
-        let pick = pool.iter().rposition(|b| b.capacity() >= len);
+        // the most recently returned buffer of exactly this length (the same sizes recur every
+        // frame: nothing to fill), else one large enough (no reallocation), else any
+        let pick = pool
+            .iter()
+            .rposition(|b| b.len() == len)
+            .or_else(|| pool.iter().rposition(|b| b.capacity() >= len));
         let mut b = match pick {
             Some(i) => pool.swap_remove(i),
             None => pool.pop().unwrap_or_default(),
