@@ -171,6 +171,11 @@ impl Denoiser {
 
     /// Return a buffer to the pool.
     fn give(&self, b: Vec<f32>) {
+        if b.capacity() == 0 {
+            // (a buffer moved out with `mem::take`): nothing to keep, and it must not crowd
+            // the real buffers out of the pool
+            return;
+        }
         let mut pool = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
         if pool.len() < 64 {
             pool.push(b);

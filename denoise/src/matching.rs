@@ -210,15 +210,30 @@ impl Matcher {
         let centre = (my / 2) * mx + mx / 2;
         // tile rows are independent: matched in parallel (on the current rayon pool), each with
         // its own buffers, and concatenated in order (identical for any number of threads)
-        let match_row = |tyi: usize| -> Vec<(u32, u32)> {
+        // the buffers of one tile row, allocated once per rayon job (not per row: fewer
+        // allocations, and no heap growth and trimming per frame)
+        let init = || RowScratch {
+            ip: vec![0f32; my * mx],
+            dist: vec![0f32; my * mx],
+            reference: vec![0f32; n * n],
+            fft_buf: FftBuffers::default(),
+            keys: Vec::with_capacity(my * mx),
+            short: Shortlist::new(),
+            rowpos: Vec::with_capacity(my),
+            colpos: Vec::with_capacity(mx),
+        };
+        let match_row = |scratch: &mut RowScratch, tyi: usize| -> Vec<(u32, u32)> {
+            let RowScratch {
+                ip,
+                dist,
+                reference,
+                fft_buf,
+                keys,
+                short,
+                rowpos,
+                colpos,
+            } = scratch;
             let mut positions = Vec::with_capacity(tx * k);
-            let mut ip = vec![0f32; my * mx];
-            let mut dist = vec![0f32; my * mx];
-            let mut reference = vec![0f32; n * n];
-            let mut fft_buf = FftBuffers::default();
-            let mut keys: Vec<u64> = Vec::with_capacity(my * mx);
-            let mut short = Shortlist::new();
-            let (mut rowpos, mut colpos) = (Vec::with_capacity(my), Vec::with_capacity(mx));
             for txi in 0..tx {
                 let (py, px) = (tyi * n, txi * n);
                 for a in 0..n {
@@ -245,7 +260,7 @@ impl Matcher {
                 }
                 match &self.fft {
                     None => {
-                        direct_inner_products(&reference, n, &ext, ew, py, px, my, mx, &mut ip);
+                        direct_inner_products(reference, n, &ext, ew, py, px, my, mx, ip);
                         for i in 0..my {
                             let nrow = &norms_ext[(py + i) * ew + px..][..mx];
                             let drow = &mut dist[i * mx..(i + 1) * mx];
@@ -256,7 +271,7 @@ impl Matcher {
                     }
                     Some(plan) => {
                         let approx =
-                            fft_buf.correlate(plan, &reference, n, &ext, ew, py, px, my, mx);
+                            fft_buf.correlate(plan, reference, n, &ext, ew, py, px, my, mx);
                         // approximate (f64) distances; then an exact recomputation, with the
                         // arithmetic of the direct path, of every candidate within a safe margin
                         // of the K-th smallest (the FFT error is far below the margin; f32
@@ -281,7 +296,7 @@ impl Matcher {
                         for (idx, d) in dist.iter_mut().enumerate() {
                             *d = if ds[idx] <= limit {
                                 let (i, j) = (idx / mx, idx % mx);
-                                let dot = direct_dot(&reference, n, &ext, ew, py + i, px + j);
+                                let dot = direct_dot(reference, n, &ext, ew, py + i, px + j);
                                 nr + norms_ext[(py + i) * ew + px + j] - 2.0 * dot
                             } else {
                                 f32::INFINITY
@@ -290,11 +305,9 @@ impl Matcher {
                     }
                 }
                 dist[centre] = f32::INFINITY;
-                select_nearest(
-                    &dist, mx, centre, keep, &rowpos, &colpos, &mut keys, &mut short,
-                );
+                select_nearest(dist, mx, centre, keep, rowpos, colpos, keys, short);
                 positions.push((py as u32, px as u32));
-                for &kk in &keys {
+                for &kk in keys.iter() {
                     let pos = kk as u32;
                     positions.push((pos >> col_bits, pos & col_mask));
                 }
@@ -307,7 +320,7 @@ impl Matcher {
         };
         let rows: Vec<Vec<(u32, u32)>> = {
             use rayon::prelude::*;
-            (0..ty).into_par_iter().map(match_row).collect()
+            (0..ty).into_par_iter().map_init(init, match_row).collect()
         };
         Matches {
             k,
@@ -315,6 +328,18 @@ impl Matcher {
             positions: rows.concat(),
         }
     }
+}
+
+/// Per-tile-row buffers of [`Matcher::match_frame_with_norms`].
+struct RowScratch {
+    ip: Vec<f32>,
+    dist: Vec<f32>,
+    reference: Vec<f32>,
+    fft_buf: FftBuffers,
+    keys: Vec<u64>,
+    short: Shortlist,
+    rowpos: Vec<u32>,
+    colpos: Vec<u32>,
 }
 
 /// `dst[i] = src[(start + i) mod src.len()]`, by segment copies.
