@@ -675,6 +675,14 @@ fn select_nearest(
         return;
     }
     let bound = if keep <= LANES * DEPTH {
+        #[cfg(target_arch = "x86_64")]
+        if short.avx512 {
+            // SAFETY: `short.avx512` is set only when the CPU supports AVX-512F.
+            unsafe { lane_bound_avx512(dist, keep) }
+        } else {
+            lane_bound(dist, keep)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
         lane_bound(dist, keep)
     } else {
         f32::INFINITY
@@ -848,6 +856,50 @@ fn lane_bound(dist: &[f32], keep: usize) -> f32 {
     *kth
 }
 
+/// [`lane_bound`] with AVX-512: 16 lanes (candidate index mod 16), each keeping its `DEPTH`
+/// smallest values with the same compare-and-swap insertion (min/max with the operand order
+/// of `if v < a`); lanes `l` and `l + 8` are then merged into the `DEPTH` smallest of their
+/// union (the first half-cleaner of a bitonic merge of two ascending lists), which is lane `l`
+/// of [`lane_bound`]: the same 32 values, so the same bound (up to the sign of a zero, which
+/// the `≤` tests of pass 2 do not see).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn lane_bound_avx512(dist: &[f32], keep: usize) -> f32 {
+    use std::arch::x86_64::*;
+    const _: () = assert!(LANES == 8 && DEPTH == 4);
+    let inf = _mm512_set1_ps(f32::INFINITY);
+    let mut top = [inf; DEPTH];
+    let mut offer = |mut x: __m512| {
+        for a in top.iter_mut() {
+            let lo = _mm512_min_ps(x, *a);
+            x = _mm512_max_ps(*a, x);
+            *a = lo;
+        }
+    };
+    let mut chunks = dist.chunks_exact(16);
+    for c in chunks.by_ref() {
+        // SAFETY: `c` holds 16 values.
+        offer(unsafe { _mm512_loadu_ps(c.as_ptr()) });
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        let live: __mmask16 = (1u16 << rest.len()) - 1;
+        // SAFETY: the masked load reads only the `rest.len()` values of `rest`.
+        offer(unsafe { _mm512_mask_loadu_ps(inf, live, rest.as_ptr()) });
+    }
+    let mut all = [0f32; LANES * DEPTH];
+    for (i, dst) in all.chunks_exact_mut(LANES).enumerate() {
+        let a = _mm512_castps512_ps256(top[i]);
+        let b = _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(
+            top[DEPTH - 1 - i],
+        )));
+        // SAFETY: `dst` holds 8 values.
+        unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), _mm256_min_ps(a, b)) };
+    }
+    let (_, kth, _) = all.select_nth_unstable_by(keep - 1, f32::total_cmp);
+    *kth
+}
+
 /// Sort key of (distance, position): the f32 total order mapped to u32, then the position.
 #[inline]
 fn key(d: f32, pos: u32) -> u64 {
@@ -1004,6 +1056,39 @@ mod tests {
             assert_eq!(b, reference);
             assert_eq!(c, reference);
             assert_eq!(d, reference);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_lane_bound_equals_the_portable_one() {
+        if !Shortlist::new().avx512 {
+            return;
+        }
+        let mut state = 777u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        for case in 0..300 {
+            let len = [1024, 3, 16, 17, 65, 400][case % 6];
+            let levels = 1 + rnd() % 40;
+            let dist: Vec<f32> = (0..len)
+                .map(|_| match rnd() % 25 {
+                    0 => f32::INFINITY,
+                    1 => -0.0,
+                    _ => (rnd() % levels) as f32 * 0.5 - 2.0,
+                })
+                .collect();
+            for keep in [1, 7, 15, 32.min(len)] {
+                // SAFETY: the CPU has AVX-512F (checked above).
+                let wide = unsafe { lane_bound_avx512(&dist, keep) };
+                // equal as numbers: the bound is only compared with `<=`, so a −0 where the
+                // portable pass has +0 (ties of zeros kept in another order) changes nothing
+                assert_eq!(wide, lane_bound(&dist, keep), "case {case} keep {keep}");
+            }
         }
     }
 
