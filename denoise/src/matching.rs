@@ -734,6 +734,13 @@ fn select_nearest(
 
 /// The `keep` smallest of `keys`, ascending.
 fn finish_selection(keys: &mut Vec<u64>, keep: usize) {
+    if keys.len() <= 32 {
+        // the usual few (a tight bound): one small sort (the keys are distinct positions, so
+        // this is the same selection)
+        keys.sort_unstable();
+        keys.truncate(keep);
+        return;
+    }
     if keys.len() > keep {
         keys.select_nth_unstable(keep - 1);
         keys.truncate(keep);
