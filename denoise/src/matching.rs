@@ -903,8 +903,83 @@ fn lane_bound_avx512(dist: &[f32], keep: usize) -> f32 {
         // SAFETY: `dst` holds 8 values.
         unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), _mm256_min_ps(a, b)) };
     }
-    let (_, kth, _) = all.select_nth_unstable_by(keep - 1, f32::total_cmp);
-    *kth
+    // the keep-th smallest of the 32: both halves sorted, merged into the 16 smallest and the
+    // 16 largest, the half holding it sorted (branch-free compare-exchange networks; the same
+    // value as a selection, up to the sign of a zero)
+    // SAFETY: `all` holds 32 values, the two 16-value loads.
+    let (v0, v1) = unsafe {
+        (
+            _mm512_loadu_ps(all.as_ptr()),
+            _mm512_loadu_ps(all.as_ptr().add(16)),
+        )
+    };
+    let (a, b) = (sort16(v0), sort16(v1));
+    let rb = _mm512_permutexvar_ps(
+        _mm512_setr_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0),
+        b,
+    );
+    let half = if keep <= 16 {
+        _mm512_min_ps(a, rb)
+    } else {
+        _mm512_max_ps(rb, a)
+    };
+    let mut sorted = [0f32; 16];
+    // SAFETY: `sorted` holds 16 values.
+    unsafe { _mm512_storeu_ps(sorted.as_mut_ptr(), merge16(half)) };
+    sorted[(keep - 1) % 16]
+}
+
+/// One compare-exchange step of a bitonic network on 16 lanes: lane `i` and lane `i ^ J`,
+/// the lower lane keeping the smaller value in blocks of `K` lanes sorted ascending (`i & K`
+/// = 0, or `K` = 16) and the larger in the others. Each pair keeps both of its values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn exchange<const J: i32, const K: i32>(v: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    const fn takes_min(j: i32, k: i32) -> u16 {
+        let mut mask = 0u16;
+        let mut i = 0;
+        while i < 16 {
+            if ((i & j) == 0) == ((i & k) == 0) {
+                mask |= 1 << i;
+            }
+            i += 1;
+        }
+        mask
+    }
+    let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let partner = _mm512_permutexvar_ps(_mm512_xor_si512(iota, _mm512_set1_epi32(J)), v);
+    // lane i: min(v_i, v_p) or max(v_i, v_p); its partner the other one, operands swapped, so
+    // that equal values (±0) are kept, not duplicated
+    let lo = _mm512_min_ps(v, partner);
+    let hi = _mm512_max_ps(v, partner);
+    _mm512_mask_blend_ps(takes_min(J, K), hi, lo)
+}
+
+/// The 16 lanes sorted ascending (bitonic sort).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn sort16(v: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    let v = exchange::<1, 2>(v);
+    let v = exchange::<2, 4>(v);
+    let v = exchange::<1, 4>(v);
+    let v = exchange::<4, 8>(v);
+    let v = exchange::<2, 8>(v);
+    let v = exchange::<1, 8>(v);
+    merge16(v)
+}
+
+/// A bitonic sequence of 16 lanes sorted ascending.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn merge16(v: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    let v = exchange::<8, 16>(v);
+    let v = exchange::<4, 16>(v);
+    let v = exchange::<2, 16>(v);
+    exchange::<1, 16>(v)
 }
 
 /// Sort key of (distance, position): the f32 total order mapped to u32, then the position.
