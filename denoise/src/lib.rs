@@ -1,7 +1,7 @@
 //! # tetrad-denoise
 //!
 //! The full-frame collaborative filter of Schwartz et al., "Full frame denoising for pyramid
-//! wavefront sensors" (§2.1), with the details of its reference [6] (G-BM3D, Sanders & Larkin):
+//! wavefront sensors" (§2.1), with the details of its reference \[6\] (G-BM3D, Sanders & Larkin):
 //!
 //! 1. **Block matching** ([`matching`]): the frame (all four pupils as one image, periodic
 //!    boundaries) is tiled by non-overlapping N×N reference blocks; for each, the K − 1 nearest

@@ -13,6 +13,15 @@
 //! [`MatchingMethod::Auto`] picks the path from a cost model measured on this code: the direct
 //! path costs N²·M² multiply-adds per tile (vectorised), the FFT path three 2D FFTs of size
 //! (M+N−1)²; direct wins for the paper's 8×8 blocks and 32×32 window.
+//!
+//! On CPUs with AVX-512F (detected at run time) three steps of the direct path have their own
+//! kernels, each checked against the portable code by a test: the 8×8 inner products (blocks of
+//! 8 window rows × 32 columns, read frame row by frame row so that every shifted row segment is
+//! loaded once for all the window rows it feeds; the same fused multiply-adds in the same order
+//! per output), the selection bound (16 lanes merged into the portable 8-lane lists, its k-th
+//! value by a bitonic network) and the shortlist of the candidates within the bound (vector
+//! compares and compressed stores, no branch per hit). Matches are bit for bit the same on
+//! every CPU.
 
 use std::sync::Arc;
 
