@@ -508,20 +508,23 @@ mod tests {
         }
     }
 
+    /// A symmetric `n × n` matrix with entries uniform in [−1, 1).
+    fn random_symmetric(rng: &mut Pcg64Mcg, n: usize) -> Vec<f64> {
+        let mut a = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                let v: f64 = rng.random_range(-1.0..1.0);
+                a[i * n + j] = v;
+                a[j * n + i] = v;
+            }
+        }
+        a
+    }
+
     #[test]
     fn paired_problems_equal_two_single_ones_bit_for_bit() {
         let mut rng = Pcg64Mcg::seed_from_u64(0x9a12_u64);
-        let mut random = |n: usize| {
-            let mut a = vec![0.0; n * n];
-            for i in 0..n {
-                for j in 0..=i {
-                    let v: f64 = rng.random_range(-1.0..1.0);
-                    a[i * n + j] = v;
-                    a[j * n + i] = v;
-                }
-            }
-            a
-        };
+        let mut random = |n: usize| random_symmetric(&mut rng, n);
         // equal and unequal sizes, empty, 1×1, all zero, huge scale (rescaled path)
         let mut cases: Vec<(Vec<f64>, usize, Vec<f64>, usize)> = Vec::new();
         for (na, nb) in [(32, 32), (32, 31), (5, 17), (0, 8), (8, 0), (1, 2), (3, 3)] {
@@ -552,14 +555,7 @@ mod tests {
     fn random_symmetric_trace_and_frobenius() {
         let mut rng = Pcg64Mcg::seed_from_u64(0x5eed_1234);
         for n in [2usize, 5, 17, 64] {
-            let mut a = vec![0.0; n * n];
-            for i in 0..n {
-                for j in 0..=i {
-                    let v: f64 = rng.random_range(-1.0..1.0);
-                    a[i * n + j] = v;
-                    a[j * n + i] = v;
-                }
-            }
+            let a = random_symmetric(&mut rng, n);
             let trace: f64 = (0..n).map(|i| a[i * n + i]).sum();
             let frob2: f64 = a.iter().map(|v| v * v).sum();
             // trace(A²) also equals Σλ², and trace(A³) = Σλ³ is a further check.
