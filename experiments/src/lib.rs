@@ -1,7 +1,7 @@
 //! # tetrad-experiments
 //!
 //! The `tetrad` command line and the pieces it is made of: `.npy` input/output ([`npy`]), the
-//! OOPAO reference frames and the modal scores of a denoiser ([`reference`]).
+//! OOPAO reference frames and the modal scores of a denoiser ([`reference`](mod@reference)).
 #![warn(missing_docs)]
 
 pub mod compare_noise;
