@@ -196,37 +196,13 @@ pub fn hard_threshold(coeffs: &mut [f32], gains: &[f32], noise: CoefficientNoise
 /// Undo the depth Haar step of [`VolumeTransform::leading_depth_haar`] on every run of `k`
 /// values (nothing for an odd `k`, which has no such step).
 pub(crate) fn undo_depth_haar(data: &mut [f32], k: usize) {
-    if k < 2 || !k.is_multiple_of(2) {
-        return;
-    }
-    let h = std::f32::consts::FRAC_1_SQRT_2;
-    let mut run = vec![0f32; k];
-    for line in data.chunks_exact_mut(k) {
-        let (s, d) = line.split_at(k / 2);
-        for (o, (&s, &d)) in s.iter().zip(d).enumerate() {
-            run[2 * o] = h * (s + d);
-            run[2 * o + 1] = h * (s - d);
-        }
-        line.copy_from_slice(&run);
-    }
+    wavelet::haar_runs(data, k, false);
 }
 
 /// The depth Haar step of [`VolumeTransform::leading_depth_haar`] on every run of `k` values
 /// (nothing for an odd `k`).
 pub(crate) fn apply_depth_haar(data: &mut [f32], k: usize) {
-    if k < 2 || !k.is_multiple_of(2) {
-        return;
-    }
-    let h = std::f32::consts::FRAC_1_SQRT_2;
-    let mut run = vec![0f32; k];
-    for line in data.chunks_exact_mut(k) {
-        for o in 0..k / 2 {
-            let (a, b) = (line[2 * o], line[2 * o + 1]);
-            run[o] = h * (a + b);
-            run[k / 2 + o] = h * (a - b);
-        }
-        line.copy_from_slice(&run);
-    }
+    wavelet::haar_runs(data, k, true);
 }
 
 /// A linear transform of one volume shape. Object safe; every method takes `&self`, so one plan is

@@ -8,8 +8,9 @@
 use std::sync::Arc;
 
 use crate::wavelet::{
-    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, lift_update_row,
-    lifting_lines, lifting_rows_into, synthesize_rows, update_rows,
+    AxisFilters, AxisGains, Lines, Wavelet, analyze_rows, axis_gains, haar_analyse,
+    haar_synthesise, lift_update_row, lifting_lines, lifting_rows_into, synthesize_rows,
+    update_rows,
 };
 use crate::{Basis, BasisError, VolumeShape, VolumeTransform};
 
@@ -142,10 +143,10 @@ impl SeparablePlan {
     }
 
     /// Scratch of one level: a volume plus 8 values, then (for [`SeparablePlan::fused_level`])
-    /// three volume rows and the line scratch of the depth axis.
+    /// one volume row and the line scratch of the depth axis.
     fn level_scratch(&self) -> usize {
         let [kk, _, cc] = self.shape.dims();
-        self.shape.len() + 8 + 3 * cc * kk + 2 * kk + 8
+        self.shape.len() + 8 + cc * kk + 2 * kk + 8
     }
 
     fn scratch_values(&self) -> usize {
@@ -195,10 +196,8 @@ impl SeparablePlan {
         let row = cc * kk;
         let len = self.shape.len();
         let m = rr / 2;
-        let h = std::f32::consts::FRAC_1_SQRT_2;
         let (dst, rest) = scratch.split_at_mut(len);
-        let (t0, rest) = rest.split_at_mut(row);
-        let (_, ls) = rest.split_at_mut(2 * row);
+        let (t0, ls) = rest.split_at_mut(row);
         // the cols of one row: `cc` samples, each the depth run of one pixel
         let cols = Lines {
             n: cc,
@@ -216,13 +215,12 @@ impl SeparablePlan {
                     lifting_lines(cd, even, kk, cc, kk, ls, true);
                     lifting_lines(cd, odd, kk, cc, kk, ls, true);
                 }
-                let lo = &mut dst_lo[o * row..][..row];
-                let hi = &mut dst_hi[o * row..][..row];
-                for i in 0..row {
-                    let (a, b) = (even[i], odd[i]);
-                    lo[i] = h * (a + b);
-                    hi[i] = h * (a - b);
-                }
+                haar_analyse(
+                    even,
+                    odd,
+                    &mut dst_lo[o * row..][..row],
+                    &mut dst_hi[o * row..][..row],
+                );
             }
             let (data_lo, data_hi) = data.split_at_mut(m * row);
             for o in 0..m {
@@ -244,13 +242,8 @@ impl SeparablePlan {
             for o in 0..m {
                 let r = update_rows(o, m).map(|j| &dst_hi[j * row..][..row]);
                 lift_update_row(t0, &dst_lo[o * row..][..row], r, c, -1.0);
-                let hi = &dst_hi[o * row..][..row];
                 let (even, odd) = data[2 * o * row..][..2 * row].split_at_mut(row);
-                for i in 0..row {
-                    let (s, d) = (t0[i], hi[i]);
-                    even[i] = h * (s + d);
-                    odd[i] = h * (s - d);
-                }
+                haar_synthesise(t0, &dst_hi[o * row..][..row], even, odd);
                 if !skip_depth {
                     lifting_lines(cd, even, kk, cc, kk, ls, false);
                     lifting_lines(cd, odd, kk, cc, kk, ls, false);

@@ -300,7 +300,7 @@ fn lifting_rows(
 
 /// One Haar analysis step on two rows: `s = (a + b)/√2`, `d = (a − b)/√2`.
 #[inline(always)]
-fn haar_analyse(ra: &[f32], rb: &[f32], sl: &mut [f32], dl: &mut [f32]) {
+pub(crate) fn haar_analyse(ra: &[f32], rb: &[f32], sl: &mut [f32], dl: &mut [f32]) {
     let h = std::f32::consts::FRAC_1_SQRT_2;
     for (((&a, &b), s), d) in ra.iter().zip(rb).zip(sl.iter_mut()).zip(dl.iter_mut()) {
         *s = h * (a + b);
@@ -310,7 +310,7 @@ fn haar_analyse(ra: &[f32], rb: &[f32], sl: &mut [f32], dl: &mut [f32]) {
 
 /// The inverse of [`haar_analyse`]: `a = (s + d)/√2`, `b = (s − d)/√2`.
 #[inline(always)]
-fn haar_synthesise(sl: &[f32], dl: &[f32], de: &mut [f32], dd: &mut [f32]) {
+pub(crate) fn haar_synthesise(sl: &[f32], dl: &[f32], de: &mut [f32], dd: &mut [f32]) {
     let h = std::f32::consts::FRAC_1_SQRT_2;
     for (((&s, &d), a), b) in sl.iter().zip(dl).zip(de.iter_mut()).zip(dd.iter_mut()) {
         *a = h * (s + d);
@@ -365,6 +365,16 @@ pub(crate) fn lifting_rows_into(
             }
         }
     }
+}
+
+/// One Haar level (forward: `[h·(a + b) … | h·(a − b) …]` from the pairs; inverse: back) on
+/// every run of `k` values of `data` (nothing for an odd `k`).
+pub(crate) fn haar_runs(data: &mut [f32], k: usize, forward: bool) {
+    if k < 2 || !k.is_multiple_of(2) {
+        return;
+    }
+    let mut scratch = vec![0f32; k];
+    haar_lines(data, k, data.len() / k, k, &mut scratch, forward);
 }
 
 /// Haar level along contiguous lines (the lifting form with no update).
@@ -445,7 +455,6 @@ mod haar16_avx2 {
     }
 }
 
-#[allow(dead_code)]
 fn haar_lines_fixed<const N: usize>(
     data: &mut [f32],
     lines: usize,

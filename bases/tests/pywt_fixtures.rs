@@ -182,6 +182,72 @@ fn perfect_reconstruction_all_bases_and_odd_multiples() {
 }
 
 #[test]
+fn depth_haar_entry_points_equal_the_whole_transforms() {
+    // forward_after_depth_haar(haar(x)) = forward(x) and haar(inverse_before_depth_haar(c)) =
+    // inverse(c), for transforms that start with that step (fused) and ones that do not (undone
+    // and redone by the trait's defaults), with runs of 16 and of 6
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let haar = |v: &mut [f32], k: usize| {
+        for run in v.chunks_exact_mut(k) {
+            let x = run.to_vec();
+            for o in 0..k / 2 {
+                run[o] = h * (x[2 * o] + x[2 * o + 1]);
+                run[k / 2 + o] = h * (x[2 * o] - x[2 * o + 1]);
+            }
+        }
+    };
+    let unhaar = |v: &mut [f32], k: usize| {
+        for run in v.chunks_exact_mut(k) {
+            let x = run.to_vec();
+            for o in 0..k / 2 {
+                run[2 * o] = h * (x[o] + x[k / 2 + o]);
+                run[2 * o + 1] = h * (x[o] - x[k / 2 + o]);
+            }
+        }
+    };
+    let mut seed = 11;
+    for (kind, depth, depth_levels) in [
+        (BasisKind::Bior15, 16, 3),
+        (BasisKind::Dct, 16, 3),
+        (BasisKind::Bior44, 16, 1),
+        (BasisKind::Dct, 6, 1),
+    ] {
+        let shape = VolumeShape {
+            depth,
+            rows: 16,
+            cols: 24,
+        };
+        let plan = kind.build(8, 2, depth_levels).plan(shape).unwrap();
+        let x: Vec<f32> = (0..shape.len()).map(|_| 10.0 * lcg(&mut seed)).collect();
+        let mut s = Vec::new();
+        let mut whole = x.clone();
+        plan.forward_unchecked(&mut whole, &mut s);
+        let mut pre = x.clone();
+        haar(&mut pre, depth);
+        plan.forward_after_depth_haar_unchecked(&mut pre, &mut s);
+        let close = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f32::max)
+        };
+        assert!(close(&whole, &pre) < 1e-4, "{kind:?} depth {depth} forward");
+        if plan.leading_depth_haar() {
+            assert_eq!(
+                whole, pre,
+                "{kind:?}: the fused step is the same arithmetic"
+            );
+        }
+        let mut back = whole.clone();
+        plan.inverse_unchecked(&mut back, &mut s);
+        let mut post = whole.clone();
+        plan.inverse_before_depth_haar_unchecked(&mut post, &mut s);
+        unhaar(&mut post, depth);
+        assert!(close(&back, &post) < 1e-4, "{kind:?} depth {depth} inverse");
+    }
+}
+
+#[test]
 fn parseval_for_orthonormal_bases() {
     let mut seed = 11;
     for kind in [BasisKind::Haar, BasisKind::Dct] {
