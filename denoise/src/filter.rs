@@ -731,6 +731,19 @@ fn assemble(
     }
 }
 
+/// The `h × w` frame `g` extended periodically by `n − 1` columns (right) and rows (bottom), so
+/// that the `n × n` block at any frame position is a plain sub-array of rows `w + n − 1` long.
+fn extend_for_blocks(g: &[f32], h: usize, w: usize, n: usize) -> Vec<f32> {
+    let ew = w + n - 1;
+    let mut ext = vec![0f32; (h + n - 1) * ew];
+    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
+        let src = &g[(u % h) * w..(u % h + 1) * w];
+        row[..w].copy_from_slice(src);
+        row[w..].copy_from_slice(&src[..n - 1]);
+    }
+    ext
+}
+
 /// [`assemble_fixed`] for 8×8 blocks and 16 per group, followed at every pixel by the Haar
 /// step of [`VolumeTransform::leading_depth_haar`] (depths 2o, 2o+1 → `h·(a + b)` at o,
 /// `h·(a − b)` at 8 + o), done on whole block rows before they are transposed into depth runs
@@ -739,12 +752,7 @@ fn assemble_8x16_haar(g: &[f32], h: usize, w: usize, m: &Matches, vol: &mut [f32
     const N: usize = 8;
     const K: usize = 16;
     let ew = w + N - 1;
-    let mut ext = vec![0f32; (h + N - 1) * ew];
-    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
-        let src = &g[(u % h) * w..(u % h + 1) * w];
-        row[..w].copy_from_slice(src);
-        row[w..].copy_from_slice(&src[..N - 1]);
-    }
+    let ext = extend_for_blocks(g, h, w, N);
     let hs = std::f32::consts::FRAC_1_SQRT_2;
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
@@ -845,12 +853,7 @@ fn assemble_fixed<const N: usize, const K: usize>(
     shift: usize,
 ) {
     let ew = w + N - 1;
-    let mut ext = vec![0f32; (h + N - 1) * ew];
-    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
-        let src = &g[(u % h) * w..(u % h + 1) * w];
-        row[..w].copy_from_slice(src);
-        row[w..].copy_from_slice(&src[..N - 1]);
-    }
+    let ext = extend_for_blocks(g, h, w, N);
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * N, (t % tx) * N);
@@ -1036,15 +1039,8 @@ fn aggregate_fixed<const N: usize, const K: usize>(
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
-    let mut num = vec![0f32; h * w];
-    let mut wgt = vec![0f32; h * w];
-    let (ty, tx) = m.tiles;
-    let mut group = vec![[0f32; K]; N * N];
-    let mut gt = vec![0f32; K * N * N];
-    let mut ww = vec![0f32; N * N];
     let mut acc = vec![0f32; 2 * K];
-    for t in 0..ty * tx {
-        let (py, px) = ((t / tx) * N, (t % tx) * N);
+    let fill = |py: usize, px: usize, group: &mut [[f32; K]]| {
         for a in 0..N {
             let y = py + a;
             let src = &est[(y * w + px) * K..][..N * K];
@@ -1090,12 +1086,46 @@ fn aggregate_fixed<const N: usize, const K: usize>(
                 }
             }
         }
-        let wt = 1.0 / (tv3d(group.as_flattened(), N, K, &mut acc) + eps);
+    };
+    aggregate_tiles::<N, K>(
+        (h, w),
+        m,
+        window,
+        eps,
+        fill,
+        |group| tv3d(group, N, K, &mut acc),
+        // [a][b][z] → [z][a][b], so each block row is contiguous
+        transpose_runs::<K>,
+    )
+}
+
+/// The tile loop of the fixed-size aggregations: for every reference tile (top-left `py, px`)
+/// `fill` writes its group (`[a][b]`, runs of `K`), `tv` gives the group's total variation and
+/// `order` puts it in block order (`[z][a][b]`); the group is then weighted by
+/// `window / (TV + ε)` and added in at its matched positions.
+#[inline(always)]
+fn aggregate_tiles<const N: usize, const K: usize>(
+    (h, w): (usize, usize),
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+    mut fill: impl FnMut(usize, usize, &mut [[f32; K]]),
+    mut tv: impl FnMut(&[f32]) -> f32,
+    mut order: impl FnMut(&[[f32; K]], &mut [f32]),
+) -> (Vec<f32>, Vec<f32>) {
+    let mut num = vec![0f32; h * w];
+    let mut wgt = vec![0f32; h * w];
+    let (ty, tx) = m.tiles;
+    let mut group = vec![[0f32; K]; N * N];
+    let mut gt = vec![0f32; K * N * N];
+    let mut ww = vec![0f32; N * N];
+    for t in 0..ty * tx {
+        fill((t / tx) * N, (t % tx) * N, &mut group);
+        let wt = 1.0 / (tv(group.as_flattened()) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
             *o = wt * wv;
         }
-        // [a][b][z] → [z][a][b], so each block row is contiguous
-        transpose_runs::<K>(&group, &mut gt);
+        order(&group, &mut gt);
         scatter_group::<N>(m.group(t), &gt, &ww, (h, w), &mut num, &mut wgt);
     }
     (num, wgt)
@@ -1169,14 +1199,7 @@ fn aggregate_8x16_haar(
     const K: usize = 16;
     const H: usize = K / 2;
     let hs = std::f32::consts::FRAC_1_SQRT_2;
-    let mut num = vec![0f32; h * w];
-    let mut wgt = vec![0f32; h * w];
-    let (ty, tx) = m.tiles;
-    let mut group = vec![[0f32; K]; N * N];
-    let mut gt = vec![0f32; K * N * N];
-    let mut ww = vec![0f32; N * N];
-    for t in 0..ty * tx {
-        let (py, px) = ((t / tx) * N, (t % tx) * N);
+    let fill = |py: usize, px: usize, group: &mut [[f32; K]]| {
         for a in 0..N {
             let y = py + a;
             let src = &est[(y * w + px) * K..][..N * K];
@@ -1231,11 +1254,9 @@ fn aggregate_8x16_haar(
                 o[H..].copy_from_slice(&od);
             }
         }
-        let wt = 1.0 / (tv3d_split(group.as_flattened(), N) + eps);
-        for (o, &wv) in ww.iter_mut().zip(window) {
-            *o = wt * wv;
-        }
-        // [a][b][even | odd] → [z][a][b]
+    };
+    // [a][b][even | odd] → [z][a][b]
+    let order = |group: &[[f32; K]], gt: &mut [f32]| {
         for (a, row) in group.chunks_exact(N).enumerate() {
             for half in 0..2 {
                 let blk: [[f32; 8]; 8] = std::array::from_fn(|b| {
@@ -1248,9 +1269,16 @@ fn aggregate_8x16_haar(
                 }
             }
         }
-        scatter_group::<N>(m.group(t), &gt, &ww, (h, w), &mut num, &mut wgt);
-    }
-    (num, wgt)
+    };
+    aggregate_tiles::<N, K>(
+        (h, w),
+        m,
+        window,
+        eps,
+        fill,
+        |group| tv3d_split(group, N),
+        order,
+    )
 }
 
 /// [`tv3d`] of a group of `n × n` runs of 16 that hold the even depths, then the odd ones
