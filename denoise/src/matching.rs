@@ -379,7 +379,7 @@ fn direct_inner_products(
     // the default block size gets constant loop bounds (fully unrolled tap loop)
     if n == 8 {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if has_avx512() {
             // SAFETY: the CPU supports AVX-512F (checked just above), the only requirement of
             // the `target_feature` function; it is otherwise safe code (bounds-checked slices).
             unsafe { inner_products_8_avx512(r, ext, ew, py, px, my, mx, ip) };
@@ -391,9 +391,10 @@ fn direct_inner_products(
     }
 }
 
-/// [`inner_products_impl`] for 8×8 blocks compiled for AVX-512: 512-bit FMAs (the same fused
-/// multiply-adds in the same order, so the same results) and four window rows at a time, which
-/// keeps 8 accumulation chains of 16 lanes in flight.
+/// [`direct_inner_products`] for 8×8 blocks with AVX-512: blocks of 8 window rows × 32 columns
+/// by [`dot_rows8x32_avx512`], the remaining rows by [`inner_products_impl`] compiled with
+/// 512-bit FMAs (four window rows at a time). The same fused multiply-adds in the same order,
+/// so the same results.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
@@ -767,16 +768,21 @@ struct Shortlist {
 
 impl Shortlist {
     fn new() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        let avx512 = std::arch::is_x86_feature_detected!("avx512f");
-        #[cfg(not(target_arch = "x86_64"))]
-        let avx512 = false;
         Self {
-            avx512,
+            avx512: has_avx512(),
             d: Vec::new(),
             pos: Vec::new(),
         }
     }
+}
+
+/// Whether this CPU runs the AVX-512F kernels of this module (detected once, then cached by
+/// the standard library).
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
 }
 
 /// Pass 2 of [`select_nearest`] with AVX-512: every candidate with a distance ≤ `bound`, in
@@ -1153,7 +1159,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx512_lane_bound_equals_the_portable_one() {
-        if !Shortlist::new().avx512 {
+        if !has_avx512() {
             return;
         }
         let mut state = 777u64;
@@ -1213,7 +1219,7 @@ mod tests {
             let cp: Vec<u32> = (0..mx as u32).map(|j| (j + 3) % mx as u32).collect();
             for keep in [0, 1, 15.min(len - 1), len - 1] {
                 // the portable pass and (where the CPU has it) the AVX-512 one
-                for avx512 in [false, Shortlist::new().avx512] {
+                for avx512 in [false, has_avx512()] {
                     let mut short = Shortlist::new();
                     short.avx512 = avx512;
                     select_nearest(&dist, mx, centre, keep, &rp, &cp, &mut keys, &mut short);
