@@ -44,7 +44,7 @@ pub struct LoopCase {
 }
 
 /// What a [`LoopCase`] gave.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CaseOutcome {
     /// Label.
     pub label: String,
@@ -85,6 +85,27 @@ pub fn loop_processor(
 
 /// Run one case (its own calibration).
 pub fn run_case(case: &LoopCase) -> Result<CaseOutcome> {
+    let mut outcome = run_case_full(case, None)?.outcome;
+    outcome.result.residual_rms_nm_per_step = Vec::new();
+    Ok(outcome)
+}
+
+/// What [`run_case_full`] gives beside the outcome.
+#[derive(Clone, Debug)]
+pub struct FullOutcome {
+    /// The outcome.
+    pub outcome: CaseOutcome,
+    /// Calibration time (s) and, of it, the interaction matrix (s).
+    pub calibration_s: (f64, f64),
+    /// The long-exposure science PSF (side, row-major, in units of the diffraction-limited
+    /// peak), when asked.
+    pub psf: Option<(usize, Vec<f64>)>,
+}
+
+/// Run one case, also returning the calibration times and, with `psf_padding`, the
+/// long-exposure science PSF (zero-padding factor: 4 → λ/(4D) pixels); the result keeps the
+/// residual RMS of every step.
+pub fn run_case_full(case: &LoopCase, psf_padding: Option<usize>) -> Result<FullOutcome> {
     let sys = System::new(case.config.clone())
         .with_context(|| format!("{}: building and calibrating the loop", case.label))?;
     let mut processor = loop_processor(&sys, case.denoise.as_ref())
@@ -92,12 +113,12 @@ pub fn run_case(case: &LoopCase) -> Result<CaseOutcome> {
     let options = RunOptions {
         telemetry: case.telemetry,
         kl_coefficients: case.kl_modes,
+        psf_padding,
         ..RunOptions::default()
     };
-    let (mut result, rec) = sys
+    let (result, rec) = sys
         .run_with(processor.as_mut(), &options, |_| {})
         .with_context(|| format!("{}: loop", case.label))?;
-    result.residual_rms_nm_per_step = Vec::new();
     let discard = case.config.run.discard;
     let telemetry = rec.telemetry.map(|t| after(&t, discard));
     let modal_gain = telemetry.as_ref().and_then(|t| {
@@ -120,14 +141,18 @@ pub fn run_case(case: &LoopCase) -> Result<CaseOutcome> {
             })
             .collect()
     });
-    Ok(CaseOutcome {
-        label: case.label.clone(),
-        magnitude: case.config.run.magnitude,
-        seed: case.config.run.atmosphere_seed,
-        result,
-        modal_gain,
-        kl_variance,
-        telemetry,
+    Ok(FullOutcome {
+        outcome: CaseOutcome {
+            label: case.label.clone(),
+            magnitude: case.config.run.magnitude,
+            seed: case.config.run.atmosphere_seed,
+            result,
+            modal_gain,
+            kl_variance,
+            telemetry,
+        },
+        calibration_s: (sys.calibration_s, sys.interaction_matrix_s),
+        psf: rec.psf,
     })
 }
 
@@ -151,6 +176,47 @@ pub fn run_cases(cases: &[LoopCase], tick: &(dyn Fn() + Sync)) -> Vec<Result<Cas
         .par_iter()
         .map(|c| {
             let r = run_case(c);
+            tick();
+            r
+        })
+        .collect()
+}
+
+/// [`run_cases`] with a run cache: with `runs`, each case's outcome is kept in
+/// `RUNS/case-<hash>.json` (hash of its config, denoiser and recording options; see
+/// [`crate::sweep::cached`]) and taken from there when present, so a killed experiment resumes
+/// where it stopped. Cached outcomes carry no telemetry (the modal gain is kept).
+pub fn run_cases_cached(
+    cases: &[LoopCase],
+    runs: Option<&Path>,
+    tick: &(dyn Fn() + Sync),
+) -> Vec<Result<CaseOutcome>> {
+    use rayon::prelude::*;
+    #[derive(Serialize)]
+    struct Key<'a> {
+        config: &'a ScaoConfig,
+        denoise: &'a Option<DenoiseConfig>,
+        telemetry: bool,
+        kl_modes: Option<usize>,
+    }
+    cases
+        .par_iter()
+        .map(|c| {
+            let key = Key {
+                config: &c.config,
+                denoise: &c.denoise,
+                telemetry: c.telemetry,
+                kl_modes: c.kl_modes,
+            };
+            let r = crate::sweep::cached(runs, "case", &key, || {
+                let mut o = run_case(c)?;
+                o.telemetry = None;
+                Ok(o)
+            })
+            .map(|mut o: CaseOutcome| {
+                o.label = c.label.clone();
+                o
+            });
             tick();
             r
         })

@@ -26,8 +26,8 @@ use tetrad_sim::control::CloseConfig;
 use tetrad_sim::scao::{ControllerConfig, ScaoConfig};
 
 use crate::control::{
-    CaseOutcome, LoopCase, TunedFile, apply_profile, limiting_magnitude, loop_filter, run_cases,
-    with_seed,
+    CaseOutcome, LoopCase, TunedFile, apply_profile, limiting_magnitude, loop_filter,
+    run_cases_cached, with_seed,
 };
 use crate::npy::write_bytes_atomic;
 use crate::plot::{Axes, RangePoint, lines_with_range};
@@ -224,6 +224,20 @@ pub fn run(
     out: &Path,
     tick: &(dyn Fn() + Sync),
 ) -> Result<String> {
+    run_resumable(base, tuned, tuned_path, opts, out, None, tick)
+}
+
+/// [`run`] with a run cache (`runs`, e.g. `OUT/runs`): every loop's outcome is kept there and a
+/// rerun takes the finished ones from it ([`crate::control::run_cases_cached`]).
+pub fn run_resumable(
+    base: &ScaoConfig,
+    tuned: &TunedFile,
+    tuned_path: &Path,
+    opts: &ControlOptions,
+    out: &Path,
+    runs: Option<&Path>,
+    tick: &(dyn Fn() + Sync),
+) -> Result<String> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut base = base.clone();
     base.run.iterations = opts.iterations;
@@ -236,7 +250,9 @@ pub fn run(
         }
     }
     let t0 = std::time::Instant::now();
-    let outcomes: Vec<CaseOutcome> = run_cases(&cases, tick).into_iter().collect::<Result<_>>()?;
+    let outcomes: Vec<CaseOutcome> = run_cases_cached(&cases, runs, tick)
+        .into_iter()
+        .collect::<Result<_>>()?;
     let wall_s = t0.elapsed().as_secs_f64();
     let cell = |c: &str, m: f64| -> Cell {
         let runs: Vec<&CaseOutcome> = outcomes

@@ -7,8 +7,11 @@
 pub mod compare_noise;
 pub mod control;
 pub mod control_experiment;
+pub mod figures;
 pub mod learned;
 pub mod loop_run;
 pub mod npy;
 pub mod plot;
 pub mod reference;
+pub mod slurm;
+pub mod sweep;

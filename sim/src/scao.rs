@@ -405,7 +405,7 @@ pub struct Recordings {
 }
 
 /// Per-run results.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct RunResult {
     /// Frame processor.
     pub processor: String,

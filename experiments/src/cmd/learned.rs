@@ -3,7 +3,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::{check_frames, pool, progress_bar};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use ndarray::{Array3, Axis};
@@ -17,6 +16,8 @@ use tetrad_experiments::npy::{read_frames, write_bytes_atomic};
 use tetrad_experiments::reference::{
     FrameSet, OopaoReference, Score, default_data_dir, score_frames,
 };
+
+use super::common::{check_frames, pool, progress_bar};
 
 /// Options shared by the training commands.
 #[derive(Args, Clone, Debug)]
@@ -174,15 +175,44 @@ fn fit(
     Ok((lb, t0.elapsed().as_secs_f64()))
 }
 
-/// `tetrad train-pca`.
-pub fn cmd_train_pca(
-    a: &TrainArgs,
+/// Options of `tetrad train-pca`.
+#[derive(Args, Clone, Debug)]
+pub struct TrainPcaArgs {
+    #[command(flatten)]
+    train: TrainArgs,
+    /// Leading PCA components fitted by linfa (the basis is completed to N² atoms).
+    #[arg(long, default_value_t = 12)]
     components: usize,
-    classes: TileClasses,
+    /// Tile classes: shared (one basis), quadrant (per tile position modulo the pupil
+    /// quadrant, shared by the four pupils), position (per tile position), quarter (per
+    /// quarter of the frame: per pupil, or per Hadamard channel with --pupils hadamard).
+    #[arg(long, default_value = "shared")]
+    classes: String,
+    /// Rounds of unitary transform learning after PCA (0: plain PCA).
+    #[arg(long, default_value_t = 0)]
     unitary_iterations: usize,
+    /// Coefficients kept per tile in unitary learning.
+    #[arg(long, default_value_t = 8)]
     sparsity: usize,
+    /// Atoms the filter keeps (the others are always zeroed: a projection on the leading
+    /// atoms); default all N².
+    #[arg(long)]
     keep: Option<usize>,
-) -> Result<()> {
+}
+
+/// `tetrad train-pca`.
+pub fn train_pca(args: &TrainPcaArgs) -> Result<()> {
+    let classes: TileClasses = args
+        .classes
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--classes: {e}"))?;
+    let (a, components, unitary_iterations, sparsity, keep) = (
+        &args.train,
+        args.components,
+        args.unitary_iterations,
+        args.sparsity,
+        args.keep,
+    );
     if a.block == 0 || a.block > 64 {
         bail!("--block must be in 1..=64");
     }
@@ -218,14 +248,34 @@ pub fn cmd_train_pca(
     Ok(())
 }
 
-/// `tetrad train-dict`.
-pub fn cmd_train_dict(
-    a: &TrainArgs,
+/// Options of `tetrad train-dict`.
+#[derive(Args, Clone, Debug)]
+pub struct TrainDictArgs {
+    #[command(flatten)]
+    train: TrainArgs,
+    /// Atoms.
+    #[arg(long, default_value_t = 256)]
     atoms: usize,
+    /// Atoms per tile in the training sparse coding.
+    #[arg(long, default_value_t = 4)]
     sparsity: usize,
+    /// K-SVD iterations.
+    #[arg(long, default_value_t = 10)]
     iterations: usize,
+    /// At most this many training tiles (evenly spaced subset).
+    #[arg(long, default_value_t = 10_000)]
     max_tiles: usize,
-) -> Result<()> {
+}
+
+/// `tetrad train-dict`.
+pub fn train_dict(args: &TrainDictArgs) -> Result<()> {
+    let (a, atoms, sparsity, iterations, max_tiles) = (
+        &args.train,
+        args.atoms,
+        args.sparsity,
+        args.iterations,
+        args.max_tiles,
+    );
     let pool = pool(a.threads)?;
     let (frames, dims, meta) = pool.install(|| frames_for(a))?;
     let trainer = Trainer::Dict {
@@ -315,7 +365,7 @@ pub struct CompareBasesArgs {
 }
 
 /// `tetrad experiment compare-bases`.
-pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
+pub fn compare_bases(a: &CompareBasesArgs) -> Result<()> {
     if a.eval_seed + 10 * a.eval_mags.len() as u64 >= EVAL_SEED_LIMIT {
         bail!("--eval-seed must leave the evaluation seeds below {EVAL_SEED_LIMIT}");
     }
@@ -430,7 +480,7 @@ pub fn cmd_compare_bases(a: &CompareBasesArgs) -> Result<()> {
         });
     }
     // 3. scores and timings
-    let one = crate::pool(Some(1))?;
+    let one = super::common::pool(Some(1))?;
     let mut rows = Vec::new();
     let pb = progress_bar((specs.len() * sets.len()) as u64, "scoring", "");
     for (name, spec, pupils) in &specs {

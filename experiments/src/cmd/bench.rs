@@ -1,0 +1,100 @@
+//! `tetrad bench denoise`: time the denoiser per frame.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use ndarray::Axis;
+use tetrad_denoise::Denoiser;
+use tetrad_experiments::npy::read_frames;
+use tetrad_experiments::reference::default_data_dir;
+
+use super::common::{FilterOpts, check_frames};
+
+/// Options of `tetrad bench denoise`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Frames to denoise (default: 20 OOPAO mag-14 frames shipped in the repo).
+    #[arg(long)]
+    input: Option<PathBuf>,
+    /// Timed passes over the frames.
+    #[arg(long, default_value_t = 10)]
+    repeats: usize,
+    #[command(flatten)]
+    opts: FilterOpts,
+}
+
+/// The `p` quantile (0–1) of `sorted`, nearest rank; NaN if empty.
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let idx = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[idx]
+}
+
+/// `tetrad bench denoise`: prints the timings as JSON on stdout.
+pub fn run(args: &Args) -> Result<()> {
+    let (input, repeats, opts) = (args.input.as_deref(), args.repeats, &args.opts);
+    let cfg = opts.config()?;
+    let path = input
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| default_data_dir().join("sample_mag14_noisy.npy"));
+    let frames = read_frames(&path)?;
+    check_frames(&frames.data, &path)?;
+    let denoiser = Denoiser::new(cfg.clone())?;
+    let pool = opts.pool()?;
+    let n = frames.data.dim().0;
+    if repeats == 0 {
+        bail!("--repeats must be ≥ 1");
+    }
+    // a per-mode scheme is timed as the loop calls it: all its distinct α at once
+    let per_scheme = denoiser.alpha_scheme().mode_alphas().is_some();
+    let (times, sigma_times) = pool.install(|| -> Result<(Vec<f64>, Vec<f64>)> {
+        // warm-up: plans, caches
+        for f in frames.data.axis_iter(Axis(0)).take(2) {
+            denoiser.denoise(f)?;
+        }
+        let mut times = Vec::with_capacity(n * repeats);
+        let mut sigma_times = Vec::with_capacity(n * repeats);
+        for _ in 0..repeats {
+            for f in frames.data.axis_iter(Axis(0)) {
+                // the σ̂ (or noise-map) estimate alone, timed apart for the report ...
+                let t0 = Instant::now();
+                std::hint::black_box(denoiser.estimate_sigma(f)?);
+                sigma_times.push(t0.elapsed().as_secs_f64() * 1e3);
+                // ... and the whole denoiser as a user calls it (its own estimate included)
+                let t1 = Instant::now();
+                if per_scheme {
+                    std::hint::black_box(denoiser.denoise_scheme(f, None, None)?);
+                } else {
+                    std::hint::black_box(denoiser.denoise(f)?);
+                }
+                times.push(t1.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok((times, sigma_times))
+    })?;
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let mut ssorted = sigma_times.clone();
+    ssorted.sort_by(f64::total_cmp);
+    let (_, h, w) = frames.data.dim();
+    let report = serde_json::json!({
+        "benchmark": "denoise",
+        "input": path.display().to_string(),
+        "frames": n,
+        "repeats": repeats,
+        "frame_shape": [h, w],
+        "threads": pool.current_num_threads(),
+        "median_ms_per_frame": percentile(&sorted, 0.5),
+        "p90_ms_per_frame": percentile(&sorted, 0.9),
+        "min_ms_per_frame": sorted.first(),
+        "median_ms_sigma_estimate": percentile(&ssorted, 0.5),
+        "alpha_values_per_frame": denoiser.alpha_scheme().frame_alphas(&tetrad_denoise::FrameContext::default()).len(),
+        "includes": "noise estimation (sigma or variance map) + full filter (all translations and cycle spins), as Denoiser::denoise; median_ms_sigma_estimate times the estimate alone",
+        "config": cfg,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}

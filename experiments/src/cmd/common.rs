@@ -1,0 +1,230 @@
+//! Helpers shared by several commands: the filter options, thread pools, progress bars, frame
+//! checks, slope normalisations and loop runs.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use ndarray::{Array3, Axis};
+use tetrad_denoise::{BasisSpec, DenoiseConfig, EstimatorKind};
+use tetrad_sim::scao::{Recordings, RunOptions, ScaoConfig, System};
+
+/// The filter options of `denoise`, `bench denoise` and `evaluate`.
+#[derive(Args, Clone, Debug)]
+pub(crate) struct FilterOpts {
+    /// Threshold factor α (threshold = α·σ̂·subband gain).
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Reference block size N.
+    #[arg(long)]
+    block: Option<usize>,
+    /// Sparse basis: bior1.5, bior4.4, haar, dct, pca:FILE.npz (learned tile basis),
+    /// dict:FILE.npz (learned dictionary).
+    #[arg(long)]
+    basis: Option<String>,
+    /// Noise estimator: paper, chen, mad.
+    #[arg(long)]
+    estimator: Option<String>,
+    /// Fixed noise σ in e- (skips the estimator).
+    #[arg(long)]
+    sigma: Option<f64>,
+    /// Noise model: global (one σ̂, default), map (photon + read variance map), gat
+    /// (generalised Anscombe, exact unbiased inverse), fit (blind a·mean + b per frame).
+    #[arg(long)]
+    noise: Option<String>,
+    /// Read noise RMS (e-) of the detector (map, gat); with --em-gain, at the output amplifier.
+    #[arg(long)]
+    ron: Option<f64>,
+    /// EMCCD gain G > 1: excess factor F = 2 and read noise ron/G (map, gat).
+    #[arg(long)]
+    em_gain: Option<f64>,
+    /// Mean dark current subtracted from the frames (e-/px/frame; map, gat).
+    #[arg(long)]
+    dark: Option<f64>,
+    /// Mean sky background subtracted from the frames (e-/px/frame; map, gat).
+    #[arg(long)]
+    background: Option<f64>,
+    /// Pilot of the map and fit models: smooth, previous (previous denoised frame of the
+    /// stack), mean (running mean of the stack).
+    #[arg(long)]
+    pilot: Option<String>,
+    /// Pupil transform: frame (the four pupils as one image, default) or hadamard (filter the
+    /// cross-pupil Hadamard channels of the four frame quadrants).
+    #[arg(long)]
+    pupils: Option<String>,
+    /// Bad-pixel map (.npy [H, W], bool or numbers; non-zero = bad): those pixels are not
+    /// trusted (replaced from their good neighbours before filtering).
+    #[arg(long)]
+    pub(crate) bad_pixels: Option<PathBuf>,
+    /// α scheme: global (--alpha), table:FILE (by = "flux"|"magnitude", points = [[x, α], …]),
+    /// per-mode:FILE (alphas = [...]; a loop scheme: `denoise` uses --alpha with it).
+    #[arg(long)]
+    alpha_scheme: Option<String>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Filter config (TOML); command-line options override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+impl FilterOpts {
+    /// The filter config: the `--config` file (or the defaults) with the options applied.
+    pub(crate) fn config(&self) -> Result<DenoiseConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?;
+                DenoiseConfig::from_toml_str(&text)
+                    .with_context(|| format!("config file {}", p.display()))?
+            }
+            None => DenoiseConfig::default(),
+        };
+        if let Some(a) = self.alpha {
+            cfg.alpha = a;
+        }
+        if let Some(b) = self.block {
+            cfg.block = b;
+        }
+        if let Some(b) = &self.basis {
+            cfg.basis = b.parse::<BasisSpec>()?;
+        }
+        if let Some(e) = &self.estimator {
+            cfg.estimator = e
+                .parse::<EstimatorKind>()
+                .map_err(|e| anyhow::anyhow!("--estimator: {e}"))?;
+        }
+        if let Some(s) = self.sigma {
+            cfg.sigma = Some(s);
+        }
+        if let Some(n) = &self.noise {
+            cfg.noise = n.parse().map_err(|e| anyhow::anyhow!("--noise: {e}"))?;
+        }
+        if let Some(r) = self.ron {
+            cfg.detector.ron = r;
+        }
+        if let Some(g) = self.em_gain {
+            if !(g.is_finite() && g >= 1.0) {
+                bail!("--em-gain must be finite and ≥ 1, got {g}");
+            }
+            if g > 1.0 {
+                cfg.detector.excess_factor = 2.0;
+                cfg.detector.ron /= g;
+            }
+        }
+        if let Some(d) = self.dark {
+            cfg.detector.dark = d;
+        }
+        if let Some(b) = self.background {
+            cfg.detector.background = b;
+        }
+        if let Some(p) = &self.pupils {
+            cfg.pupils = p.parse().map_err(|e| anyhow::anyhow!("--pupils: {e}"))?;
+        }
+        if let Some(p) = &self.pilot {
+            cfg.pilot = match p.as_str() {
+                "smooth" => tetrad_denoise::PilotKind::Smooth,
+                "previous" => tetrad_denoise::PilotKind::Previous,
+                "mean" => tetrad_denoise::PilotKind::Mean,
+                other => bail!("--pilot: unknown pilot '{other}' (smooth, previous, mean)"),
+            };
+        }
+        if let Some(a) = &self.alpha_scheme {
+            cfg.alpha_scheme = tetrad_experiments::control::parse_alpha_scheme(a)?;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// A rayon pool with `--threads` workers (default: all cores).
+    pub(crate) fn pool(&self) -> Result<rayon::ThreadPool> {
+        let mut b = rayon::ThreadPoolBuilder::new();
+        if let Some(t) = self.threads {
+            if t == 0 {
+                bail!("--threads must be ≥ 1");
+            }
+            b = b.num_threads(t);
+        }
+        Ok(b.build()?)
+    }
+}
+
+/// Check every pixel of every frame before any work, so errors name the frame.
+pub(crate) fn check_frames(frames: &Array3<f32>, path: &Path) -> Result<()> {
+    for (i, f) in frames.axis_iter(Axis(0)).enumerate() {
+        if let Some(((r, c), v)) = f.indexed_iter().find(|(_, v)| !v.is_finite()) {
+            bail!(
+                "{}: frame {i}, pixel (row {r}, col {c}) is not finite ({v})",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A progress bar of `n` items counted in `unit`, labelled `msg` (either may be empty).
+pub(crate) fn progress_bar(n: u64, msg: &str, unit: &str) -> ProgressBar {
+    let label = if msg.is_empty() { "" } else { "{msg} " };
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
+    let pb = ProgressBar::new(n);
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{label}{{bar:40}} {{pos}}/{{len}}{unit} {{elapsed}} (eta {{eta}})"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+/// A rayon pool with `threads` workers (default: all cores).
+pub(crate) fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be ≥ 1");
+        }
+        b = b.num_threads(t);
+    }
+    Ok(b.build()?)
+}
+
+/// One loop run with optional recordings.
+pub(crate) fn run_loop_with(
+    cfg: &ScaoConfig,
+    denoise: Option<&DenoiseConfig>,
+    label: &str,
+    options: &RunOptions,
+) -> Result<(tetrad_sim::scao::RunResult, (f64, f64), Recordings)> {
+    let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
+    let mut processor = tetrad_experiments::control::loop_processor(&sys, denoise)?;
+    let pb = progress_bar(cfg.run.iterations as u64, label, "steps");
+    let (r, rec) = sys.run_with(processor.as_mut(), options, |_| pb.inc(1))?;
+    pb.finish_and_clear();
+    Ok((r, (sys.calibration_s, sys.interaction_matrix_s), rec))
+}
+
+/// One loop run.
+pub(crate) fn run_loop(
+    cfg: &ScaoConfig,
+    denoise: Option<&DenoiseConfig>,
+    label: &str,
+) -> Result<(tetrad_sim::scao::RunResult, (f64, f64))> {
+    let (r, c, _) = run_loop_with(cfg, denoise, label, &RunOptions::default())?;
+    Ok((r, c))
+}
+
+/// A slope normalisation by name: frame, mean, calibrated.
+pub(crate) fn parse_normalisation(n: &str) -> Result<tetrad_sim::scao::Normalisation> {
+    Ok(match n {
+        "frame" => tetrad_sim::scao::Normalisation::Frame,
+        "mean" => tetrad_sim::scao::Normalisation::Mean,
+        "calibrated" => tetrad_sim::scao::Normalisation::Calibrated,
+        other => bail!("--normalisation: unknown '{other}' (frame, mean, calibrated)"),
+    })
+}

@@ -1,0 +1,115 @@
+//! `tetrad denoise`: denoise one frame or a stack of frames.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndarray::{Array3, Axis};
+use rayon::prelude::*;
+use tetrad_denoise::Denoiser;
+use tetrad_experiments::npy::{read_frames, write_frames_atomic};
+
+use super::common::{FilterOpts, check_frames, progress_bar};
+
+/// Options of `tetrad denoise`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Input .npy.
+    input: PathBuf,
+    /// Output .npy (f32, same shape), written atomically.
+    output: PathBuf,
+    #[command(flatten)]
+    opts: FilterOpts,
+}
+
+/// `tetrad denoise`.
+pub fn run(args: &Args) -> Result<()> {
+    let (input, output, opts) = (args.input.as_path(), args.output.as_path(), &args.opts);
+    let cfg = opts.config()?;
+    let frames = read_frames(input)?;
+    check_frames(&frames.data, input)?;
+    let (n, h, w) = frames.data.dim();
+    if h < cfg.block || w < cfg.block {
+        bail!(
+            "{}: frames are {h}x{w}, smaller than one {}x{} block",
+            input.display(),
+            cfg.block,
+            cfg.block
+        );
+    }
+    let sequential = cfg.pilot != tetrad_denoise::PilotKind::Smooth;
+    let mut denoiser = Denoiser::new(cfg)?;
+    if let Some(path) = &opts.bad_pixels {
+        denoiser = denoiser.with_bad_pixels(read_bad_pixels(path, (h, w))?);
+    }
+    let pool = opts.pool()?;
+    let pb = progress_bar(n as u64, "", "frames");
+    let t0 = Instant::now();
+    let results: Vec<_> = if sequential {
+        // the previous / mean pilots follow the stack in order
+        let views: Vec<_> = frames.data.axis_iter(Axis(0)).collect();
+        pool.install(|| tetrad_experiments::compare_noise::denoise_sequence(&denoiser, &views))
+            .map_err(|(i, e)| anyhow::anyhow!("{}: frame {i}: {e}", input.display()))?
+            .into_iter()
+            .map(|(frame, sigma)| tetrad_denoise::Denoised { frame, sigma })
+            .collect()
+    } else {
+        pool.install(|| {
+            (0..n)
+                .into_par_iter()
+                .map(|i| {
+                    let r = denoiser
+                        .denoise(frames.data.index_axis(Axis(0), i))
+                        .with_context(|| format!("{}: frame {i}", input.display()));
+                    pb.inc(1);
+                    r
+                })
+                .collect::<Result<Vec<_>>>()
+        })?
+    };
+    let elapsed = t0.elapsed().as_secs_f64();
+    pb.finish_and_clear();
+    let mut out = Array3::<f32>::zeros((n, h, w));
+    for (i, r) in results.iter().enumerate() {
+        out.index_axis_mut(Axis(0), i).assign(&r.frame);
+    }
+    write_frames_atomic(output, &out, frames.single)?;
+    let sig: Vec<f32> = results.iter().map(|r| r.sigma).collect();
+    let (smin, smax) = sig
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &s| {
+            (a.min(s), b.max(s))
+        });
+    let smean = sig.iter().sum::<f32>() / n as f32;
+    eprintln!(
+        "tetrad denoise: {n} frame(s) {h}x{w}, sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-, \
+         {:.3} ms per frame ({} threads), wrote {}",
+        1e3 * elapsed / n as f64,
+        pool.current_num_threads(),
+        output.display()
+    );
+    Ok(())
+}
+
+/// A bad-pixel map: 2-D, the frames' shape, finite values; non-zero (or true) = bad.
+fn read_bad_pixels(path: &Path, shape: (usize, usize)) -> Result<ndarray::Array2<bool>> {
+    let m = tetrad_experiments::npy::read_2d(path, None)
+        .with_context(|| format!("bad-pixel map {}", path.display()))?;
+    if m.dim() != shape {
+        bail!(
+            "bad-pixel map {} is {}x{} but the frames are {}x{}",
+            path.display(),
+            m.nrows(),
+            m.ncols(),
+            shape.0,
+            shape.1
+        );
+    }
+    if let Some(((r, c), v)) = m.indexed_iter().find(|(_, v)| !v.is_finite()) {
+        bail!(
+            "bad-pixel map {}: pixel (row {r}, col {c}) is not finite ({v})",
+            path.display()
+        );
+    }
+    Ok(m.mapv(|v| v != 0.0))
+}

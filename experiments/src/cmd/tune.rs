@@ -1,0 +1,138 @@
+//! `tetrad tune`: tune the noisy and the denoised loop per magnitude on training seeds.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use tetrad_denoise::DenoiseConfig;
+use tetrad_experiments::loop_run::load_config;
+use tetrad_experiments::npy::write_bytes_atomic;
+
+use super::common::{parse_normalisation, pool, progress_bar};
+
+/// Options of `tetrad tune`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Built-in preset.
+    #[arg(long, default_value = "vlt-paper")]
+    preset: String,
+    /// Magnitudes.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "14,14.5,15,15.5,16,16.5,17"
+    )]
+    mags: Vec<f64>,
+    /// Loop steps of every training run.
+    #[arg(long, default_value_t = 1000)]
+    iterations: usize,
+    /// Steps discarded.
+    #[arg(long, default_value_t = 200)]
+    discard: usize,
+    /// Candidate α of the denoised loop.
+    #[arg(long, value_delimiter = ',', default_value = "1,1.75,2.5")]
+    alphas: Vec<f64>,
+    /// Slope normalisations tried on the noisy loop (frame, mean, calibrated).
+    #[arg(long, value_delimiter = ',', default_value = "frame,mean")]
+    normalisations: Vec<String>,
+    /// Modes reconstructed in the telemetry runs: this factor × Table 2 (at least 30).
+    #[arg(long, default_value_t = 2.0)]
+    mode_factor: f64,
+    /// Gains below this end the controlled modes.
+    #[arg(long, default_value_t = 0.02)]
+    gain_floor: f64,
+    /// Scalar gains tried on the noisy loop (Table-2 modes).
+    #[arg(long, value_delimiter = ',', default_value = "0.1,0.2,0.3")]
+    noisy_gains: Vec<f64>,
+    /// Scalar gains tried on the denoised loop (Table-2 modes).
+    #[arg(long, value_delimiter = ',', default_value = "0.4,0.6,0.8")]
+    paper_gains: Vec<f64>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output TOML (written atomically).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `tetrad tune`: writes the tuned profiles (TOML) and prints them on stderr.
+pub fn run(args: &Args) -> Result<()> {
+    let opts = tetrad_experiments::control::TuneOptions {
+        mags: args.mags.clone(),
+        iterations: args.iterations,
+        discard: args.discard,
+        alphas: args.alphas.clone(),
+        normalisations: args
+            .normalisations
+            .iter()
+            .map(|n| parse_normalisation(n))
+            .collect::<Result<_>>()?,
+        mode_factor: args.mode_factor,
+        gain_floor: args.gain_floor,
+        noisy_gains: args.noisy_gains.clone(),
+        paper_gains: args.paper_gains.clone(),
+    };
+    let (preset, threads, out) = (args.preset.as_str(), args.threads, args.out.as_path());
+    if opts.discard >= opts.iterations {
+        bail!("--discard must be smaller than --iterations");
+    }
+    if let Some(m) = opts.mags.iter().find(|m| !m.is_finite()) {
+        bail!("--mags: {m} is not finite");
+    }
+    if let Some(a) = opts.alphas.iter().find(|a| !(a.is_finite() && **a > 0.0)) {
+        bail!("--alphas: {a} must be finite and > 0");
+    }
+    if let Some(g) = opts
+        .noisy_gains
+        .iter()
+        .chain(&opts.paper_gains)
+        .find(|g| !(g.is_finite() && **g >= 0.0))
+    {
+        bail!("--noisy-gains / --paper-gains: {g} must be finite and ≥ 0");
+    }
+    let base = load_config(preset, None)?;
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let chains = opts.mags.len()
+        * (opts.normalisations.len()
+            + opts.alphas.len()
+            + opts.noisy_gains.len()
+            + 2 * opts.paper_gains.len()
+            + 1);
+    let fixed = opts.mags.len() * (1 + opts.alphas.len());
+    let pb = progress_bar((chains + fixed) as u64, "tuning", "chains/runs");
+    let t0 = Instant::now();
+    let tuned = pool(threads)?.install(|| {
+        tetrad_experiments::control::tune(&base, &DenoiseConfig::default(), &opts, command, &|| {
+            pb.inc(1)
+        })
+    })?;
+    pb.finish_and_clear();
+    let text = format!(
+        "# Tuned profiles of the {preset} loop (training seeds 1000 and 1010 only), made by:\n#   {}\n# in {:.0} s. Apply with `tetrad simulate --tuned FILE`.\n{}",
+        tuned.command,
+        t0.elapsed().as_secs_f64(),
+        toml::to_string(&tuned)?
+    );
+    write_bytes_atomic(out, text.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    for (side, list) in [
+        ("noisy", &tuned.noisy),
+        ("paper", &tuned.paper),
+        ("hybrid", &tuned.hybrid),
+    ] {
+        for p in list {
+            eprintln!(
+                "{side} mag {}: {}, {} modes, {:?}, α {:?}, validation SR {:.3}, modal gain {:.2}",
+                p.magnitude,
+                p.method,
+                p.modes,
+                p.normalisation,
+                p.alpha,
+                p.validation_sr,
+                p.modal_gain
+            );
+        }
+    }
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}

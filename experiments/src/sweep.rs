@@ -1,0 +1,1464 @@
+//! Resumable parameter sweeps of closed loops (`tetrad sweep`).
+//!
+//! A **grid** (TOML) names a built-in loop preset, fixed overrides (`[set]`), axes (`[axes]`,
+//! lists or ranges of dotted config keys), frame processors (`[[processors]]`), controllers
+//! (`[[controllers]]`), the seeds and what to record. It expands to **points** (the cartesian
+//! product axes × processors × controllers × seeds, in file order), and every point resolves
+//! to a [`RunSpec`]: the whole loop config, the denoiser config (None: the noisy frames) and the
+//! recording options. A run is a pure function of its spec; it is named by the 16-hex FNV-1a
+//! hash of the spec's JSON and writes `RUNS/<hash>.json` atomically (a temporary file renamed
+//! into place), so a run killed mid-way leaves no file that could pass for a finished one.
+//! Points that resolve to the same spec (a `denoise.*` key on a noisy processor) share one run.
+//!
+//! **Resume.** Starting the same sweep again skips every run whose `RUNS/<hash>.json` exists and
+//! carries its hash, and redoes none. A failed run writes `RUNS/<hash>.error.json` and is tried
+//! again on the next start. `OUT/grid.json` records the grid (its hash, scale, source text and
+//! points); starting another grid on the same folder is an error.
+//!
+//! **Shards.** `--shard i/n` runs the unique runs (sorted by hash) whose index is `i` modulo
+//! `n`: disjoint slices for a SLURM job array ([`crate::slurm`]). Shards may share `RUNS`.
+//!
+//! **Merge.** [`merge`] gathers the results of every point into rows ([`Merged`]) and
+//! [`write_merged`] writes `merged.csv`, `merged.json`, `summary.md` (deterministic numbers
+//! only, bit-identical for the same grid and seeds however and wherever the runs ran) and
+//! `timings.csv` (ms per step and calibration time, which are not).
+//!
+//! **Hash stability.** The hash covers every key of the resolved configs, file paths included
+//! (a `pca:` basis or a modal-basis file is hashed by its path), so a new config key or a moved
+//! file makes new runs rather than reusing old ones.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use serde::{Deserialize, Serialize};
+use tetrad_denoise::DenoiseConfig;
+use tetrad_sim::scao::ScaoConfig;
+
+use crate::control::{LoopCase, loop_filter, run_case_full};
+use crate::loop_run::{RunFile, load_config};
+use crate::npy::{write_bytes_atomic, write_f32_atomic};
+
+/// Errors of grids, sweeps and merges; every message names the key, file or point.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    /// The grid file does not parse.
+    #[error("grid {file}: {message}")]
+    Parse {
+        /// Grid file (or source name).
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A key of the grid is wrong.
+    #[error("grid {file}: key '{key}': {message}")]
+    Key {
+        /// Grid file.
+        file: String,
+        /// The key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The output folder holds another grid's results.
+    #[error("{path}: {message}; use another --out")]
+    OtherGrid {
+        /// The grid record.
+        path: PathBuf,
+        /// Which grids.
+        message: String,
+    },
+    /// `--shard` out of range.
+    #[error("--shard {index}/{count}: the index must be in 0..{count} and the count ≥ 1")]
+    Shard {
+        /// Index.
+        index: usize,
+        /// Count.
+        count: usize,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A file holds something else than expected.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SweepError + '_ {
+    move |source| SweepError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// What a run records beside its result.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Record {
+    /// Modal telemetry, for the loop's modal gain (Σ m·e / Σ e² of the measurement against
+    /// the true residual over the controlled modes and the recorded steps).
+    pub telemetry: bool,
+    /// Residual variance on this many modes of the basis (0: none).
+    pub kl_modes: usize,
+    /// The long-exposure K-band PSF (λ/(4D) pixels): a summary in the JSON and the image in
+    /// `RUNS/<hash>.psf.npy`.
+    pub psf: bool,
+}
+
+/// One run: everything its result depends on.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunSpec {
+    /// The loop, seeds included.
+    pub config: ScaoConfig,
+    /// The denoiser (None: the noisy frames).
+    pub denoise: Option<DenoiseConfig>,
+    /// What to record.
+    pub record: Record,
+}
+
+impl RunSpec {
+    /// The run's name: FNV-1a 64 of the spec's JSON, 16 hex digits.
+    pub fn hash(&self) -> String {
+        let text = serde_json::to_string(self).unwrap_or_default();
+        format!("{:016x}", fnv1a(text.as_bytes()))
+    }
+}
+
+/// FNV-1a, 64 bit.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// A named set of overrides (a frame processor or a controller).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    /// Name (unique in its list).
+    pub name: String,
+    /// The denoiser runs (processors only).
+    #[serde(default)]
+    pub denoise: bool,
+    /// Dotted-key overrides.
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// An axis: a dotted key and its values.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct GridAxis {
+    /// Dotted key (`run.magnitude`, `denoise.alpha`).
+    pub key: String,
+    /// Values, in order.
+    pub values: Vec<toml::Value>,
+}
+
+/// A parsed grid (at one scale).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Grid {
+    /// Name.
+    pub name: String,
+    /// One line on what it is.
+    pub description: String,
+    /// The scale it was resolved at (`paper` unless a `[scales.NAME]` was applied).
+    pub scale: String,
+    /// Built-in loop preset.
+    pub preset: String,
+    /// Seeds (atmosphere S, noise S + 1).
+    pub seeds: Vec<u64>,
+    /// Fixed overrides.
+    pub set: toml::Table,
+    /// Axes, in file order.
+    pub axes: Vec<GridAxis>,
+    /// Frame processors.
+    pub processors: Vec<Variant>,
+    /// Controllers.
+    pub controllers: Vec<Variant>,
+    /// Recording.
+    pub record: Record,
+    /// Where it came from (file name), for messages.
+    #[serde(skip)]
+    pub source: String,
+    /// The grid text (with its scales).
+    #[serde(skip)]
+    pub text: String,
+}
+
+/// One point of a grid.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Point {
+    /// `magnitude=15.5,processor=denoised,controller=integrator,seed=11`.
+    pub name: String,
+    /// Seed.
+    pub seed: u64,
+    /// Processor name.
+    pub processor: String,
+    /// Controller name.
+    pub controller: String,
+    /// Axis values by full dotted key, in axis order.
+    pub coords: Vec<(String, serde_json::Value)>,
+    /// The run's hash.
+    pub hash: String,
+    /// The run.
+    #[serde(skip)]
+    pub spec: Option<RunSpec>,
+}
+
+const TOP_KEYS: [&str; 10] = [
+    "name",
+    "description",
+    "preset",
+    "seeds",
+    "record",
+    "set",
+    "axes",
+    "processors",
+    "controllers",
+    "scales",
+];
+
+impl Grid {
+    /// Parse a grid at its top-level (paper) scale, or at `scale` (a `[scales.NAME]` table
+    /// whose keys override the top level; `set` and `axes` merged key by key). `paper` with
+    /// no `[scales.paper]` is the top level.
+    pub fn from_toml_str(text: &str, source: &str, scale: &str) -> Result<Grid, SweepError> {
+        let perr = |message: String| SweepError::Parse {
+            file: source.to_string(),
+            message,
+        };
+        let kerr = |key: &str, message: String| SweepError::Key {
+            file: source.to_string(),
+            key: key.to_string(),
+            message,
+        };
+        let mut top: toml::Table = toml::from_str(text).map_err(|e| perr(e.to_string()))?;
+        for k in top.keys() {
+            if !TOP_KEYS.contains(&k.as_str()) {
+                return Err(kerr(
+                    k,
+                    format!("unknown key (known: {})", TOP_KEYS.join(", ")),
+                ));
+            }
+        }
+        let scales = match top.remove("scales") {
+            Some(toml::Value::Table(t)) => t,
+            Some(_) => return Err(kerr("scales", "must be a table of tables".into())),
+            None => toml::Table::new(),
+        };
+        match scales.get(scale) {
+            Some(toml::Value::Table(over)) => {
+                for (k, v) in over {
+                    if !TOP_KEYS.contains(&k.as_str()) || k == "scales" || k == "name" {
+                        return Err(kerr(&format!("scales.{scale}.{k}"), "unknown key".into()));
+                    }
+                    match (k.as_str(), top.get_mut(k), v) {
+                        ("set" | "axes", Some(toml::Value::Table(base)), toml::Value::Table(o)) => {
+                            for (kk, vv) in o {
+                                base.insert(kk.clone(), vv.clone());
+                            }
+                        }
+                        _ => {
+                            top.insert(k.clone(), v.clone());
+                        }
+                    }
+                }
+            }
+            Some(_) => return Err(kerr(&format!("scales.{scale}"), "must be a table".into())),
+            None if scale == "paper" => {}
+            None => {
+                let known: Vec<_> = scales.keys().cloned().collect();
+                return Err(kerr(
+                    "scales",
+                    format!(
+                        "no scale '{scale}' (this grid has: paper{}{})",
+                        if known.is_empty() { "" } else { ", " },
+                        known.join(", ")
+                    ),
+                ));
+            }
+        }
+        let name = match top.get("name") {
+            Some(toml::Value::String(s)) if !s.is_empty() => s.clone(),
+            _ => return Err(kerr("name", "a non-empty string is required".into())),
+        };
+        let description = match top.get("description") {
+            Some(toml::Value::String(s)) => s.clone(),
+            None => String::new(),
+            Some(_) => return Err(kerr("description", "must be a string".into())),
+        };
+        let preset = match top.get("preset") {
+            Some(toml::Value::String(s)) => s.clone(),
+            None => "vlt-paper".into(),
+            Some(_) => return Err(kerr("preset", "must be a string".into())),
+        };
+        let seeds = match top.get("seeds") {
+            None => {
+                return Err(kerr(
+                    "seeds",
+                    "required (a list or { from, to, step })".into(),
+                ));
+            }
+            Some(v) => expand_values(v)
+                .map_err(|m| kerr("seeds", m))?
+                .iter()
+                .map(|s| match s {
+                    toml::Value::Integer(i) if *i >= 0 => Ok(*i as u64),
+                    other => Err(kerr(
+                        "seeds",
+                        format!("seeds must be integers ≥ 0, got {other}"),
+                    )),
+                })
+                .collect::<Result<Vec<_>, _>>()?,
+        };
+        if seeds.is_empty() {
+            return Err(kerr("seeds", "empty: give at least one seed".into()));
+        }
+        let dup = seeds.iter().collect::<BTreeSet<_>>().len() != seeds.len();
+        if dup {
+            return Err(kerr("seeds", "a seed is listed twice".into()));
+        }
+        let record: Record = match top.get("record") {
+            None => Record::default(),
+            Some(v) => v
+                .clone()
+                .try_into()
+                .map_err(|e: toml::de::Error| kerr("record", e.message().to_string()))?,
+        };
+        let set = match top.get("set") {
+            None => toml::Table::new(),
+            Some(toml::Value::Table(t)) => t.clone(),
+            Some(_) => return Err(kerr("set", "must be a table of dotted keys".into())),
+        };
+        for (k, v) in &set {
+            check_finite(v).map_err(|m| kerr(&format!("set.\"{k}\""), m))?;
+        }
+        let axes = match top.get("axes") {
+            None => Vec::new(),
+            Some(toml::Value::Table(t)) => t
+                .iter()
+                .map(|(k, v)| {
+                    let values = expand_values(v).map_err(|m| kerr(&format!("axes.\"{k}\""), m))?;
+                    if values.is_empty() {
+                        return Err(kerr(&format!("axes.\"{k}\""), "empty axis".into()));
+                    }
+                    for x in &values {
+                        check_finite(x).map_err(|m| kerr(&format!("axes.\"{k}\""), m))?;
+                    }
+                    Ok(GridAxis {
+                        key: k.clone(),
+                        values,
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?,
+            Some(_) => return Err(kerr("axes", "must be a table of dotted keys".into())),
+        };
+        let variants = |key: &str, default: &str| -> Result<Vec<Variant>, SweepError> {
+            let list = match top.get(key) {
+                None => vec![Variant {
+                    name: default.into(),
+                    denoise: false,
+                    set: toml::Table::new(),
+                }],
+                Some(toml::Value::Array(a)) => a
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| {
+                        v.clone()
+                            .try_into::<Variant>()
+                            .map_err(|e| kerr(&format!("{key}[{i}]"), e.message().to_string()))
+                    })
+                    .collect::<Result<Vec<_>, _>>()?,
+                Some(_) => return Err(kerr(key, "must be an array of tables ([[...]])".into())),
+            };
+            if list.is_empty() {
+                return Err(kerr(key, "empty list".into()));
+            }
+            let mut names = BTreeSet::new();
+            for (i, v) in list.iter().enumerate() {
+                if v.name.is_empty() || !names.insert(v.name.clone()) {
+                    return Err(kerr(
+                        &format!("{key}[{i}].name"),
+                        format!("'{}' is empty or not unique", v.name),
+                    ));
+                }
+                for (k, x) in &v.set {
+                    check_finite(x).map_err(|m| kerr(&format!("{key}[{i}].set.\"{k}\""), m))?;
+                }
+            }
+            Ok(list)
+        };
+        let processors = variants("processors", "noisy")?;
+        let controllers = variants("controllers", "integrator")?;
+        if let Some((i, _)) = controllers.iter().enumerate().find(|(_, c)| c.denoise) {
+            return Err(kerr(
+                &format!("controllers[{i}].denoise"),
+                "the denoiser is a processor key".into(),
+            ));
+        }
+        Ok(Grid {
+            name,
+            description,
+            scale: scale.to_string(),
+            preset,
+            seeds,
+            set,
+            axes,
+            processors,
+            controllers,
+            record,
+            source: source.to_string(),
+            text: text.to_string(),
+        })
+    }
+
+    /// Read and parse a grid file.
+    pub fn load(path: &Path, scale: &str) -> Result<Grid, SweepError> {
+        let text = std::fs::read_to_string(path).map_err(io(path))?;
+        Grid::from_toml_str(&text, &path.display().to_string(), scale)
+    }
+
+    /// The grid's hash (of its resolved, scaled form).
+    pub fn hash(&self) -> String {
+        let text = serde_json::to_string(self).unwrap_or_default();
+        format!("{:016x}", fnv1a(text.as_bytes()))
+    }
+
+    /// All points, in order (axes in file order, then processors, controllers and seeds).
+    /// Every key is checked against the loop and denoiser configs: an unknown key is an error
+    /// naming it.
+    pub fn expand(&self) -> Result<Vec<Point>, SweepError> {
+        let kerr = |key: &str, message: String| SweepError::Key {
+            file: self.source.clone(),
+            key: key.to_string(),
+            message,
+        };
+        let base = load_config(&self.preset, None).map_err(|e| kerr("preset", e.to_string()))?;
+        let base_loop = toml::Table::try_from(&base).map_err(|e| kerr("preset", e.to_string()))?;
+        // Check every key once against the base configs, so that errors name the key.
+        let den_base = toml::Table::try_from(DenoiseConfig::default())
+            .map_err(|e| kerr("denoise", e.to_string()))?;
+        let mut keys: Vec<(String, String, toml::Value)> = Vec::new();
+        for (k, v) in &self.set {
+            keys.push((format!("set.\"{k}\""), k.clone(), v.clone()));
+        }
+        for a in &self.axes {
+            for v in &a.values {
+                keys.push((format!("axes.\"{}\"", a.key), a.key.clone(), v.clone()));
+            }
+        }
+        for (list, what) in [
+            (&self.processors, "processors"),
+            (&self.controllers, "controllers"),
+        ] {
+            for (i, p) in list.iter().enumerate() {
+                for (k, v) in &p.set {
+                    keys.push((format!("{what}[{i}].set.\"{k}\""), k.clone(), v.clone()));
+                }
+            }
+        }
+        for (label, k, v) in &keys {
+            if let Some(dk) = k.strip_prefix("denoise.") {
+                let mut t = den_base.clone();
+                set_dotted(&mut t, dk, v.clone()).map_err(|m| kerr(label, m))?;
+                let d: DenoiseConfig = toml::Value::Table(t)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| kerr(label, e.message().to_string()))?;
+                d.validate().map_err(|e| kerr(label, e.to_string()))?;
+            } else {
+                let mut t = base_loop.clone();
+                set_dotted(&mut t, k, v.clone()).map_err(|m| kerr(label, m))?;
+                let _: ScaoConfig = toml::Value::Table(t)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| kerr(label, e.message().to_string()))?;
+            }
+        }
+        let mut combos: Vec<Vec<(usize, usize)>> = vec![Vec::new()];
+        for (ai, a) in self.axes.iter().enumerate() {
+            combos = combos
+                .into_iter()
+                .flat_map(|c| {
+                    (0..a.values.len()).map(move |vi| {
+                        let mut c = c.clone();
+                        c.push((ai, vi));
+                        c
+                    })
+                })
+                .collect();
+        }
+        let mut points = Vec::new();
+        for combo in &combos {
+            for p in &self.processors {
+                for c in &self.controllers {
+                    for &seed in &self.seeds {
+                        let mut overrides: Vec<(&str, &toml::Value)> = Vec::new();
+                        overrides.extend(self.set.iter().map(|(k, v)| (k.as_str(), v)));
+                        overrides.extend(combo.iter().map(|&(ai, vi)| {
+                            (self.axes[ai].key.as_str(), &self.axes[ai].values[vi])
+                        }));
+                        overrides.extend(p.set.iter().map(|(k, v)| (k.as_str(), v)));
+                        overrides.extend(c.set.iter().map(|(k, v)| (k.as_str(), v)));
+                        let spec = self.resolve(&base_loop, &overrides, p.denoise, seed)?;
+                        let coords: Vec<(String, serde_json::Value)> = combo
+                            .iter()
+                            .map(|&(ai, vi)| {
+                                (
+                                    self.axes[ai].key.clone(),
+                                    json_of(&self.axes[ai].values[vi]),
+                                )
+                            })
+                            .collect();
+                        let mut name: Vec<String> = coords
+                            .iter()
+                            .map(|(k, v)| format!("{}={}", short_key(k), plain(v)))
+                            .collect();
+                        name.push(format!("processor={}", p.name));
+                        name.push(format!("controller={}", c.name));
+                        name.push(format!("seed={seed}"));
+                        points.push(Point {
+                            name: name.join(","),
+                            seed,
+                            processor: p.name.clone(),
+                            controller: c.name.clone(),
+                            coords,
+                            hash: spec.hash(),
+                            spec: Some(spec),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(points)
+    }
+
+    fn resolve(
+        &self,
+        base_loop: &toml::Table,
+        overrides: &[(&str, &toml::Value)],
+        denoise: bool,
+        seed: u64,
+    ) -> Result<RunSpec, SweepError> {
+        let kerr = |key: &str, message: String| SweepError::Key {
+            file: self.source.clone(),
+            key: key.to_string(),
+            message,
+        };
+        let mut lt = base_loop.clone();
+        for (k, v) in overrides {
+            if !k.starts_with("denoise.") {
+                set_dotted(&mut lt, k, (*v).clone()).map_err(|m| kerr(k, m))?;
+            }
+        }
+        let mut config: ScaoConfig = toml::Value::Table(lt)
+            .try_into()
+            .map_err(|e: toml::de::Error| kerr("(loop config)", e.message().to_string()))?;
+        config.run.atmosphere_seed = seed;
+        config.run.noise_seed = seed + 1;
+        if config.run.discard >= config.run.iterations {
+            return Err(kerr(
+                "run.discard",
+                format!(
+                    "{} must be smaller than run.iterations ({})",
+                    config.run.discard, config.run.iterations
+                ),
+            ));
+        }
+        let denoise = if denoise {
+            let mut dt = toml::Table::try_from(loop_filter(&config, DenoiseConfig::default()))
+                .map_err(|e| kerr("denoise", e.to_string()))?;
+            for (k, v) in overrides {
+                if let Some(dk) = k.strip_prefix("denoise.") {
+                    set_dotted(&mut dt, dk, (*v).clone()).map_err(|m| kerr(k, m))?;
+                }
+            }
+            let d: DenoiseConfig = toml::Value::Table(dt)
+                .try_into()
+                .map_err(|e: toml::de::Error| kerr("denoise", e.message().to_string()))?;
+            d.validate().map_err(|e| kerr("denoise", e.to_string()))?;
+            Some(d)
+        } else {
+            None
+        };
+        Ok(RunSpec {
+            config,
+            denoise,
+            record: self.record.clone(),
+        })
+    }
+}
+
+/// The last segment of a dotted key.
+pub fn short_key(k: &str) -> &str {
+    k.rsplit('.').next().unwrap_or(k)
+}
+
+fn plain(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+fn json_of(v: &toml::Value) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+fn check_finite(v: &toml::Value) -> Result<(), String> {
+    match v {
+        toml::Value::Float(f) if !f.is_finite() => Err(format!("non-finite value {f}")),
+        toml::Value::Array(a) => a.iter().try_for_each(check_finite),
+        toml::Value::Table(t) => t.values().try_for_each(check_finite),
+        _ => Ok(()),
+    }
+}
+
+/// A list, or a range `{ from, to, step }` (inclusive of `to` within 1e-9 of a step).
+fn expand_values(v: &toml::Value) -> Result<Vec<toml::Value>, String> {
+    match v {
+        toml::Value::Array(a) => Ok(a.clone()),
+        toml::Value::Table(t) => {
+            for k in t.keys() {
+                if !["from", "to", "step"].contains(&k.as_str()) {
+                    return Err(format!("unknown range key '{k}' (from, to, step)"));
+                }
+            }
+            let num = |k: &str| -> Result<(f64, bool), String> {
+                match t.get(k) {
+                    Some(toml::Value::Integer(i)) => Ok((*i as f64, true)),
+                    Some(toml::Value::Float(f)) => Ok((*f, false)),
+                    Some(_) => Err(format!("range '{k}' must be a number")),
+                    None => Err(format!("range needs '{k}'")),
+                }
+            };
+            let (from, fi) = num("from")?;
+            let (to, ti) = num("to")?;
+            let (step, si) = num("step")?;
+            if !(from.is_finite() && to.is_finite() && step.is_finite()) {
+                return Err("non-finite range".into());
+            }
+            if step <= 0.0 {
+                return Err(format!("range step must be > 0, got {step}"));
+            }
+            if to < from {
+                return Err(format!("empty range: to ({to}) < from ({from})"));
+            }
+            let n = ((to - from) / step + 1e-9).floor() as usize + 1;
+            if n > 100_000 {
+                return Err(format!("range of {n} values is too long"));
+            }
+            let ints = fi && ti && si;
+            Ok((0..n)
+                .map(|i| {
+                    let x = from + i as f64 * step;
+                    if ints {
+                        toml::Value::Integer(x.round() as i64)
+                    } else {
+                        toml::Value::Float((x * 1e9).round() / 1e9)
+                    }
+                })
+                .collect())
+        }
+        _ => Err("must be a list or a range { from, to, step }".into()),
+    }
+}
+
+/// Set `a.b.c` in a table. Numbers adapt to the type already there (an integer given for a
+/// float key becomes a float).
+fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err("empty key segment".into());
+    }
+    let mut cur = t;
+    for (i, p) in parts.iter().enumerate() {
+        if i + 1 == parts.len() {
+            let v = match (cur.get(*p), v) {
+                (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => {
+                    toml::Value::Float(i as f64)
+                }
+                (_, v) => v,
+            };
+            cur.insert((*p).to_string(), v);
+            return Ok(());
+        }
+        let next = cur
+            .entry((*p).to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = match next {
+            toml::Value::Table(t) => t,
+            _ => return Err(format!("'{p}' is not a table")),
+        };
+    }
+    Ok(())
+}
+
+/// The long-exposure PSF of a run, summarised.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PsfSummary {
+    /// Image side (pixels).
+    pub side: usize,
+    /// Pixel scale (λ/D).
+    pub pixel_lambda_d: f64,
+    /// Peak (units of the diffraction-limited peak).
+    pub peak: f64,
+    /// Full width at half maximum of the azimuthal mean (λ/D).
+    pub fwhm_lambda_d: f64,
+    /// Azimuthal mean by integer radius (pixels) about the centre (side/2, side/2).
+    pub radial: Vec<f64>,
+}
+
+/// Summarise a centred PSF (`side × side`, row-major), sampled at `pixel_lambda_d`.
+pub fn psf_summary(side: usize, psf: &[f64], pixel_lambda_d: f64) -> PsfSummary {
+    let c = (side / 2) as f64;
+    let nr = side / 2;
+    let (mut sum, mut cnt) = (vec![0.0; nr + 1], vec![0usize; nr + 1]);
+    for r in 0..side {
+        for col in 0..side {
+            let d = ((r as f64 - c).powi(2) + (col as f64 - c).powi(2)).sqrt();
+            let i = d.round() as usize;
+            if i <= nr {
+                sum[i] += psf[r * side + col];
+                cnt[i] += 1;
+            }
+        }
+    }
+    let radial: Vec<f64> = sum
+        .iter()
+        .zip(&cnt)
+        .map(|(s, &n)| if n > 0 { s / n as f64 } else { 0.0 })
+        .collect();
+    let peak = psf.iter().copied().fold(0.0, f64::max);
+    let half = radial.first().copied().unwrap_or(0.0) / 2.0;
+    let mut r_half = nr as f64;
+    for i in 1..radial.len() {
+        if radial[i] < half {
+            let (a, b) = (radial[i - 1], radial[i]);
+            r_half = (i - 1) as f64 + if a > b { (a - half) / (a - b) } else { 0.0 };
+            break;
+        }
+    }
+    PsfSummary {
+        side,
+        pixel_lambda_d,
+        peak,
+        fwhm_lambda_d: 2.0 * r_half * pixel_lambda_d,
+        radial,
+    }
+}
+
+/// A PSF image: side and `side × side` values, row-major.
+pub type PsfImage = (usize, Vec<f64>);
+
+/// Run one spec: the JSON of `tetrad simulate --out` (config included) with `modal_gain`,
+/// `kl_variance` and `psf` when recorded, and the PSF image (side, pixels).
+pub fn execute(spec: &RunSpec) -> anyhow::Result<(serde_json::Value, Option<PsfImage>)> {
+    let case = LoopCase {
+        label: format!("run {}", spec.hash()),
+        config: spec.config.clone(),
+        denoise: spec.denoise.clone(),
+        telemetry: spec.record.telemetry,
+        kl_modes: (spec.record.kl_modes > 0).then_some(spec.record.kl_modes),
+    };
+    let full = run_case_full(&case, spec.record.psf.then_some(4))?;
+    let r = &full.outcome.result;
+    let file = RunFile::new(r, full.calibration_s, &spec.config, spec.denoise.as_ref());
+    let mut doc = serde_json::to_value(&file)?;
+    doc["modal_gain"] = serde_json::json!(full.outcome.modal_gain);
+    if let Some(v) = &full.outcome.kl_variance {
+        doc["kl_variance"] = serde_json::json!(v);
+    }
+    if let Some((side, psf)) = &full.psf {
+        doc["psf"] = serde_json::to_value(psf_summary(*side, psf, 0.25))?;
+        doc["sr_long_exposure_k_peak"] = serde_json::json!(psf.iter().copied().fold(0.0, f64::max));
+    }
+    doc["record"] = serde_json::to_value(&spec.record)?;
+    Ok((doc, full.psf))
+}
+
+/// A cached unit of work: with a run folder, the value of `compute` is kept in
+/// `RUNS/<kind>-<hash>.json` (FNV-1a of `kind` and the key's JSON), written atomically, and read
+/// back instead of computed when present; without one, `compute` runs. Experiments that are not
+/// grids (the control experiment's loop cases, compare-noise's and compare-bases' model runs)
+/// resume through this.
+pub fn cached<K: Serialize, T: Serialize + serde::de::DeserializeOwned>(
+    runs: Option<&Path>,
+    kind: &str,
+    key: &K,
+    compute: impl FnOnce() -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let Some(runs) = runs else { return compute() };
+    let text = format!("{kind}:{}", serde_json::to_string(key)?);
+    let hash = format!("{:016x}", fnv1a(text.as_bytes()));
+    let path = runs.join(format!("{kind}-{hash}.json"));
+    if let Ok(bytes) = std::fs::read(&path)
+        && let Ok(doc) = serde_json::from_slice::<serde_json::Value>(&bytes)
+        && doc.get("sweep_hash").and_then(|h| h.as_str()) == Some(hash.as_str())
+        && let Some(v) = doc.get("value")
+        && let Ok(v) = serde_json::from_value::<T>(v.clone())
+    {
+        return Ok(v);
+    }
+    let v = compute()?;
+    std::fs::create_dir_all(runs).map_err(io(runs))?;
+    let doc = serde_json::json!({ "sweep_hash": hash, "kind": kind, "value": &v });
+    write_bytes_atomic(&path, serde_json::to_string(&doc)?.as_bytes()).map_err(io(&path))?;
+    Ok(v)
+}
+
+/// Options of [`run_sweep`].
+#[derive(Clone, Debug)]
+pub struct SweepOptions {
+    /// Output folder (grid.json; runs/ by default).
+    pub out: PathBuf,
+    /// Run folder (default `out/runs`).
+    pub runs: Option<PathBuf>,
+    /// Concurrent runs.
+    pub jobs: usize,
+    /// Threads inside each run (the denoiser's translations).
+    pub inner_threads: usize,
+    /// `(i, n)`: run the i-th of n slices.
+    pub shard: Option<(usize, usize)>,
+}
+
+impl SweepOptions {
+    /// The run folder.
+    pub fn runs_dir(&self) -> PathBuf {
+        self.runs.clone().unwrap_or_else(|| self.out.join("runs"))
+    }
+}
+
+/// What [`run_sweep`] did.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SweepSummary {
+    /// Unique runs in this shard.
+    pub planned: usize,
+    /// Already finished at the start (not redone).
+    pub skipped: usize,
+    /// Run now.
+    pub ran: usize,
+    /// Failed now (an `.error.json` each).
+    pub failed: usize,
+}
+
+/// The grid record `OUT/grid.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GridRecord {
+    /// Grid name.
+    pub name: String,
+    /// Scale.
+    pub scale: String,
+    /// Grid hash.
+    pub grid_hash: String,
+    /// The grid file's text.
+    pub source: String,
+    /// The run folder (as given at the first start).
+    pub runs: PathBuf,
+    /// Axis keys.
+    pub axes: Vec<String>,
+    /// Points.
+    pub points: Vec<Point>,
+}
+
+/// The result file of a run.
+pub fn run_path(runs: &Path, hash: &str) -> PathBuf {
+    runs.join(format!("{hash}.json"))
+}
+
+fn error_path(runs: &Path, hash: &str) -> PathBuf {
+    runs.join(format!("{hash}.error.json"))
+}
+
+/// The PSF image of a run (record.psf).
+pub fn psf_path(runs: &Path, hash: &str) -> PathBuf {
+    runs.join(format!("{hash}.psf.npy"))
+}
+
+/// Whether a finished result of `hash` is there (a JSON that carries its hash).
+pub fn finished(runs: &Path, hash: &str) -> bool {
+    std::fs::read(run_path(runs, hash))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .is_some_and(|v| v.get("sweep_hash").and_then(|h| h.as_str()) == Some(hash))
+}
+
+/// Check or write `OUT/grid.json` for `grid` and its points.
+pub fn claim_folder(grid: &Grid, points: &[Point], opts: &SweepOptions) -> Result<(), SweepError> {
+    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
+    let path = opts.out.join("grid.json");
+    let hash = grid.hash();
+    if path.exists() {
+        let rec: GridRecord = read_json(&path)?;
+        if rec.grid_hash != hash {
+            return Err(SweepError::OtherGrid {
+                path,
+                message: format!(
+                    "this folder holds results of grid '{}' ({} scale, hash {}), not of '{}' ({} scale, hash {})",
+                    rec.name, rec.scale, rec.grid_hash, grid.name, grid.scale, hash
+                ),
+            });
+        }
+        return Ok(());
+    }
+    let runs = opts.runs_dir();
+    let runs = std::path::absolute(&runs).unwrap_or(runs);
+    let rec = GridRecord {
+        name: grid.name.clone(),
+        scale: grid.scale.clone(),
+        grid_hash: hash,
+        source: grid.text.clone(),
+        runs,
+        axes: grid.axes.iter().map(|a| a.key.clone()).collect(),
+        points: points.to_vec(),
+    };
+    let text = serde_json::to_string_pretty(&rec).map_err(|e| SweepError::Invalid {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    write_bytes_atomic(&path, text.as_bytes()).map_err(io(&path))
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, SweepError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    serde_json::from_slice(&bytes).map_err(|e| SweepError::Invalid {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// The unique runs of a point list (first point of each hash), sorted by hash, and the slice
+/// of shard `(i, n)`.
+pub fn shard_runs(
+    points: &[Point],
+    shard: Option<(usize, usize)>,
+) -> Result<Vec<&Point>, SweepError> {
+    let mut unique: BTreeMap<&str, &Point> = BTreeMap::new();
+    for p in points {
+        unique.entry(p.hash.as_str()).or_insert(p);
+    }
+    let (i, n) = shard.unwrap_or((0, 1));
+    if n == 0 || i >= n {
+        return Err(SweepError::Shard { index: i, count: n });
+    }
+    Ok(unique
+        .into_values()
+        .enumerate()
+        .filter(|(k, _)| k % n == i)
+        .map(|(_, p)| p)
+        .collect())
+}
+
+/// Run a grid's points (or a shard of them) into the run folder, skipping finished runs.
+/// `tick(point name, ok)` is called after each run (from the worker threads). Runs go to
+/// `jobs` workers, each with its own pool of `inner_threads`; results do not depend on either.
+pub fn run_sweep(
+    grid: &Grid,
+    opts: &SweepOptions,
+    on_plan: &dyn Fn(usize, usize),
+    tick: &(dyn Fn(&str, bool) + Sync),
+) -> Result<SweepSummary, SweepError> {
+    if let Some((i, n)) = opts.shard
+        && (n == 0 || i >= n)
+    {
+        return Err(SweepError::Shard { index: i, count: n });
+    }
+    let points = grid.expand()?;
+    claim_folder(grid, &points, opts)?;
+    let runs = opts.runs_dir();
+    std::fs::create_dir_all(&runs).map_err(io(&runs))?;
+    let mine = shard_runs(&points, opts.shard)?;
+    let todo: Vec<&Point> = mine
+        .iter()
+        .copied()
+        .filter(|p| !finished(&runs, &p.hash))
+        .collect();
+    let summary = Mutex::new(SweepSummary {
+        planned: mine.len(),
+        skipped: mine.len() - todo.len(),
+        ..SweepSummary::default()
+    });
+    on_plan(mine.len(), todo.len());
+    let next = AtomicUsize::new(0);
+    let jobs = opts.jobs.max(1).min(todo.len().max(1));
+    let first_err: Mutex<Option<SweepError>> = Mutex::new(None);
+    std::thread::scope(|s| {
+        for _ in 0..jobs {
+            s.spawn(|| {
+                let pool = match rayon::ThreadPoolBuilder::new()
+                    .num_threads(opts.inner_threads.max(1))
+                    .build()
+                {
+                    Ok(p) => p,
+                    Err(e) => {
+                        *first_err.lock().unwrap() = Some(SweepError::Invalid {
+                            path: runs.clone(),
+                            message: format!("thread pool: {e}"),
+                        });
+                        return;
+                    }
+                };
+                loop {
+                    let k = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(p) = todo.get(k) else { break };
+                    let ok = pool.install(|| run_point(p, &runs));
+                    let mut s = summary.lock().unwrap();
+                    match ok {
+                        Ok(()) => s.ran += 1,
+                        Err(e) => {
+                            s.failed += 1;
+                            if matches!(e, SweepError::Io { .. }) {
+                                first_err.lock().unwrap().get_or_insert(e);
+                            }
+                        }
+                    }
+                    drop(s);
+                    tick(&p.name, finished(&runs, &p.hash));
+                }
+            });
+        }
+    });
+    if let Some(e) = first_err.into_inner().unwrap() {
+        return Err(e);
+    }
+    Ok(summary.into_inner().unwrap())
+}
+
+/// Run one point: its JSON (and PSF) written atomically, or its error file.
+fn run_point(p: &Point, runs: &Path) -> Result<(), SweepError> {
+    let spec = p.spec.as_ref().ok_or_else(|| SweepError::Invalid {
+        path: runs.to_path_buf(),
+        message: format!("point {} has no run spec", p.name),
+    })?;
+    match execute(spec) {
+        Ok((mut doc, psf)) => {
+            if let Some((side, img)) = psf {
+                let path = psf_path(runs, &p.hash);
+                write_f32_atomic(
+                    &path,
+                    &[side as u64, side as u64],
+                    img.iter().map(|&v| v as f32),
+                )
+                .map_err(|e| SweepError::Invalid {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })?;
+            }
+            doc["sweep_hash"] = serde_json::json!(p.hash);
+            let path = run_path(runs, &p.hash);
+            let text = serde_json::to_string_pretty(&doc).map_err(|e| SweepError::Invalid {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+            write_bytes_atomic(&path, text.as_bytes()).map_err(io(&path))?;
+            let _ = std::fs::remove_file(error_path(runs, &p.hash));
+            Ok(())
+        }
+        Err(e) => {
+            let path = error_path(runs, &p.hash);
+            let msg = format!("{e:#}");
+            let text = serde_json::json!({ "point": p.name, "error": msg }).to_string();
+            write_bytes_atomic(&path, text.as_bytes()).map_err(io(&path))?;
+            Err(SweepError::Invalid { path, message: msg })
+        }
+    }
+}
+
+/// One merged point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// Point name.
+    pub name: String,
+    /// Run hash.
+    pub hash: String,
+    /// Seed.
+    pub seed: u64,
+    /// Processor.
+    pub processor: String,
+    /// Controller.
+    pub controller: String,
+    /// Axis values by full dotted key.
+    pub coords: BTreeMap<String, serde_json::Value>,
+    /// Maréchal SR at 2.2 µm (0 when diverged).
+    pub sr: f64,
+    /// Long-exposure on-axis K-band SR.
+    pub sr_k: f64,
+    /// Residual RMS (nm).
+    pub residual_nm: f64,
+    /// Controlled modes.
+    pub modes: usize,
+    /// The loop diverged (and was stopped).
+    pub diverged: bool,
+    /// Photons per frame.
+    pub photons: f64,
+    /// Modal gain of the loop's measurement (record.telemetry).
+    pub modal_gain: Option<f64>,
+    /// Residual variance per mode, m² (record.kl_modes).
+    pub kl_variance: Option<Vec<f64>>,
+    /// PSF summary (record.psf).
+    pub psf: Option<PsfSummary>,
+}
+
+impl Row {
+    /// An axis value as a number, by full dotted key or by its last segment.
+    pub fn coord(&self, key: &str) -> Option<f64> {
+        self.coords
+            .iter()
+            .find(|(k, _)| k.as_str() == key || short_key(k) == key)
+            .and_then(|(_, v)| v.as_f64())
+    }
+}
+
+/// Timing of a merged point (not deterministic: kept apart from the rows).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    /// Point name.
+    pub name: String,
+    /// Median ms per loop step.
+    pub ms_per_step: f64,
+    /// Calibration (s).
+    pub calibration_s: f64,
+}
+
+/// The merged results of a sweep folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Merged {
+    /// Grid name.
+    pub grid: String,
+    /// Scale.
+    pub scale: String,
+    /// Axis keys.
+    pub axes: Vec<String>,
+    /// Finished points, in grid order.
+    pub rows: Vec<Row>,
+    /// Points with no result.
+    pub missing: Vec<String>,
+    /// Points whose run failed, with the error.
+    pub failed: Vec<(String, String)>,
+    /// Timings (not written to merged.json).
+    #[serde(skip)]
+    pub timings: Vec<Timing>,
+}
+
+/// Gather a sweep folder's results (run folder: `runs`, or the one recorded in grid.json).
+pub fn merge(dir: &Path, runs: Option<&Path>) -> Result<Merged, SweepError> {
+    let rec: GridRecord = read_json(&dir.join("grid.json"))?;
+    let runs = runs.map(Path::to_path_buf).unwrap_or(rec.runs.clone());
+    let mut m = Merged {
+        grid: rec.name.clone(),
+        scale: rec.scale.clone(),
+        axes: rec.axes.clone(),
+        rows: Vec::new(),
+        missing: Vec::new(),
+        failed: Vec::new(),
+        timings: Vec::new(),
+    };
+    let mut cache: BTreeMap<String, Option<serde_json::Value>> = BTreeMap::new();
+    for p in &rec.points {
+        let doc = cache
+            .entry(p.hash.clone())
+            .or_insert_with(|| {
+                finished(&runs, &p.hash)
+                    .then(|| read_json::<serde_json::Value>(&run_path(&runs, &p.hash)).ok())
+                    .flatten()
+            })
+            .clone();
+        let Some(doc) = doc else {
+            let ep = error_path(&runs, &p.hash);
+            match read_json::<serde_json::Value>(&ep) {
+                Ok(e) => m.failed.push((
+                    p.name.clone(),
+                    e.get("error")
+                        .and_then(|x| x.as_str())
+                        .unwrap_or("?")
+                        .to_string(),
+                )),
+                Err(_) => m.missing.push(p.name.clone()),
+            }
+            continue;
+        };
+        let path = run_path(&runs, &p.hash);
+        let f = |k: &str| -> Result<f64, SweepError> {
+            doc.get(k)
+                .and_then(|v| v.as_f64())
+                .ok_or_else(|| SweepError::Invalid {
+                    path: path.clone(),
+                    message: format!("no number '{k}'"),
+                })
+        };
+        m.rows.push(Row {
+            name: p.name.clone(),
+            hash: p.hash.clone(),
+            seed: p.seed,
+            processor: p.processor.clone(),
+            controller: p.controller.clone(),
+            coords: p.coords.iter().cloned().collect(),
+            sr: f("sr_marechal_2200nm")?,
+            sr_k: f("sr_long_exposure_k")?,
+            residual_nm: f("residual_rms_nm")?,
+            modes: f("modes")? as usize,
+            diverged: doc
+                .get("diverged")
+                .and_then(|v| v.as_bool())
+                .unwrap_or(false),
+            photons: f("photons_per_frame_mean")?,
+            modal_gain: doc.get("modal_gain").and_then(|v| v.as_f64()),
+            kl_variance: doc
+                .get("kl_variance")
+                .and_then(|v| serde_json::from_value(v.clone()).ok()),
+            psf: doc
+                .get("psf")
+                .and_then(|v| serde_json::from_value(v.clone()).ok()),
+        });
+        m.timings.push(Timing {
+            name: p.name.clone(),
+            ms_per_step: f("ms_per_iteration_median")?,
+            calibration_s: f("calibration_s")?,
+        });
+    }
+    Ok(m)
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// The rows as CSV (deterministic numbers only).
+pub fn merged_csv(m: &Merged) -> String {
+    let mut out = String::from("name,hash,seed,processor,controller");
+    for a in &m.axes {
+        out.push(',');
+        out.push_str(&csv_field(a));
+    }
+    out.push_str(",sr_marechal_2200nm,sr_long_exposure_k,residual_rms_nm,modes,diverged,modal_gain,photons_per_frame_mean\n");
+    for r in &m.rows {
+        let mut f = vec![
+            csv_field(&r.name),
+            r.hash.clone(),
+            r.seed.to_string(),
+            csv_field(&r.processor),
+            csv_field(&r.controller),
+        ];
+        for a in &m.axes {
+            f.push(csv_field(&r.coords.get(a).map(plain).unwrap_or_default()));
+        }
+        f.extend([
+            r.sr.to_string(),
+            r.sr_k.to_string(),
+            r.residual_nm.to_string(),
+            r.modes.to_string(),
+            r.diverged.to_string(),
+            r.modal_gain.map(|g| g.to_string()).unwrap_or_default(),
+            r.photons.to_string(),
+        ]);
+        out.push_str(&f.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// A Markdown summary: counts, missing and failed points, and one line per point.
+pub fn summary_md(m: &Merged) -> String {
+    let mut s = format!(
+        "# Sweep `{}` ({} scale)\n\n{} points finished, {} missing, {} failed.\n\n",
+        m.grid,
+        m.scale,
+        m.rows.len(),
+        m.missing.len(),
+        m.failed.len()
+    );
+    if !m.missing.is_empty() {
+        s.push_str("## Missing\n\n");
+        for n in &m.missing {
+            s.push_str(&format!("- `{n}`\n"));
+        }
+        s.push('\n');
+    }
+    if !m.failed.is_empty() {
+        s.push_str("## Failed\n\n");
+        for (n, e) in &m.failed {
+            s.push_str(&format!("- `{n}`: {e}\n"));
+        }
+        s.push('\n');
+    }
+    s.push_str("| point | SR (2.2 µm) | SR K (long exp.) | residual (nm) | modes | modal gain |\n|---|---|---|---|---|---|\n");
+    for r in &m.rows {
+        s.push_str(&format!(
+            "| {} | {:.4}{} | {:.4} | {:.1} | {} | {} |\n",
+            r.name,
+            r.sr,
+            if r.diverged { " (diverged)" } else { "" },
+            r.sr_k,
+            r.residual_nm,
+            r.modes,
+            r.modal_gain
+                .map(|g| format!("{g:.3}"))
+                .unwrap_or_else(|| "–".into())
+        ));
+    }
+    s
+}
+
+/// Write `merged.csv`, `merged.json`, `summary.md` and `timings.csv` into `dir`, atomically.
+pub fn write_merged(dir: &Path, m: &Merged) -> Result<(), SweepError> {
+    let json = serde_json::to_string_pretty(m).map_err(|e| SweepError::Invalid {
+        path: dir.join("merged.json"),
+        message: e.to_string(),
+    })?;
+    let mut timings = String::from("name,ms_per_step,calibration_s\n");
+    for t in &m.timings {
+        timings.push_str(&format!(
+            "{},{},{}\n",
+            csv_field(&t.name),
+            t.ms_per_step,
+            t.calibration_s
+        ));
+    }
+    for (name, text) in [
+        ("merged.csv", merged_csv(m)),
+        ("merged.json", json),
+        ("summary.md", summary_md(m)),
+        ("timings.csv", timings),
+    ] {
+        let p = dir.join(name);
+        write_bytes_atomic(&p, text.as_bytes()).map_err(io(&p))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GRID: &str = r#"
+name = "t"
+preset = "vlt-paper"
+seeds = [1, 11]
+[set]
+"run.iterations" = 30
+"run.discard" = 10
+[axes]
+"run.magnitude" = { from = 12, to = 13, step = 0.5 }
+"denoise.alpha" = [1.0, 2.0]
+[[processors]]
+name = "noisy"
+[[processors]]
+name = "denoised"
+denoise = true
+[scales.quick]
+seeds = [1]
+axes = { "run.magnitude" = [12.0] }
+"#;
+
+    #[test]
+    fn expands_in_order_and_shares_noisy_runs() {
+        let g = Grid::from_toml_str(GRID, "t.toml", "paper").unwrap();
+        let p = g.expand().unwrap();
+        assert_eq!(p.len(), 3 * 2 * 2 * 2);
+        assert_eq!(
+            p[0].name,
+            "magnitude=12.0,alpha=1.0,processor=noisy,controller=integrator,seed=1"
+        );
+        // The noisy runs do not depend on α: 3 mags × 2 seeds noisy + 3 × 2 × 2 denoised.
+        let unique: BTreeSet<_> = p.iter().map(|x| x.hash.clone()).collect();
+        assert_eq!(unique.len(), 6 + 12);
+        let q = Grid::from_toml_str(GRID, "t.toml", "quick").unwrap();
+        assert_eq!(q.expand().unwrap().len(), 4);
+        assert_ne!(q.hash(), g.hash());
+    }
+
+    #[test]
+    fn shards_are_disjoint_and_cover() {
+        let g = Grid::from_toml_str(GRID, "t.toml", "paper").unwrap();
+        let p = g.expand().unwrap();
+        let all: BTreeSet<_> = shard_runs(&p, None)
+            .unwrap()
+            .iter()
+            .map(|x| x.hash.clone())
+            .collect();
+        let mut seen = BTreeSet::new();
+        for i in 0..4 {
+            for x in shard_runs(&p, Some((i, 4))).unwrap() {
+                assert!(seen.insert(x.hash.clone()));
+            }
+        }
+        assert_eq!(seen, all);
+        assert!(matches!(
+            shard_runs(&p, Some((4, 4))),
+            Err(SweepError::Shard { .. })
+        ));
+        assert!(matches!(
+            shard_runs(&p, Some((0, 0))),
+            Err(SweepError::Shard { .. })
+        ));
+    }
+
+    fn err(text: &str) -> String {
+        match Grid::from_toml_str(text, "g.toml", "paper").and_then(|g| g.expand()) {
+            Ok(_) => panic!("accepted:\n{text}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn bad_grids_name_the_key() {
+        let e = err("name = \"x\"\nseeds = [1]\n[axes]\n\"run.magnitdue\" = [1.0]\n");
+        assert!(
+            e.contains("run.magnitdue") && e.contains("magnitdue"),
+            "{e}"
+        );
+        let e = err("name = \"x\"\nseeds = [1]\n[axes]\n\"run.magnitude\" = []\n");
+        assert!(e.contains("empty axis"), "{e}");
+        let e = err("name = \"x\"\nseeds = [1]\n[axes]\n\"run.magnitude\" = [nan]\n");
+        assert!(e.contains("non-finite"), "{e}");
+        let e = err("name = \"x\"\nseeds = []\n");
+        assert!(e.contains("seeds"), "{e}");
+        let e = err("name = \"x\"\nseeds = [1]\nbogus = 2\n");
+        assert!(e.contains("'bogus'"), "{e}");
+        let e = err("name = \"x\"\nseeds = [1]\n[set]\n\"denoise.alpah\" = 2.0\n");
+        assert!(e.contains("denoise.alpah"), "{e}");
+        let e = err(
+            "name = \"x\"\nseeds = [1]\n[axes]\n\"run.magnitude\" = { from = 3, to = 1, step = 1 }\n",
+        );
+        assert!(e.contains("empty range"), "{e}");
+        let e = err("name = \"x\"\nseeds = [1]\n[set]\n\"run.discard\" = 2000\n");
+        assert!(e.contains("run.discard"), "{e}");
+        assert!(Grid::from_toml_str(GRID, "t.toml", "huge").is_err());
+    }
+
+    #[test]
+    fn psf_summary_of_a_gaussian() {
+        let side = 64;
+        let s = 3.0f64; // px
+        let psf: Vec<f64> = (0..side * side)
+            .map(|i| {
+                let (r, c) = ((i / side) as f64 - 32.0, (i % side) as f64 - 32.0);
+                (-(r * r + c * c) / (2.0 * s * s)).exp()
+            })
+            .collect();
+        let p = psf_summary(side, &psf, 0.25);
+        let fwhm = 2.0 * (2.0 * 2f64.ln()).sqrt() * s * 0.25;
+        assert!(
+            (p.fwhm_lambda_d - fwhm).abs() < 0.1 * fwhm,
+            "{} vs {fwhm}",
+            p.fwhm_lambda_d
+        );
+        assert_eq!(p.peak, 1.0);
+    }
+}

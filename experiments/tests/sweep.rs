@@ -1,0 +1,233 @@
+//! The sweep runner end to end through the `tetrad` binary: a sweep killed (SIGKILL) while runs
+//! are writing resumes without redoing a finished run, and its merged results equal those of an
+//! uninterrupted sweep bit for bit; bad grids and options are clear errors.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant, SystemTime};
+
+const GRID: &str = r#"
+name = "resume-test"
+seeds = [1, 11]
+record = { telemetry = true }
+[set]
+"run.iterations" = 40
+"run.discard" = 10
+[axes]
+"run.magnitude" = [12.0, 15.0, 16.0]
+[[processors]]
+name = "noisy"
+[[processors]]
+name = "denoised"
+denoise = true
+set = { "denoise.alpha" = 1.75 }
+"#;
+
+fn tetrad() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tetrad"))
+}
+
+/// Finished run files (`<16 hex>.json`) with their modification times.
+fn finished(runs: &Path) -> BTreeMap<String, SystemTime> {
+    let mut m = BTreeMap::new();
+    if let Ok(rd) = std::fs::read_dir(runs) {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.len() == 21 && name.ends_with(".json") && !name.contains("error") {
+                m.insert(name, e.metadata().unwrap().modified().unwrap());
+            }
+        }
+    }
+    m
+}
+
+fn summary(stdout: &[u8]) -> serde_json::Value {
+    let text = String::from_utf8_lossy(stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no summary line in:\n{text}"));
+    serde_json::from_str(line).unwrap()
+}
+
+fn sweep(grid: &Path, out: &Path) -> std::process::Output {
+    tetrad()
+        .args(["sweep", "run"])
+        .arg(grid)
+        .arg("--out")
+        .arg(out)
+        .args(["--jobs", "2"])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let grid = tmp.path().join("grid.toml");
+    std::fs::write(&grid, GRID).unwrap();
+    let whole: PathBuf = tmp.path().join("whole");
+    let cut: PathBuf = tmp.path().join("cut");
+
+    // Uninterrupted.
+    let o = sweep(&grid, &whole);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&o.stdout);
+    assert_eq!(s["planned"], 12);
+    assert_eq!(s["ran"], 12);
+
+    // Interrupted: SIGKILL once some runs are finished and others are under way.
+    let mut child = tetrad()
+        .args(["sweep", "run"])
+        .arg(&grid)
+        .arg("--out")
+        .arg(&cut)
+        .args(["--jobs", "2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let runs = cut.join("runs");
+    let t0 = Instant::now();
+    while finished(&runs).len() < 3 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "no runs finished in 10 minutes"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the sweep ended before it could be killed"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let before = finished(&runs);
+    assert!(
+        before.len() < 12,
+        "the sweep finished before the kill: nothing to resume"
+    );
+    // Whatever the kill left is either a finished result or a temporary file, never a
+    // `<hash>.json` that does not parse.
+    for name in before.keys() {
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(runs.join(name)).unwrap()).unwrap();
+        assert_eq!(
+            v["sweep_hash"].as_str().unwrap(),
+            name.trim_end_matches(".json")
+        );
+    }
+
+    // Resume.
+    let o = sweep(&grid, &cut);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&o.stdout);
+    assert_eq!(s["skipped"], before.len() as u64, "{s}");
+    assert_eq!(s["ran"], 12 - before.len() as u64, "{s}");
+    let after = finished(&runs);
+    for (name, t) in &before {
+        assert_eq!(after.get(name), Some(t), "{name} was redone");
+    }
+    assert_eq!(after.len(), 12);
+    for f in ["merged.csv", "merged.json"] {
+        let a = std::fs::read(whole.join(f)).unwrap();
+        let b = std::fs::read(cut.join(f)).unwrap();
+        assert!(
+            a == b,
+            "{f} differs between the whole and the resumed sweep"
+        );
+    }
+    // A third start runs nothing.
+    let o = sweep(&grid, &cut);
+    assert_eq!(summary(&o.stdout)["ran"], 0);
+    // Merge alone gives the same files.
+    let o = tetrad()
+        .args(["sweep", "merge"])
+        .arg(&cut)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read(whole.join("merged.csv")).unwrap(),
+        std::fs::read(cut.join("merged.csv")).unwrap()
+    );
+
+    // Another grid on the same folder is an error naming the folder's grid record.
+    let other = tmp.path().join("other.toml");
+    std::fs::write(&other, GRID.replace("resume-test", "another")).unwrap();
+    let o = sweep(&other, &cut);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("grid.json") && e.contains("resume-test"), "{e}");
+
+    // A merge of a folder with a missing run names the point and fails.
+    let victim = after.keys().next().unwrap();
+    std::fs::remove_file(runs.join(victim)).unwrap();
+    let o = tetrad()
+        .args(["sweep", "merge"])
+        .arg(&cut)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("missing: magnitude="), "{e}");
+}
+
+fn fails_with(args: &[&str], grid: Option<&str>, want: &[&str]) {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cmd = tetrad();
+    cmd.args(args);
+    if let Some(g) = grid {
+        let p = tmp.path().join("g.toml");
+        std::fs::write(&p, g).unwrap();
+        cmd.arg(&p).arg("--out").arg(tmp.path().join("out"));
+    }
+    let o = cmd.output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{:?}", o);
+    let e = String::from_utf8_lossy(&o.stderr);
+    for w in want {
+        assert!(e.contains(w), "'{w}' not in: {e}");
+    }
+}
+
+#[test]
+fn bad_grids_and_options_are_clear_errors() {
+    let base = "name = \"x\"\nseeds = [1]\n[set]\n\"run.iterations\" = 20\n\"run.discard\" = 5\n";
+    fails_with(
+        &["sweep", "run"],
+        Some(&format!("{base}[axes]\n\"run.magnitdue\" = [1.0]\n")),
+        &["run.magnitdue"],
+    );
+    fails_with(
+        &["sweep", "run"],
+        Some(&format!("{base}[axes]\n\"run.magnitude\" = []\n")),
+        &["run.magnitude", "empty axis"],
+    );
+    fails_with(
+        &["sweep", "run"],
+        Some(&format!("{base}[axes]\n\"detector.ron\" = [inf]\n")),
+        &["detector.ron", "non-finite"],
+    );
+    fails_with(
+        &["sweep", "run", "--shard", "2/2"],
+        Some(base),
+        &["--shard 2/2", "0..2"],
+    );
+    fails_with(
+        &["sweep", "run", "--shard", "0/0"],
+        Some(base),
+        &["--shard 0/0"],
+    );
+    fails_with(
+        &["sweep", "run", "--scale", "huge"],
+        Some(base),
+        &["no scale 'huge'"],
+    );
+    fails_with(
+        &["experiment", "no-such-figure", "--out", "x"],
+        None,
+        &["unknown experiment"],
+    );
+}
