@@ -193,7 +193,7 @@ impl<'a> Truth<'a> {
 }
 
 /// Scores of one model on one case.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Row {
     /// Case label.
     pub case: String,

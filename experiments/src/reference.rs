@@ -178,7 +178,7 @@ impl OopaoReference {
 }
 
 /// Scores of one denoiser setting on one magnitude.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
 pub struct Score {
     /// Guide-star magnitude.
     pub mag: u32,

@@ -30,16 +30,29 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Run folder (default OUT/runs): the scores of each case are kept there, so a killed run
+    /// resumes and a rerun reuses the finished cases.
+    #[arg(long)]
+    runs: Option<PathBuf>,
 }
 
 /// `tetrad experiment compare-noise`, on a pool of `--threads` workers.
 pub fn run(args: &Args) -> Result<()> {
     let pool = pool(args.threads)?;
-    pool.install(|| compare_noise(&args.out, args.iterations, args.frames, args.alpha))
+    let runs = args.runs.clone().unwrap_or_else(|| args.out.join("runs"));
+    pool.install(|| compare_noise(&args.out, &runs, args.iterations, args.frames, args.alpha))
 }
 
 /// The body of `compare-noise`: writes compare_noise.{md,json,png} in `out`, prints the table.
-fn compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64) -> Result<()> {
+fn compare_noise(
+    out: &Path,
+    runs: &Path,
+    iterations: usize,
+    n_frames: usize,
+    alpha: f64,
+) -> Result<()> {
+    use tetrad_experiments::sweep::cached;
+    let runs = Some(runs);
     use tetrad_experiments::compare_noise::{
         Truth, hot_pixel_check, loop_frames, markdown, models, oopao_detector, run_case,
     };
@@ -83,13 +96,18 @@ fn compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64) -> 
         let truth = Truth::of_oopao(&proj, &reference, &set, nf);
         let views: Vec<_> = set.noisy.axis_iter(Axis(0)).take(nf).collect();
         let specs = models(&base, oopao_detector());
-        rows.extend(run_case(
-            &format!("OOPAO mag {mag}"),
-            &truth,
-            &views,
-            &specs,
-            || pb.inc(1),
-        )?);
+        let key =
+            serde_json::json!({"case": format!("OOPAO mag {mag}"), "frames": nf, "models": &specs});
+        rows.extend(cached(runs, "compare-noise", &key, || {
+            Ok(run_case(
+                &format!("OOPAO mag {mag}"),
+                &truth,
+                &views,
+                &specs,
+                || pb.inc(1),
+            )?)
+        })?);
+        pb.set_position(rows.len() as u64);
         if mag == 14 {
             // 5 hot pixels (+300 e-) inside the valid pupils, the map model, 50 frames
             let positions = [(8, 8), (12, 35), (30, 30), (36, 10), (15, 14)];
@@ -117,35 +135,34 @@ fn compare_noise(out: &Path, iterations: usize, n_frames: usize, alpha: f64) -> 
         cfg.run.discard = 50;
         cfg.detector.ron = *ron;
         cfg.detector.em_gain = *em;
-        let (noisy, noiseless, im, geometry) = loop_frames(&cfg, |_| {})?;
-        let proj = ModalProjector::new(im.view(), im.ncols())?;
-        let truth = Truth {
-            projector: &proj,
-            geometry: &geometry,
-            modal: noiseless
-                .iter()
-                .map(|f| geometry.slopes(f.view()).map(|s| proj.project(&s)))
-                .collect::<Result<_, _>>()?,
-            flux: noiseless
-                .iter()
-                .map(|f| geometry.valid_flux(f.view()))
-                .collect(),
-        };
         // the filter side knows the detector: rounded read noise, EM excess factor
         let det = tetrad_noise::DetectorNoise {
             ron: tetrad_noise::rounded_normal_variance(*ron).sqrt() / em,
             excess_factor: if *em > 1.0 { 2.0 } else { 1.0 },
             ..tetrad_noise::DetectorNoise::default()
         };
-        pb.set_message(label.clone());
-        let views: Vec<_> = noisy.iter().map(|f| f.view()).collect();
-        rows.extend(run_case(
-            label,
-            &truth,
-            &views,
-            &models(&base, det),
-            || pb.inc(1),
-        )?);
+        let specs = models(&base, det);
+        let key = serde_json::json!({"case": label, "loop": &cfg, "models": &specs});
+        rows.extend(cached(runs, "compare-noise", &key, || {
+            let (noisy, noiseless, im, geometry) = loop_frames(&cfg, |_| {})?;
+            let proj = ModalProjector::new(im.view(), im.ncols())?;
+            let truth = Truth {
+                projector: &proj,
+                geometry: &geometry,
+                modal: noiseless
+                    .iter()
+                    .map(|f| geometry.slopes(f.view()).map(|s| proj.project(&s)))
+                    .collect::<Result<_, _>>()?,
+                flux: noiseless
+                    .iter()
+                    .map(|f| geometry.valid_flux(f.view()))
+                    .collect(),
+            };
+            pb.set_message(label.clone());
+            let views: Vec<_> = noisy.iter().map(|f| f.view()).collect();
+            Ok(run_case(label, &truth, &views, &specs, || pb.inc(1))?)
+        })?);
+        pb.set_position(rows.len() as u64);
     }
     pb.finish_and_clear();
     let mut md = format!(

@@ -17,6 +17,8 @@ use tetrad_experiments::reference::{
     FrameSet, OopaoReference, Score, default_data_dir, score_frames,
 };
 
+use tetrad_experiments::sweep::cached;
+
 use super::common::{check_frames, pool, progress_bar};
 
 /// Options shared by the training commands.
@@ -316,7 +318,7 @@ struct Dataset {
 }
 
 /// One row of the comparison.
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Row {
     basis: String,
     dataset: String,
@@ -362,6 +364,11 @@ pub struct CompareBasesArgs {
     /// Worker threads for scoring (timings always run on 1 thread).
     #[arg(long)]
     threads: Option<usize>,
+    /// Run folder (default OUT/runs): each training and each score is kept there, so a
+    /// killed run resumes and a rerun reuses the finished pieces (the frames are simulated
+    /// again: they are deterministic).
+    #[arg(long)]
+    runs: Option<PathBuf>,
 }
 
 /// `tetrad experiment compare-bases`.
@@ -387,7 +394,17 @@ pub fn compare_bases(a: &CompareBasesArgs) -> Result<()> {
         threads: a.threads,
         out: PathBuf::new(),
     };
-    let (frames, dims, meta) = pool.install(|| frames_for(&train))?;
+    let runs = a.runs.clone().unwrap_or_else(|| a.out.join("runs"));
+    let training = std::cell::OnceCell::new();
+    let training_set = || -> Result<&(Vec<f32>, (usize, usize), serde_json::Value, Vec<f32>)> {
+        if training.get().is_none() {
+            let (frames, dims, meta) = pool.install(|| frames_for(&train))?;
+            let mut had_frames = frames.clone();
+            to_pupils(&mut had_frames, dims, PupilTransform::Hadamard)?;
+            let _ = training.set((frames, dims, meta, had_frames));
+        }
+        Ok(training.get().expect("set above"))
+    };
     // the train-pca / train-dict defaults: 12 linfa components, unitary sparsity 8
     let tile = |classes, unitary_iterations| Trainer::Tile {
         classes,
@@ -418,17 +435,25 @@ pub fn compare_bases(a: &CompareBasesArgs) -> Result<()> {
         ("hadamard bior1.5".into(), BasisKind::Bior15.into(), had),
         ("hadamard dct".into(), BasisKind::Dct.into(), had),
     ];
-    let mut had_frames = frames.clone();
-    to_pupils(&mut had_frames, dims, had)?;
     for (name, trainer, pupils) in &trainers {
         let label = format!("training {name}");
-        let f = if *pupils == had { &had_frames } else { &frames };
-        let (lb, secs) = pool.install(|| fit(f, dims, 8, &meta, trainer, &label, *pupils))?;
         let path = a
             .out
             .join("bases")
             .join(format!("{}.npz", name.replace(' ', "-")));
-        save(&lb, &path)?;
+        let key = serde_json::json!({
+            "basis": name, "trainer": format!("{trainer:?}"), "pupils": format!("{pupils:?}"),
+            "train_frames": a.train_frames, "mags": &train.mags, "seed": train.seed,
+            "file": &path,
+        });
+        let cache = path.exists().then_some(runs.as_path());
+        let secs: f64 = cached(cache, "compare-bases-training", &key, || {
+            let (frames, dims, meta, had_frames) = training_set()?;
+            let f = if *pupils == had { had_frames } else { frames };
+            let (lb, secs) = pool.install(|| fit(f, *dims, 8, meta, trainer, &label, *pupils))?;
+            save(&lb, &path)?;
+            Ok(secs)
+        })?;
         eprintln!("trained {name} in {secs:.1} s");
         let spec = match trainer {
             Trainer::Dict { .. } => BasisSpec::Dict(path),
@@ -490,27 +515,44 @@ pub fn compare_bases(a: &CompareBasesArgs) -> Result<()> {
             pupils: *pupils,
             ..DenoiseConfig::default()
         };
-        let denoiser = Denoiser::new(cfg).with_context(|| format!("basis {name}"))?;
+        let file_hash = match spec {
+            BasisSpec::Tile(p) | BasisSpec::Dict(p) => std::fs::read(p)
+                .map(|b| format!("{:016x}", tetrad_experiments::sweep::fnv1a(&b)))
+                .unwrap_or_default(),
+            _ => String::new(),
+        };
+        let key = |what: &str| {
+            serde_json::json!({
+                "basis": name, "config": &cfg, "file_hash": &file_hash, "what": what,
+                "eval_frames": a.eval_frames, "eval_seed": a.eval_seed, "eval_mags": &a.eval_mags,
+            })
+        };
+        let denoiser = Denoiser::new(cfg.clone()).with_context(|| format!("basis {name}"))?;
         let timing_frames = sets[0].noisy.slice(ndarray::s![..20, .., ..]).to_owned();
-        let ms = one.install(|| time_per_frame(&denoiser, &timing_frames))?;
+        let ms: f64 = cached(Some(&runs), "compare-bases-timing", &key("timing"), || {
+            one.install(|| time_per_frame(&denoiser, &timing_frames))
+        })?;
         for d in &sets {
-            let set = FrameSet {
-                mag: d.mag,
-                n_modes: d.n_modes,
-                noisy: &d.noisy,
-                noiseless_slopes: &d.noiseless_slopes,
-                noiseless_valid_flux: &d.flux,
-            };
-            let score = pool
-                .install(|| score_frames(&set, &d.geometry, d.im.view(), &denoiser, &[a.alpha]))
-                .with_context(|| format!("basis {name} on {}", d.name))?
-                .remove(0);
-            rows.push(Row {
-                basis: name.clone(),
-                dataset: d.name.clone(),
-                score,
-                ms_per_frame: ms,
-            });
+            let row: Row = cached(Some(&runs), "compare-bases-score", &key(&d.name), || {
+                let set = FrameSet {
+                    mag: d.mag,
+                    n_modes: d.n_modes,
+                    noisy: &d.noisy,
+                    noiseless_slopes: &d.noiseless_slopes,
+                    noiseless_valid_flux: &d.flux,
+                };
+                let score = pool
+                    .install(|| score_frames(&set, &d.geometry, d.im.view(), &denoiser, &[a.alpha]))
+                    .with_context(|| format!("basis {name} on {}", d.name))?
+                    .remove(0);
+                Ok(Row {
+                    basis: name.clone(),
+                    dataset: d.name.clone(),
+                    score,
+                    ms_per_frame: ms,
+                })
+            })?;
+            rows.push(row);
             pb.inc(1);
         }
     }
