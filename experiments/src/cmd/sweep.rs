@@ -270,6 +270,7 @@ fn slurm_cmd(s: &SlurmArgs) -> Result<()> {
         inner_threads: 1,
         shard: None,
     };
+    opts.validate()?;
     tetrad_experiments::sweep::claim_folder(&grid, &points, &sweep_opts)?;
     let (array, merge) = write_scripts(&opts)?;
     eprintln!(
