@@ -24,7 +24,8 @@ const PALETTE: [RGBColor; 14] = [
     RGBColor(0, 0, 128),
 ];
 
-fn register() {
+/// Register the embedded font (once per process).
+pub(crate) fn register() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);

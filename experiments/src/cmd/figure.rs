@@ -64,7 +64,7 @@ pub fn run(args: &[String]) -> Result<()> {
     };
     let grid = Grid::from_toml_str(
         exp.grid,
-        &format!("experiments/grids/{name}.toml"),
+        &format!("experiments/grids/{}.toml", name.replace('-', "_")),
         &a.scale,
     )?;
     let t0 = Instant::now();

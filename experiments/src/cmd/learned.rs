@@ -317,6 +317,9 @@ struct Dataset {
     im: ndarray::Array2<f64>,
 }
 
+/// Training frames, their dims and metadata, and the same frames in Hadamard channels.
+type TrainingSet = (Vec<f32>, (usize, usize), serde_json::Value, Vec<f32>);
+
 /// One row of the comparison.
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Row {
@@ -396,7 +399,7 @@ pub fn compare_bases(a: &CompareBasesArgs) -> Result<()> {
     };
     let runs = a.runs.clone().unwrap_or_else(|| a.out.join("runs"));
     let training = std::cell::OnceCell::new();
-    let training_set = || -> Result<&(Vec<f32>, (usize, usize), serde_json::Value, Vec<f32>)> {
+    let training_set = || -> Result<&TrainingSet> {
         if training.get().is_none() {
             let (frames, dims, meta) = pool.install(|| frames_for(&train))?;
             let mut had_frames = frames.clone();
