@@ -715,7 +715,8 @@ pub struct PsfSummary {
     pub pixel_lambda_d: f64,
     /// Peak (units of the diffraction-limited peak).
     pub peak: f64,
-    /// Full width at half maximum of the azimuthal mean (λ/D).
+    /// Full width at half maximum (λ/D): the mean of the row and column cuts through the
+    /// centre, half-maximum crossings interpolated linearly between pixels.
     pub fwhm_lambda_d: f64,
     /// Azimuthal mean by integer radius (pixels) about the centre (side/2, side/2).
     pub radial: Vec<f64>,
@@ -742,20 +743,42 @@ pub fn psf_summary(side: usize, psf: &[f64], pixel_lambda_d: f64) -> PsfSummary 
         .map(|(s, &n)| if n > 0 { s / n as f64 } else { 0.0 })
         .collect();
     let peak = psf.iter().copied().fold(0.0, f64::max);
-    let half = radial.first().copied().unwrap_or(0.0) / 2.0;
-    let mut r_half = nr as f64;
-    for i in 1..radial.len() {
-        if radial[i] < half {
-            let (a, b) = (radial[i - 1], radial[i]);
-            r_half = (i - 1) as f64 + if a > b { (a - half) / (a - b) } else { 0.0 };
-            break;
+    // FWHM: the mean of the widths of the row and the column cuts through the centre, each
+    // from the half-maximum crossings on both sides (linear interpolation between pixels).
+    let at = |r: usize, c: usize| psf[r * side + c];
+    let mid = side / 2;
+    let width = |cut: &dyn Fn(usize) -> f64| -> f64 {
+        if side < 3 {
+            return 0.0;
         }
-    }
+        let top = cut(mid);
+        let half = top / 2.0;
+        let mut w = 0.0;
+        for dir in [-1i64, 1] {
+            let mut d = side as f64 / 2.0;
+            let mut k: i64 = 0;
+            loop {
+                let (i0, i1) = (mid as i64 + dir * k, mid as i64 + dir * (k + 1));
+                if i1 < 0 || i1 >= side as i64 {
+                    break;
+                }
+                let (a, b) = (cut(i0 as usize), cut(i1 as usize));
+                if b < half {
+                    d = k as f64 + if a > b { (a - half) / (a - b) } else { 0.0 };
+                    break;
+                }
+                k += 1;
+            }
+            w += d;
+        }
+        w
+    };
+    let fwhm_px = 0.5 * (width(&|c| at(mid, c)) + width(&|r| at(r, mid)));
     PsfSummary {
         side,
         pixel_lambda_d,
         peak,
-        fwhm_lambda_d: 2.0 * r_half * pixel_lambda_d,
+        fwhm_lambda_d: fwhm_px * pixel_lambda_d,
         radial,
     }
 }
@@ -1440,6 +1463,46 @@ axes = { "run.magnitude" = [12.0] }
         let e = err("name = \"x\"\nseeds = [1]\n[set]\n\"run.discard\" = 2000\n");
         assert!(e.contains("run.discard"), "{e}");
         assert!(Grid::from_toml_str(GRID, "t.toml", "huge").is_err());
+    }
+
+    /// J1 by its power series (enough terms for x < 25).
+    fn bessel_j1(x: f64) -> f64 {
+        let (mut term, mut sum) = (x / 2.0, 0.0);
+        for m in 0..60 {
+            sum += term;
+            let m = m as f64;
+            term *= -(x / 2.0).powi(2) / ((m + 1.0) * (m + 2.0));
+        }
+        sum
+    }
+
+    #[test]
+    fn psf_summary_of_an_airy_pattern_has_the_theoretical_fwhm() {
+        // Unobstructed circular aperture: FWHM = 1.029 λ/D; 0.25 λ/D pixels as the loop's PSF.
+        let side = 64;
+        let psf: Vec<f64> = (0..side * side)
+            .map(|i| {
+                let (r, c) = ((i / side) as f64 - 32.0, (i % side) as f64 - 32.0);
+                let x = std::f64::consts::PI * (r * r + c * c).sqrt() * 0.25;
+                if x == 0.0 {
+                    1.0
+                } else {
+                    (2.0 * bessel_j1(x) / x).powi(2)
+                }
+            })
+            .collect();
+        let p = psf_summary(side, &psf, 0.25);
+        assert!(
+            (p.fwhm_lambda_d - 1.029).abs() < 0.02,
+            "{}",
+            p.fwhm_lambda_d
+        );
+        // first dark ring at 1.22 λ/D ≈ 4.9 px: the azimuthal mean dips there
+        assert!(
+            p.radial[5] < 0.02 && p.radial[0] == 1.0,
+            "{:?}",
+            &p.radial[..8]
+        );
     }
 
     #[test]

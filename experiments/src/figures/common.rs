@@ -419,7 +419,9 @@ pub(crate) fn missing_md(m: &Merged) -> String {
 
 /// The closing section, written by the lead from the paper-scale numbers.
 pub(crate) fn agreement_md() -> String {
-    "\n## Agreement with the paper\n\n_(to be written after the paper-scale run)_\n".into()
+    "\n## Agreement with the paper\n\n_(Written by a person from the numbers above: the \
+     committed reports in `results/figures/` have it; a fresh run leaves this line.)_\n"
+        .into()
 }
 
 /// A Markdown table.
