@@ -231,3 +231,58 @@ fn bad_grids_and_options_are_clear_errors() {
         &["unknown experiment"],
     );
 }
+
+#[test]
+fn control_cases_come_back_from_the_run_cache_bit_for_bit() {
+    use tetrad_experiments::control::{LoopCase, run_cases_cached};
+    let mut cfg = tetrad_experiments::loop_run::load_config("vlt-paper", None).unwrap();
+    cfg.run.iterations = 30;
+    cfg.run.discard = 10;
+    cfg.run.magnitude = 15.0;
+    let cases = vec![
+        LoopCase {
+            label: "noisy".into(),
+            config: cfg.clone(),
+            denoise: None,
+            telemetry: true,
+            kl_modes: Some(20),
+        },
+        LoopCase {
+            label: "denoised".into(),
+            config: cfg,
+            denoise: Some(tetrad_denoise::DenoiseConfig::default()),
+            telemetry: true,
+            kl_modes: None,
+        },
+    ];
+    let tmp = tempfile::tempdir().unwrap();
+    let fresh: Vec<_> = run_cases_cached(&cases, Some(tmp.path()), &|| {})
+        .into_iter()
+        .map(Result::unwrap)
+        .collect();
+    let files = std::fs::read_dir(tmp.path()).unwrap().count();
+    assert_eq!(files, 2);
+    let stamp: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().modified().unwrap())
+        .collect();
+    let again: Vec<_> = run_cases_cached(&cases, Some(tmp.path()), &|| {})
+        .into_iter()
+        .map(Result::unwrap)
+        .collect();
+    let stamp2: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().modified().unwrap())
+        .collect();
+    assert_eq!(stamp, stamp2, "a cached case was run again");
+    for (a, b) in fresh.iter().zip(&again) {
+        assert_eq!(a.label, b.label);
+        assert_eq!(a.result, b.result);
+        assert_eq!(
+            a.modal_gain.map(f64::to_bits),
+            b.modal_gain.map(f64::to_bits)
+        );
+        assert_eq!(a.kl_variance, b.kl_variance);
+    }
+    assert!(fresh[0].kl_variance.as_ref().is_some_and(|v| v.len() == 20));
+}
