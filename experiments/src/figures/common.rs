@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use crate::npy::write_bytes_atomic;
+use crate::plot::{Axes, RangePoint, lines_with_range};
 use crate::sweep::{Grid, Merged, Row, short_key};
 
 use super::ReportInput;
@@ -168,6 +169,32 @@ pub(crate) fn select_unique<'a>(
     select(m, processor, at)
         .into_iter()
         .filter(|r| seen.insert(r.hash.clone()))
+        .collect()
+}
+
+/// The noisy loop's rows at `at`, one per run (on an α axis the noisy points share a run).
+pub(crate) fn noisy_at<'a>(m: &'a Merged, at: &[(&str, f64)]) -> Vec<&'a Row> {
+    select_unique(m, Some("noisy"), at)
+}
+
+/// The denoised rows at `at` and α `alpha`.
+pub(crate) fn denoised_at<'a>(m: &'a Merged, at: &[(&str, f64)], alpha: f64) -> Vec<&'a Row> {
+    let mut at = at.to_vec();
+    at.push(("denoise.alpha", alpha));
+    select(m, Some("denoised"), &at)
+}
+
+/// One plot series per value of `groups`, named `label(group)`, of the points
+/// `point(group, x)` over `xs` (None: left out).
+pub(crate) fn series(
+    groups: &[f64],
+    label: impl Fn(f64) -> String,
+    xs: &[f64],
+    point: impl Fn(f64, f64) -> Option<RangePoint>,
+) -> Vec<(String, Vec<RangePoint>)> {
+    groups
+        .iter()
+        .map(|&g| (label(g), xs.iter().filter_map(|&x| point(g, x)).collect()))
         .collect()
 }
 
@@ -476,6 +503,22 @@ impl<'a> Plots<'a> {
         }
     }
 
+    /// Draw `file` as [`lines_with_range`] of `series`; `labels`: the title, the x label and
+    /// the y label.
+    pub fn lines(
+        &mut self,
+        file: &str,
+        caption: &str,
+        labels: (&str, &str, &str),
+        series: &[(String, Vec<RangePoint>)],
+        axes: Axes,
+    ) {
+        let (title, x_label, y_label) = labels;
+        self.draw(file, caption, |p| {
+            lines_with_range(p, title, x_label, y_label, series, axes)
+        });
+    }
+
     /// The Markdown list of the plots.
     pub fn md(&self) -> String {
         let mut s = String::from("\n## Plots\n\n");
@@ -520,6 +563,26 @@ pub(crate) fn write_report(
     Ok(())
 }
 
+/// Close a report: append the plot list, the missing and failed points and the agreement
+/// section to `md`, add the grid's name and seeds to `json`, write both ([`write_report`]) and
+/// return the Markdown.
+pub(crate) fn finish(
+    input: &ReportInput,
+    grid: &Grid,
+    name: &str,
+    mut md: String,
+    mut json: serde_json::Value,
+    plots: &Plots,
+) -> Result<String> {
+    md.push_str(&plots.md());
+    md.push_str(&missing_md(input.merged));
+    md.push_str(&agreement_md());
+    json["grid"] = serde_json::json!(grid.name);
+    json["seeds"] = serde_json::json!(grid.seeds);
+    write_report(input, name, &md, json, plots)?;
+    Ok(md)
+}
+
 /// The magnitude where a seed-mean SR curve (sorted by magnitude) first falls below `level`
 /// (linear interpolation), or None on this grid.
 pub(crate) fn limiting(points: &[(f64, f64)], level: f64) -> Option<f64> {
@@ -546,7 +609,9 @@ pub(crate) fn argmax<T: Copy>(items: &[(T, f64)]) -> Option<(T, f64)> {
 pub(crate) mod testing {
     //! Synthetic merged results for the report tests.
     use std::collections::BTreeMap;
+    use std::path::Path;
 
+    use super::super::ReportInput;
     use crate::sweep::{Merged, Row};
 
     /// A row at `coords` (full dotted keys) for `processor` and `seed` with SR `sr`.
@@ -625,5 +690,33 @@ pub(crate) mod testing {
     /// An empty merged set.
     pub fn empty(grid: &str) -> Merged {
         merged(grid, &[], Vec::new(), true)
+    }
+
+    /// A report function.
+    pub type Report = fn(&ReportInput) -> anyhow::Result<String>;
+
+    /// Run `report` on `m` at the quick scale, into `dir` (also its run folder).
+    pub fn run(report: Report, m: &Merged, dir: &Path) -> String {
+        report(&ReportInput {
+            merged: m,
+            out: dir,
+            runs: dir,
+            scale: "quick",
+        })
+        .unwrap()
+    }
+
+    /// Run `report` on an empty merged set of `grid` at the paper scale, into `dir/empty`.
+    pub fn run_empty(report: Report, grid: &str, dir: &Path) -> String {
+        let e = empty(grid);
+        let eo = dir.join("empty");
+        std::fs::create_dir_all(&eo).unwrap();
+        report(&ReportInput {
+            merged: &e,
+            out: &eo,
+            runs: &eo,
+            scale: "paper",
+        })
+        .unwrap()
     }
 }

@@ -5,11 +5,11 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, axis, best_param, header, load_grid, missing_md, num, paired,
-    paired_ratio, same, select, select_unique, table,
+    Cell, Plots, Stats, axis, best_param, denoised_at, finish, header, load_grid, noisy_at, num,
+    paired, paired_ratio, same, table,
 };
 use super::draw::{HeatPanel, HeatScale, heatmaps};
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 use crate::sweep::Row;
 
 /// The grid.
@@ -25,24 +25,9 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
     let rons = axis(&grid, "detector.ron");
     let mags = axis(&grid, "run.magnitude");
     let alphas = axis(&grid, "denoise.alpha");
-    let noisy = |e: f64, g: f64| {
-        select_unique(
-            m,
-            Some("noisy"),
-            &[("detector.ron", e), ("run.magnitude", g)],
-        )
-    };
-    let den = |e: f64, g: f64, a: f64| {
-        select(
-            m,
-            Some("denoised"),
-            &[
-                ("detector.ron", e),
-                ("run.magnitude", g),
-                ("denoise.alpha", a),
-            ],
-        )
-    };
+    let at = |e: f64, g: f64| [("detector.ron", e), ("run.magnitude", g)];
+    let noisy = |e: f64, g: f64| noisy_at(m, &at(e, g));
+    let den = |e: f64, g: f64, a: f64| denoised_at(m, &at(e, g), a);
     let delta = |e: f64, g: f64, a: f64| Stats::of(&paired(&den(e, g, a), &noisy(e, g), |r| r.sr));
     let ratio = |e: f64, g: f64, a: f64| {
         Stats::of(&paired_ratio(
@@ -163,35 +148,29 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
          seed means, the tables [min, max] over seeds. Ratios are the seed mean of the paired per-seed ratios.\n",
     );
     let mut plots = Plots::new(input.out);
-    plots.draw(
+    plots.lines(
         "fig11_sr_vs_mag.png",
         "SR vs magnitude for each RON, noisy and denoised at the best α (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 11: SR (Maréchal, 2.2 µm) vs magnitude and read-out noise",
-                "guide-star magnitude",
-                "SR (%)",
-                &sr_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 11: SR (Maréchal, 2.2 µm) vs magnitude and read-out noise",
+            "guide-star magnitude",
+            "SR (%)",
+        ),
+        &sr_series,
+        Axes::default(),
     );
-    plots.draw(
+    plots.lines(
         "fig11_delta_sr.png",
         "paired ΔSR (denoised at the best α − noisy) vs magnitude for each RON (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 11: ΔSR = SR denoised (best α) − SR noisy (paired)",
-                "guide-star magnitude",
-                "ΔSR (points)",
-                &d_series,
-                Axes {
-                    y_from_zero: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 11: ΔSR = SR denoised (best α) − SR noisy (paired)",
+            "guide-star magnitude",
+            "ΔSR (points)",
+        ),
+        &d_series,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
     let panels = |f: &dyn Fn(f64, f64, f64) -> Option<f64>| -> Vec<HeatPanel> {
@@ -241,12 +220,7 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
                 },
             ),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "rons": rons,
         "magnitudes": mags,
         "alphas": alphas,
@@ -254,13 +228,12 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         "cells": cells_json,
         "best_alpha": best_json,
     });
-    super::common::write_report(input, "fig11-12", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig11-12", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -297,25 +270,10 @@ mod tests {
             rows,
             true,
         );
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("RON 3 e-"), "{md}");
         assert!(dir.join("fig12_delta_map.png").exists(), "{md}");
         assert!(dir.join("fig12_ratio_map.png").exists(), "{md}");
-        let e = empty("fig11-12");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        run_empty(report, "fig11-12", &dir);
     }
 }

@@ -5,10 +5,9 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, argmax, axis, header, load_grid, missing_md, num, paired,
-    same, select, table,
+    Cell, Plots, Stats, argmax, axis, finish, header, load_grid, num, paired, same, select, table,
 };
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 
 /// The grid.
 pub(crate) const GRID: &str = include_str!("../../grids/fig13.toml");
@@ -145,19 +144,16 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             ));
         }
     }
-    plots.draw(
+    plots.lines(
         "fig13_sr_vs_mag.png",
         "SR vs magnitude for each seeing, noisy and denoised (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 13 (left): SR (Maréchal, 2.2 µm) vs magnitude and seeing",
-                "guide-star magnitude",
-                "SR (%)",
-                &sr_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 13 (left): SR (Maréchal, 2.2 µm) vs magnitude and seeing",
+            "guide-star magnitude",
+            "SR (%)",
+        ),
+        &sr_series,
+        Axes::default(),
     );
     let d_series: Vec<(String, Vec<RangePoint>)> = r0s
         .iter()
@@ -170,21 +166,18 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             )
         })
         .collect();
-    plots.draw(
+    plots.lines(
         "fig13_delta_sr.png",
         "paired ΔSR (denoised − noisy) vs magnitude for each seeing (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 13 (right): ΔSR = SR denoised − SR noisy (paired)",
-                "guide-star magnitude",
-                "ΔSR (points)",
-                &d_series,
-                Axes {
-                    y_from_zero: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 13 (right): ΔSR = SR denoised − SR noisy (paired)",
+            "guide-star magnitude",
+            "ΔSR (points)",
+        ),
+        &d_series,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
     let mut g_series: Vec<(String, Vec<RangePoint>)> = Vec::new();
@@ -198,38 +191,29 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             ));
         }
     }
-    plots.draw(
+    plots.lines(
         "fig13_modal_gain.png",
         "modal gain of the measurement vs magnitude for each seeing (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 13: modal gain of the measurement (Σ m·e / Σ e²)",
-                "guide-star magnitude",
-                "modal gain",
-                &g_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 13: modal gain of the measurement (Σ m·e / Σ e²)",
+            "guide-star magnitude",
+            "modal gain",
+        ),
+        &g_series,
+        Axes::default(),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "r0": r0s.iter().map(|&r| json!({ "r0_m": r, "label": label(r), "seeing_arcsec": seeing(r) })).collect::<Vec<_>>(),
         "magnitudes": mags,
         "cells": cells_json,
         "paper": { "r0_m": [0.15, 0.234, 0.097], "seeing_arcsec": [0.67, 0.43, 1.04], "jq1_max_gain": 25.0, "jq4_max_gain": 5.0 },
     });
-    super::common::write_report(input, "fig13", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig13", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -253,23 +237,8 @@ mod tests {
         }
         rows.truncate(rows.len() - 3);
         let m = merged("fig13", &["atmosphere.r0", "run.magnitude"], rows, true);
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("JQ1 (r0 0.234 m): seeing 0.43″"), "{md}");
-        let e = empty("fig13");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        run_empty(report, "fig13", &dir);
     }
 }

@@ -5,10 +5,10 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, axis, best_param, header, load_grid, missing_md, num, paired,
-    select, select_unique, set_value, table,
+    Cell, Plots, Stats, axis, best_param, denoised_at, finish, header, load_grid, noisy_at, num,
+    paired, set_value, table,
 };
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 use crate::sweep::Row;
 
 /// The grid.
@@ -21,24 +21,9 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
     let mods = axis(&grid, "pyramid.modulation");
     let mags = axis(&grid, "run.magnitude");
     let alphas = axis(&grid, "denoise.alpha");
-    let noisy = |q: f64, g: f64| {
-        select_unique(
-            m,
-            Some("noisy"),
-            &[("pyramid.modulation", q), ("run.magnitude", g)],
-        )
-    };
-    let den = |q: f64, g: f64, a: f64| {
-        select(
-            m,
-            Some("denoised"),
-            &[
-                ("pyramid.modulation", q),
-                ("run.magnitude", g),
-                ("denoise.alpha", a),
-            ],
-        )
-    };
+    let at = |q: f64, g: f64| [("pyramid.modulation", q), ("run.magnitude", g)];
+    let noisy = |q: f64, g: f64| noisy_at(m, &at(q, g));
+    let den = |q: f64, g: f64, a: f64| denoised_at(m, &at(q, g), a);
     let mut md = header(
         "Figure 14: modulation under JQ1 seeing (`tetrad experiment fig14`)",
         &grid,
@@ -160,70 +145,55 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         ],
         &opt_rows,
     ));
-    plots.draw(
+    plots.lines(
         "fig14_sr_vs_modulation.png",
         "SR vs modulation, noisy and denoised at the best α (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 14 (left): SR (Maréchal, 2.2 µm) vs modulation, JQ1, 30 modes",
-                "modulation radius (λ/D)",
-                "SR (%)",
-                &sr_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 14 (left): SR (Maréchal, 2.2 µm) vs modulation, JQ1, 30 modes",
+            "modulation radius (λ/D)",
+            "SR (%)",
+        ),
+        &sr_series,
+        Axes::default(),
     );
-    plots.draw(
+    plots.lines(
         "fig14_delta_sr.png",
         "paired ΔSR (denoised at the best α − noisy) vs modulation (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 14 (right): ΔSR = SR denoised (best α) − SR noisy (paired)",
-                "modulation radius (λ/D)",
-                "ΔSR (points)",
-                &d_series,
-                Axes {
-                    y_from_zero: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 14 (right): ΔSR = SR denoised (best α) − SR noisy (paired)",
+            "modulation radius (λ/D)",
+            "ΔSR (points)",
+        ),
+        &d_series,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
-    plots.draw(
+    plots.lines(
         "fig14_modal_gain.png",
         "modal gain of the measurement vs modulation (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 14: modal gain of the measurement (Σ m·e / Σ e²) vs modulation",
-                "modulation radius (λ/D)",
-                "modal gain",
-                &g_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 14: modal gain of the measurement (Σ m·e / Σ e²) vs modulation",
+            "modulation radius (λ/D)",
+            "modal gain",
+        ),
+        &g_series,
+        Axes::default(),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "modulations": mods,
         "magnitudes": mags,
         "alphas": alphas,
         "cells": cells_json,
         "paper": { "optimum_modulation_noisy": 1.0, "optimum_modulation_denoised": 2.0, "modes": 30, "magnitude": 16.0 },
     });
-    super::common::write_report(input, "fig14", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig14", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -258,24 +228,9 @@ mod tests {
             rows,
             true,
         );
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("| 16 | 1 λ/D"), "{md}");
         assert!(md.contains("| 2 λ/D"), "{md}");
-        let e = empty("fig14");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        run_empty(report, "fig14", &dir);
     }
 }

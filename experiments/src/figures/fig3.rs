@@ -6,10 +6,10 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, axis, header, limiting, load_grid, missing_md, num, opt,
-    same, select, table,
+    Cell, Plots, Stats, axis, finish, header, limiting, load_grid, num, opt, same, select, series,
+    table,
 };
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 use crate::sweep::run_path;
 
 /// The grid.
@@ -203,80 +203,56 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
                 .join(", ")
         ));
     }
-    let sr_series: Vec<(String, Vec<RangePoint>)> = freqs
-        .iter()
-        .map(|&f| {
-            (
-                format!("{} Hz", num(f)),
-                mags.iter()
-                    .filter_map(|&g| cell(f, g).sr.point(g, 100.0))
-                    .collect(),
-            )
-        })
-        .collect();
-    plots.draw(
+    let sr_series = series(
+        &freqs,
+        |f| format!("{} Hz", num(f)),
+        &mags,
+        |f, g| cell(f, g).sr.point(g, 100.0),
+    );
+    plots.lines(
         "fig3_sr_vs_mag.png",
         "SR vs magnitude at each frame rate (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 3 (right): noisy SR (Maréchal, 2.2 µm) vs magnitude and frame rate",
-                "guide-star magnitude",
-                "SR (%)",
-                &sr_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 3 (right): noisy SR (Maréchal, 2.2 µm) vs magnitude and frame rate",
+            "guide-star magnitude",
+            "SR (%)",
+        ),
+        &sr_series,
+        Axes::default(),
     );
-    plots.draw(
+    plots.lines(
         "fig3_residual_vs_iteration.png",
         "residual RMS vs loop step at 1 kHz (seed mean over the seeds still running; bars: seed min/max at a few steps; the first steps are the discarded convergence; a trace ends where its loops diverged)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 3 (left): residual RMS vs iteration, 1 kHz, noisy (seed mean)",
-                "loop step",
-                "residual RMS (nm)",
-                &traces,
-                Axes {
-                    log_y: true,
-                    markers: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 3 (left): residual RMS vs iteration, 1 kHz, noisy (seed mean)",
+            "loop step",
+            "residual RMS (nm)",
+        ),
+        &traces,
+        Axes {
+            log_y: true,
+            markers: false,
+            ..Axes::default()
         },
     );
-    let g_series: Vec<(String, Vec<RangePoint>)> = freqs
-        .iter()
-        .map(|&f| {
-            (
-                format!("{} Hz", num(f)),
-                mags.iter()
-                    .filter_map(|&g| cell(f, g).modal_gain.point(g, 1.0))
-                    .collect(),
-            )
-        })
-        .collect();
-    plots.draw(
+    let g_series = series(
+        &freqs,
+        |f| format!("{} Hz", num(f)),
+        &mags,
+        |f, g| cell(f, g).modal_gain.point(g, 1.0),
+    );
+    plots.lines(
         "fig3_modal_gain.png",
         "modal gain of the measurement vs magnitude at each frame rate (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 3: modal gain of the noisy measurement (Σ m·e / Σ e²)",
-                "guide-star magnitude",
-                "modal gain",
-                &g_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 3: modal gain of the noisy measurement (Σ m·e / Σ e²)",
+            "guide-star magnitude",
+            "modal gain",
+        ),
+        &g_series,
+        Axes::default(),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "frequencies": freqs,
         "magnitudes": mags,
         "cells": cells_json,
@@ -285,13 +261,12 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         "paper": { "sr_mag10": PAPER_SR_MAG10.iter().map(|(f, s)| json!({ "frequency": f, "sr_percent": s })).collect::<Vec<_>>(),
                    "residual_mag10_1khz_nm": 103.4, "limiting_magnitude_250hz": 18.0 },
     });
-    super::common::write_report(input, "fig3", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig3", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -331,25 +306,10 @@ mod tests {
             rows,
             true,
         );
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("No per-step residual"), "{md}");
         assert!(dir.join("fig3_residual_vs_iteration.png").exists());
-        let e = empty("fig3");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        let md = report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        let md = run_empty(report, "fig3", &dir);
         assert!(md.contains("not drawn"), "{md}");
     }
 }

@@ -5,10 +5,9 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, axis, header, limiting, load_grid, missing_md, num, opt,
-    paired, select, table,
+    Cell, Plots, Stats, axis, finish, header, limiting, load_grid, num, opt, paired, select, table,
 };
-use crate::plot::{Axes, lines_with_range};
+use crate::plot::Axes;
 
 /// The grid.
 pub(crate) const GRID: &str = include_str!("../../grids/fig4.toml");
@@ -195,19 +194,16 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         .iter()
         .map(|p| (p.to_string(), series(p, |c| c.sr)))
         .collect();
-    plots.draw(
+    plots.lines(
         "fig4_sr_vs_mag.png",
         "SR vs magnitude, noisy and denoised (seed mean, bars: seed min/max)",
-        |path| {
-            lines_with_range(
-                path,
-                "Fig. 4: SR (Maréchal, 2.2 µm) vs magnitude, 1 kHz, RON 1 e-",
-                "guide-star magnitude",
-                "SR (%)",
-                &sr_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 4: SR (Maréchal, 2.2 µm) vs magnitude, 1 kHz, RON 1 e-",
+            "guide-star magnitude",
+            "SR (%)",
+        ),
+        &sr_series,
+        Axes::default(),
     );
     let d_series = vec![(
         "denoised − noisy".to_string(),
@@ -215,21 +211,18 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             .filter_map(|&g| delta(g, |r| r.sr).point(g, 100.0))
             .collect::<Vec<_>>(),
     )];
-    plots.draw(
+    plots.lines(
         "fig4_delta_sr.png",
         "paired ΔSR (denoised − noisy) vs magnitude (seed mean, bars: seed min/max)",
-        |path| {
-            lines_with_range(
-                path,
-                "Fig. 4: ΔSR = SR denoised − SR noisy (paired per seed)",
-                "guide-star magnitude",
-                "ΔSR (points)",
-                &d_series,
-                Axes {
-                    y_from_zero: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 4: ΔSR = SR denoised − SR noisy (paired per seed)",
+            "guide-star magnitude",
+            "ΔSR (points)",
+        ),
+        &d_series,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
     let g_series: Vec<(String, Vec<_>)> = procs
@@ -243,39 +236,30 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             )
         })
         .collect();
-    plots.draw(
+    plots.lines(
         "fig4_modal_gain.png",
         "modal gain of the loop's measurement vs magnitude (seed mean, bars: seed min/max)",
-        |path| {
-            lines_with_range(
-                path,
-                "Fig. 4: modal gain of the measurement (Σ m·e / Σ e²)",
-                "guide-star magnitude",
-                "modal gain",
-                &g_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 4: modal gain of the measurement (Σ m·e / Σ e²)",
+            "guide-star magnitude",
+            "modal gain",
+        ),
+        &g_series,
+        Axes::default(),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "magnitudes": mags,
         "cells": cells.iter().map(|(p, g, c)| json!({ "processor": p, "magnitude": g, "cell": c })).collect::<Vec<_>>(),
         "delta": deltas,
         "limiting_magnitude": lim_json,
         "paper": { "sr_14_5_noisy": 0.64, "sr_14_5_denoised": 0.68, "max_delta_points": 12.0, "limiting_magnitude_gain": 0.5 },
     });
-    super::common::write_report(input, "fig4", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig4", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -294,30 +278,13 @@ mod tests {
             !(r.processor == "noisy" && r.seed == 11 && r.coord("magnitude") == Some(16.0))
         });
         let m = merged("fig4", &["run.magnitude"], rows, true);
-        let input = ReportInput {
-            merged: &m,
-            out: dir.as_path(),
-            runs: dir.as_path(),
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("## Agreement with the paper"), "{md}");
         assert!(md.contains("missing: `magnitude=99"), "{md}");
         assert!(md.contains("synthetic failure"), "{md}");
-        assert!(dir.as_path().join("fig4_sr_vs_mag.png").exists());
-        assert!(dir.as_path().join("fig4.json").exists());
-        let e = empty("fig4");
-        let input = ReportInput {
-            merged: &e,
-            ..input
-        };
-        let e_out = dir.join("empty");
-        std::fs::create_dir_all(&e_out).unwrap();
-        let input = ReportInput {
-            out: &e_out,
-            ..input
-        };
-        let md = report(&input).unwrap();
+        assert!(dir.join("fig4_sr_vs_mag.png").exists());
+        assert!(dir.join("fig4.json").exists());
+        let md = run_empty(report, "fig4", &dir);
         assert!(md.contains("not drawn"), "{md}");
     }
 }

@@ -5,10 +5,10 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, axis, best_param, header, load_grid, missing_md, num, paired,
-    same, select, select_unique, table, trend,
+    Cell, Plots, Stats, axis, best_param, denoised_at, finish, header, load_grid, noisy_at, num,
+    paired, same, series, table, trend,
 };
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::Axes;
 
 /// The grid.
 pub(crate) const GRID: &str = include_str!("../../grids/fig5.toml");
@@ -19,14 +19,8 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
     let m = input.merged;
     let mags = axis(&grid, "run.magnitude");
     let alphas = axis(&grid, "denoise.alpha");
-    let den = |g: f64, a: f64| {
-        select(
-            m,
-            Some("denoised"),
-            &[("run.magnitude", g), ("denoise.alpha", a)],
-        )
-    };
-    let noisy = |g: f64| select_unique(m, Some("noisy"), &[("run.magnitude", g)]);
+    let den = |g: f64, a: f64| denoised_at(m, &[("run.magnitude", g)], a);
+    let noisy = |g: f64| noisy_at(m, &[("run.magnitude", g)]);
     let mut md = header(
         "Figure 5: the best α vs magnitude (`tetrad experiment fig5`)",
         &grid,
@@ -145,112 +139,71 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
     }
     let mut plots = Plots::new(input.out);
     let bs = vec![("best α (seed-mean SR)".to_string(), best_series.clone())];
-    plots.draw(
+    plots.lines(
         "fig5_best_alpha.png",
         "the best α vs magnitude (bars: the per-seed best α, min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 5: best σ scaling factor α vs magnitude, 1 kHz, RON 1 e-",
-                "guide-star magnitude",
-                "α",
-                &bs,
-                Axes {
-                    y_from_zero: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 5: best σ scaling factor α vs magnitude, 1 kHz, RON 1 e-",
+            "guide-star magnitude",
+            "α",
+        ),
+        &bs,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
-    let by_alpha: Vec<(String, Vec<RangePoint>)> = mags
-        .iter()
-        .map(|&g| {
-            (
-                format!("mag {}", num(g)),
-                alphas
-                    .iter()
-                    .filter_map(|&a| Cell::of(&den(g, a)).sr.point(a, 100.0))
-                    .collect(),
-            )
-        })
-        .collect();
-    plots.draw(
+    let by_alpha = series(
+        &mags,
+        |g| format!("mag {}", num(g)),
+        &alphas,
+        |g, a| Cell::of(&den(g, a)).sr.point(a, 100.0),
+    );
+    plots.lines(
         "fig5_sr_vs_alpha.png",
         "denoised SR vs α at each magnitude (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 5: denoised SR (Maréchal, 2.2 µm) vs α",
-                "α",
-                "SR (%)",
-                &by_alpha,
-                Axes::default(),
-            )
-        },
+        ("Fig. 5: denoised SR (Maréchal, 2.2 µm) vs α", "α", "SR (%)"),
+        &by_alpha,
+        Axes::default(),
     );
-    let d_alpha: Vec<(String, Vec<RangePoint>)> = mags
-        .iter()
-        .map(|&g| {
-            (
-                format!("mag {}", num(g)),
-                alphas
-                    .iter()
-                    .filter_map(|&a| {
-                        Stats::of(&paired(&den(g, a), &noisy(g), |r| r.sr)).point(a, 100.0)
-                    })
-                    .collect(),
-            )
-        })
-        .collect();
-    plots.draw(
+    let d_alpha = series(
+        &mags,
+        |g| format!("mag {}", num(g)),
+        &alphas,
+        |g, a| Stats::of(&paired(&den(g, a), &noisy(g), |r| r.sr)).point(a, 100.0),
+    );
+    plots.lines(
         "fig5_delta_vs_alpha.png",
         "paired ΔSR (denoised − noisy) vs α at each magnitude (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 5: ΔSR = SR denoised − SR noisy vs α (paired)",
-                "α",
-                "ΔSR (points)",
-                &d_alpha,
-                Axes {
-                    y_from_zero: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            "Fig. 5: ΔSR = SR denoised − SR noisy vs α (paired)",
+            "α",
+            "ΔSR (points)",
+        ),
+        &d_alpha,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
-    let g_alpha: Vec<(String, Vec<RangePoint>)> = mags
-        .iter()
-        .map(|&g| {
-            (
-                format!("mag {}", num(g)),
-                alphas
-                    .iter()
-                    .filter_map(|&a| Cell::of(&den(g, a)).modal_gain.point(a, 1.0))
-                    .collect(),
-            )
-        })
-        .collect();
-    plots.draw(
+    let g_alpha = series(
+        &mags,
+        |g| format!("mag {}", num(g)),
+        &alphas,
+        |g, a| Cell::of(&den(g, a)).modal_gain.point(a, 1.0),
+    );
+    plots.lines(
         "fig5_modal_gain_vs_alpha.png",
         "modal gain of the denoised measurement vs α at each magnitude (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Fig. 5: modal gain of the denoised measurement vs α",
-                "α",
-                "modal gain",
-                &g_alpha,
-                Axes::default(),
-            )
-        },
+        (
+            "Fig. 5: modal gain of the denoised measurement vs α",
+            "α",
+            "modal gain",
+        ),
+        &g_alpha,
+        Axes::default(),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "magnitudes": mags,
         "alphas": alphas,
         "cells": cells_json,
@@ -258,13 +211,12 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         "best_alpha_trend": trend(&best_alphas),
         "paper": { "alpha_optimum_mag_14_5": 1.75, "trend": "smooth, monotonic with magnitude (Fig. 5)" },
     });
-    super::common::write_report(input, "fig5", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig5", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -289,13 +241,7 @@ mod tests {
         }
         rows.retain(|r| !(r.seed == 11 && r.coord("magnitude") == Some(16.0)));
         let m = merged("fig5", &["run.magnitude", "denoise.alpha"], rows, true);
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("**rising"), "{md}");
         let j: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.join("fig5.json")).unwrap()).unwrap();
@@ -306,15 +252,6 @@ mod tests {
             .map(|b| b["best"]["param"].as_f64().unwrap())
             .collect();
         assert_eq!(best, vec![1.0, 1.75, 1.75, 2.5]);
-        let e = empty("fig5");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        run_empty(report, "fig5", &dir);
     }
 }

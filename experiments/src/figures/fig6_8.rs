@@ -6,10 +6,10 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, argmax, axis, header, load_grid, missing_md, num, same,
-    select, select_unique, set_value, table,
+    Cell, Plots, Stats, argmax, axis, finish, header, load_grid, num, same, select, select_unique,
+    set_value, table,
 };
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 use crate::sweep::Row;
 
 /// The grid.
@@ -372,55 +372,54 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             format!("noisy − denoised α {}", num(a)),
             series_of(&diff, controlled, true),
         )];
-        plots.draw(
+        plots.lines(
             "fig6_variance_difference.png",
             "paired difference of the variance, noisy − denoised, per controlled mode (seed mean; bars: seed min/max every 10th mode)",
-            |p| {
-                lines_with_range(
-                    p,
-                    &format!("Fig. 6 (right): σ²_noisy − σ²_den (α {}) per KL mode, mag {}", num(a), num(mag)),
-                    "KL mode",
-                    "variance difference (nm²)",
-                    &ds,
-                    Axes { y_from_zero: false, markers: false, ..Axes::default() },
-                )
+            (
+                &format!("Fig. 6 (right): σ²_noisy − σ²_den (α {}) per KL mode, mag {}", num(a), num(mag)),
+                "KL mode",
+                "variance difference (nm²)",
+            ),
+            &ds,
+            Axes {
+                y_from_zero: false,
+                markers: false,
+                ..Axes::default()
             },
         );
     }
-    plots.draw(
+    plots.lines(
         "fig6_variance_per_mode.png",
         "residual variance per KL mode: turbulence, noisy, denoised (seed mean; bars: seed min/max every 10th mode; beyond the controlled modes the three coincide: those modes carry the turbulence in every loop)",
-        |p| {
-            lines_with_range(
-                p,
-                &format!("Fig. 6 (left): residual variance per KL mode, mag {}", num(mag)),
-                "KL mode",
-                "variance (nm²)",
-                &var_series,
-                Axes { log_y: true, markers: false, ..Axes::default() },
-            )
+        (
+            &format!("Fig. 6 (left): residual variance per KL mode, mag {}", num(mag)),
+            "KL mode",
+            "variance (nm²)",
+        ),
+        &var_series,
+        Axes {
+            log_y: true,
+            markers: false,
+            ..Axes::default()
         },
     );
     let rs: Vec<(String, Vec<RangePoint>)> = ratios
         .iter()
         .map(|(a, r)| (format!("α {}", num(*a)), series_of(r, controlled, false)))
         .collect();
-    plots.draw(
+    plots.lines(
         "fig7_ratio_vs_alpha.png",
         "ratio σ²_noisy / σ²_den per controlled mode for each α (seed mean of paired ratios)",
-        |p| {
-            lines_with_range(
-                p,
-                &format!("Fig. 7: σ²_noisy / σ²_den per KL mode, mag {}", num(mag)),
-                "KL mode",
-                "variance ratio",
-                &rs,
-                Axes {
-                    log_y: true,
-                    markers: false,
-                    ..Axes::default()
-                },
-            )
+        (
+            &format!("Fig. 7: σ²_noisy / σ²_den per KL mode, mag {}", num(mag)),
+            "KL mode",
+            "variance ratio",
+        ),
+        &rs,
+        Axes {
+            log_y: true,
+            markers: false,
+            ..Axes::default()
         },
     );
     let b_ratio = vec![
@@ -440,18 +439,18 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             },
         ),
     ];
-    plots.draw(
+    plots.lines(
         "fig8_best_ratio.png",
         "per-mode best ratio σ²_noisy / σ²_den (α chosen per mode; bars: seed min/max of the per-seed ratios at that α)",
-        |p| {
-            lines_with_range(
-                p,
-                &format!("Fig. 8: σ²_noisy / σ²_den with α per mode, mag {}", num(mag)),
-                "KL mode",
-                "variance ratio",
-                &b_ratio,
-                Axes { y_from_zero: false, ..Axes::default() },
-            )
+        (
+            &format!("Fig. 8: σ²_noisy / σ²_den with α per mode, mag {}", num(mag)),
+            "KL mode",
+            "variance ratio",
+        ),
+        &b_ratio,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
         },
     );
     let b_alpha = vec![(
@@ -461,25 +460,21 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             .filter_map(|(k, b)| b.map(|(a, _)| ((k + 1) as f64, a, a, a)))
             .collect::<Vec<_>>(),
     )];
-    plots.draw("fig8_best_alpha.png", "the per-mode best α", |p| {
-        lines_with_range(
-            p,
+    plots.lines(
+        "fig8_best_alpha.png",
+        "the per-mode best α",
+        (
             &format!("Fig. 8: the best α of each KL mode, mag {}", num(mag)),
             "KL mode",
             "α",
-            &b_alpha,
-            Axes {
-                y_from_zero: false,
-                ..Axes::default()
-            },
-        )
-    });
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
+        ),
+        &b_alpha,
+        Axes {
+            y_from_zero: false,
+            ..Axes::default()
+        },
+    );
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "magnitude": mag,
         "alphas": alphas,
         "modes_recorded": n_modes,
@@ -490,13 +485,12 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         "modes_below_1_at_best": below.iter().map(|(k, a, r)| json!({ "mode": k, "alpha": a, "ratio": r })).collect::<Vec<_>>(),
         "paper": { "alpha_optimum": 1.75, "modes_below_1_at_best": [18, 38], "their_ratio": 0.95 },
     });
-    super::common::write_report(input, "fig6-8", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig6-8", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -540,27 +534,12 @@ mod tests {
         }
         rows.pop();
         let m = merged("fig6-8", &["denoise.alpha"], rows, true);
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(
             md.contains("1 of 100 modes stay below 1 at their best α: KL 18"),
             "{md}"
         );
         assert!(dir.join("fig8_best_ratio.png").exists(), "{md}");
-        let e = empty("fig6-8");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        run_empty(report, "fig6-8", &dir);
     }
 }

@@ -6,11 +6,10 @@ use serde_json::json;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, header, load_grid, missing_md, num, paired, select,
-    set_value, table,
+    Cell, Plots, Stats, finish, header, load_grid, num, paired, select, set_value, table,
 };
 use super::draw::{ImagePanel, images};
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 use crate::sweep::{Row, psf_path};
 
 /// The grid.
@@ -227,37 +226,35 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         .iter()
         .map(|p| (p.to_string(), profile(p, 30.0, 8)))
         .collect();
-    plots.draw(
+    plots.lines(
         "fig10_radial_profile.png",
         "azimuthal mean of the PSF vs radius, log scale (seed mean; bars: seed min/max every 2 λ/D)",
-        |p| {
-            lines_with_range(
-                p,
-                &format!("Fig. 10: radial profile of the K-band PSF, mag {}", num(mag)),
-                "radius (λ/D)",
-                "intensity / diffraction-limited peak",
-                &full,
-                Axes { log_y: true, markers: false, ..Axes::default() },
-            )
+        (
+            &format!("Fig. 10: radial profile of the K-band PSF, mag {}", num(mag)),
+            "radius (λ/D)",
+            "intensity / diffraction-limited peak",
+        ),
+        &full,
+        Axes {
+            log_y: true,
+            markers: false,
+            ..Axes::default()
         },
     );
     let zoom: Vec<(String, Vec<RangePoint>)> = procs
         .iter()
         .map(|p| (p.to_string(), profile(p, 3.0, 1)))
         .collect();
-    plots.draw(
+    plots.lines(
         "fig10_radial_core.png",
         "the core of the radial profile, 0–3 λ/D, linear (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                &format!("Fig. 10 (zoom): PSF core, mag {}", num(mag)),
-                "radius (λ/D)",
-                "intensity / diffraction-limited peak",
-                &zoom,
-                Axes::default(),
-            )
-        },
+        (
+            &format!("Fig. 10 (zoom): PSF core, mag {}", num(mag)),
+            "radius (λ/D)",
+            "intensity / diffraction-limited peak",
+        ),
+        &zoom,
+        Axes::default(),
     );
     // images of the first seed that has both PSFs
     let pair = n
@@ -330,12 +327,7 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         md.push('\n');
         md.push_str(&image_note);
     }
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "magnitude": mag,
         "lambda_d_arcsec": LAMBDA_D_ARCSEC,
         "cells": json_cells,
@@ -345,13 +337,12 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         "halo_contrast": contrast_json,
         "paper": { "sr_noisy": 0.637, "sr_denoised": 0.682, "fwhm_noisy_lambda_d": 1.35, "fwhm_denoised_lambda_d": 1.19 },
     });
-    super::common::write_report(input, "fig9-10", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "fig9-10", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
     use crate::sweep::psf_summary;
 
@@ -388,25 +379,10 @@ mod tests {
             }
         }
         let m = merged("fig9-10", &[], rows, true);
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(dir.join("fig9_psf_images.png").exists(), "{md}");
         assert!(dir.join("fig10_radial_profile.png").exists(), "{md}");
-        let e = empty("fig9-10");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        let md = report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        let md = run_empty(report, "fig9-10", &dir);
         assert!(md.contains("No seed has both PSFs"), "{md}");
     }
 }

@@ -6,10 +6,10 @@ use tetrad_sim::scao::paper_modes;
 
 use super::ReportInput;
 use super::common::{
-    Cell, Plots, Stats, agreement_md, axis, best_param, header, load_grid, missing_md, num, paired,
-    same, select, table,
+    Cell, Plots, Stats, axis, best_param, finish, header, load_grid, num, paired, same, select,
+    table,
 };
-use crate::plot::{Axes, RangePoint, lines_with_range};
+use crate::plot::{Axes, RangePoint};
 
 /// The grid.
 pub(crate) const GRID: &str = include_str!("../../grids/modes.toml");
@@ -135,25 +135,22 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             })
             .collect();
         let file = format!("modes_sr_mag{}.png", num(g).replace('.', "_"));
-        plots.draw(
+        plots.lines(
             &file,
             &format!(
                 "SR vs controlled modes at magnitude {} (seed mean, bars: seed min/max)",
                 num(g)
             ),
-            |p| {
-                lines_with_range(
-                    p,
-                    &format!(
-                        "SR (Maréchal, 2.2 µm) vs controlled KL modes, magnitude {}",
-                        num(g)
-                    ),
-                    "controlled KL modes",
-                    "SR (%)",
-                    &series,
-                    Axes::default(),
-                )
-            },
+            (
+                &format!(
+                    "SR (Maréchal, 2.2 µm) vs controlled KL modes, magnitude {}",
+                    num(g)
+                ),
+                "controlled KL modes",
+                "SR (%)",
+            ),
+            &series,
+            Axes::default(),
         );
     }
     md.push_str(
@@ -187,39 +184,30 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             )
         })
         .collect();
-    plots.draw(
+    plots.lines(
         "modes_modal_gain.png",
         "modal gain of the measurement vs controlled modes (seed mean, bars: seed min/max)",
-        |p| {
-            lines_with_range(
-                p,
-                "Modal gain of the measurement (Σ m·e / Σ e²) vs controlled modes",
-                "controlled KL modes",
-                "modal gain",
-                &gain_series,
-                Axes::default(),
-            )
-        },
+        (
+            "Modal gain of the measurement (Σ m·e / Σ e²) vs controlled modes",
+            "controlled KL modes",
+            "modal gain",
+        ),
+        &gain_series,
+        Axes::default(),
     );
-    md.push_str(&plots.md());
-    md.push_str(&missing_md(m));
-    md.push_str(&agreement_md());
     let json = json!({
-        "grid": grid.name,
-        "seeds": grid.seeds,
         "magnitudes": mags,
         "modes": modes,
         "cells": cells_json,
         "best": best_json,
         "paper": { "mag_14_5_noisy": 125, "mag_14_5_denoised": 150 },
     });
-    super::common::write_report(input, "modes", &md, json, &plots)?;
-    Ok(md)
+    finish(input, &grid, "modes", md, json, &plots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{empty, merged, out_dir, row};
+    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
     use super::*;
 
     #[test]
@@ -241,24 +229,9 @@ mod tests {
         }
         rows.pop();
         let m = merged("modes", &["run.magnitude", "control.modes"], rows, true);
-        let input = ReportInput {
-            merged: &m,
-            out: &dir,
-            runs: &dir,
-            scale: "quick",
-        };
-        let md = report(&input).unwrap();
+        let md = run(report, &m, &dir);
         assert!(md.contains("| 14.5 | 100 | 100 [100, 100]"), "{md}");
         assert!(md.contains("| 150 [150, 150]"), "{md}");
-        let e = empty("modes");
-        let eo = dir.join("empty");
-        std::fs::create_dir_all(&eo).unwrap();
-        report(&ReportInput {
-            merged: &e,
-            out: &eo,
-            runs: &eo,
-            scale: "paper",
-        })
-        .unwrap();
+        run_empty(report, "modes", &dir);
     }
 }
