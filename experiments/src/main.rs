@@ -49,6 +49,7 @@ enum Command {
     /// Experiments (Markdown report, JSON and PNG in --out): compare-noise, compare-bases,
     /// control, and the paper's figures on the sweep runner (`tetrad experiment list`; e.g.
     /// `tetrad experiment fig4 --scale quick --out DIR`).
+    #[command(after_help = format!("Figure experiments (tetrad experiment NAME [--scale quick|paper] --out DIR [--runs DIR] [--jobs N]):\n{}", cmd::figure::list()))]
     Experiment {
         #[command(subcommand)]
         what: ExperimentCommand,
