@@ -25,7 +25,8 @@
 //!
 //! **Hash stability.** The hash covers every key of the resolved configs, file paths included
 //! (a `pca:` basis or a modal-basis file is hashed by its path), so a new config key or a moved
-//! file makes new runs rather than reusing old ones.
+//! file makes new runs rather than reusing old ones. A file changed in place keeps its path
+//! and so its runs: give a retrained basis a new name (or a new `--runs` folder).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
