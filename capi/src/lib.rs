@@ -1,0 +1,4 @@
+//! # tetrad-capi
+//!
+//! C ABI of the denoiser (work in progress).
+#![warn(missing_docs)]
