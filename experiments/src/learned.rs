@@ -334,3 +334,146 @@ fn mean_square_coefficients(tiles: &[f32], atoms: &[f32], dim: usize) -> Vec<f32
     }
     e.iter().map(|v| (v / count as f64) as f32).collect()
 }
+
+/// Mirror-pad every frame of `data` (`[N, H, W]`) at the bottom and right to a multiple of
+/// `block`, as the filter pads a frame before planning, so a basis trained on the result fits
+/// the geometry the filter plans for. Returns `[frames][rows·cols]` and `(rows, cols)`.
+pub fn pad_frames_to_block(
+    data: ndarray::ArrayView3<'_, f32>,
+    block: usize,
+) -> (Vec<f32>, (usize, usize)) {
+    let (n, h, w) = data.dim();
+    let block = block.max(1);
+    let (hp, wp) = (h.div_ceil(block) * block, w.div_ceil(block) * block);
+    let reflect = |i: usize, n: usize| {
+        let m = i % (2 * n);
+        if m < n { m } else { 2 * n - 1 - m }
+    };
+    let mut out = Vec::with_capacity(n * hp * wp);
+    for fr in data.outer_iter() {
+        for y in 0..hp {
+            for x in 0..wp {
+                out.push(fr[[reflect(y, h), reflect(x, w)]]);
+            }
+        }
+    }
+    (out, (hp, wp))
+}
+
+/// Replace every frame of `frames` (`[frames][rows·cols]`) by its `pupils` representation
+/// (nothing to do for `frame`).
+pub fn frames_to_pupils(
+    frames: &mut [f32],
+    dims: (usize, usize),
+    pupils: tetrad_denoise::PupilTransform,
+) -> Result<()> {
+    if pupils == tetrad_denoise::PupilTransform::Frame || frames.is_empty() {
+        return Ok(());
+    }
+    tetrad_denoise::pupils::check_even(dims)
+        .context("training frames (after padding to the block)")?;
+    for f in frames.chunks_exact_mut(dims.0 * dims.1) {
+        let view = ndarray::ArrayView2::from_shape(dims, &*f)?;
+        let h = tetrad_denoise::pupils::forward(view);
+        f.copy_from_slice(h.as_slice().context("contiguous channel image")?);
+    }
+    Ok(())
+}
+
+/// The tile shifts of training: the default filter's translations for `block`.
+pub fn training_shifts(block: usize) -> Vec<usize> {
+    tetrad_denoise::DenoiseConfig {
+        block,
+        ..tetrad_denoise::DenoiseConfig::default()
+    }
+    .translation_pixels()
+}
+
+/// Options of [`train_tile_basis_on_stack`] (the keys of `tetrad train-pca`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct StackTraining {
+    /// Tile size N (the filter's block size), 1..=64.
+    pub block: usize,
+    /// Leading PCA components fitted by linfa (the basis is completed to N² atoms).
+    pub components: usize,
+    /// Tile classes.
+    pub classes: TileClasses,
+    /// Rounds of unitary transform learning after PCA (0: plain PCA).
+    pub unitary_iterations: usize,
+    /// Coefficients kept per tile in unitary learning.
+    pub sparsity: usize,
+    /// Atoms the filter keeps (None: all N²).
+    pub keep: Option<usize>,
+    /// Frame representation the tiles are cut from.
+    pub pupils: tetrad_denoise::PupilTransform,
+}
+
+impl Default for StackTraining {
+    fn default() -> Self {
+        StackTraining {
+            block: 8,
+            components: 12,
+            classes: TileClasses::Shared,
+            unitary_iterations: 0,
+            sparsity: 8,
+            keep: None,
+            pupils: tetrad_denoise::PupilTransform::Frame,
+        }
+    }
+}
+
+/// Train a PCA (or unitary) tile basis on a stack of noiseless frames `[N, H, W]` given by the
+/// caller (the `--frames-from` path of `tetrad train-pca`, and the Python module's
+/// `train_pca`): pad to the block, change to the pupil representation, cut tiles at the
+/// training shifts and fit. `meta` is stored as the training frames' description.
+pub fn train_tile_basis_on_stack(
+    data: ndarray::ArrayView3<'_, f32>,
+    opts: &StackTraining,
+    meta: serde_json::Value,
+) -> Result<LearnedBasis> {
+    if opts.block == 0 || opts.block > 64 {
+        bail!("block must be in 1..=64, got {}", opts.block);
+    }
+    if let Some(k) = opts.keep
+        && (k == 0 || k > opts.block * opts.block)
+    {
+        bail!("keep must be in 1..={}, got {k}", opts.block * opts.block);
+    }
+    let (n, h, w) = data.dim();
+    if n == 0 {
+        bail!("no training frame");
+    }
+    if h < opts.block || w < opts.block {
+        bail!(
+            "frames are {h}x{w}, smaller than one {0}x{0} block",
+            opts.block
+        );
+    }
+    if let Some(((i, r, c), v)) = data.indexed_iter().find(|(_, v)| !v.is_finite()) {
+        bail!("frame {i}: pixel (row {r}, col {c}) is not finite ({v})");
+    }
+    let (mut frames, dims) = pad_frames_to_block(data, opts.block);
+    frames_to_pupils(&mut frames, dims, opts.pupils)?;
+    let trainer = Trainer::Tile {
+        classes: opts.classes,
+        components: opts.components,
+        unitary_iterations: opts.unitary_iterations,
+        sparsity: opts.sparsity,
+    };
+    let sh = training_shifts(opts.block);
+    let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
+    let mut lb = train_basis(
+        &frames,
+        dims,
+        opts.block,
+        &sh,
+        &trainer,
+        training,
+        |_, _| {},
+    )?;
+    if opts.pupils != tetrad_denoise::PupilTransform::Frame {
+        lb.metadata.pupils = Some(opts.pupils.name().into());
+    }
+    lb.metadata.keep = opts.keep;
+    Ok(lb)
+}
