@@ -19,8 +19,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use ndarray::{Array2, Array3, Array4, ArrayView2, Axis};
-use numpy::{PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArrayDyn};
 use numpy::PyUntypedArrayMethods;
+use numpy::{PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArrayDyn};
 use pyo3::exceptions::{
     PyFileNotFoundError, PyIsADirectoryError, PyOSError, PyPermissionError, PyTypeError,
     PyValueError,
@@ -308,9 +308,7 @@ impl PyDenoiser {
         self.check_bad_shape(frames)?;
         let one = |f: ArrayView2<'_, f32>, p: Option<ArrayView2<'_, f32>>| match alphas {
             Some(a) => d.denoise_at_alphas(f, p, a),
-            None => d
-                .denoise_with_pilot(f, p)
-                .map(|o| (vec![o.frame], o.sigma)),
+            None => d.denoise_with_pilot(f, p).map(|o| (vec![o.frame], o.sigma)),
         };
         let n = frames.dim().0;
         let sequential = pilots.is_none() && n > 1 && d.config().pilot != PilotKind::Smooth;
@@ -428,12 +426,8 @@ impl PyDenoiser {
         threads: Option<usize>,
         bad_pixels: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            os_error(
-                e.kind(),
-                format!("reading config {}: {e}", path.display()),
-            )
-        })?;
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| os_error(e.kind(), format!("reading config {}: {e}", path.display())))?;
         let cfg = DenoiseConfig::from_toml_str(&text)
             .map_err(|e| value_error(format!("config file {}: {e}", path.display())))?;
         Self::build(cfg, threads, bad_pixels)
@@ -742,9 +736,12 @@ fn slopes_matrix(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Array2<f64>> {
         1 => v.insert_axis(Axis(0)),
         _ => v,
     };
-    let m = v2
-        .into_dimensionality::<ndarray::Ix2>()
-        .map_err(|_| value_error(format!("{what}: expected [N, S] or [S], got {:?}", a.shape())))?;
+    let m = v2.into_dimensionality::<ndarray::Ix2>().map_err(|_| {
+        value_error(format!(
+            "{what}: expected [N, S] or [S], got {:?}",
+            a.shape()
+        ))
+    })?;
     if let Some(((r, c), x)) = m.indexed_iter().find(|(_, x)| !x.is_finite()) {
         return Err(value_error(format!(
             "{what}: frame {r}, slope {c} is not finite ({x})"
@@ -788,7 +785,8 @@ fn modal_scores<'py>(
         )));
     }
     let tally = py.detach(|| -> PyResult<ModalTally> {
-        let proj = ModalProjector::new(im.view(), n_modes).map_err(|e| value_error(e.to_string()))?;
+        let proj =
+            ModalProjector::new(im.view(), n_modes).map_err(|e| value_error(e.to_string()))?;
         let mut t = ModalTally::default();
         for i in 0..s0.nrows() {
             let m0 = proj.project(&s0.row(i).to_vec());

@@ -1,0 +1,145 @@
+"""Type stubs of the compiled module tetrad._tetrad (re-exported by the package tetrad)."""
+
+from os import PathLike
+from typing import Any, Literal, Sequence, overload
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+ArrayLike = npt.ArrayLike
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+class Denoiser:
+    """The full-frame PyWFS denoiser (block matching + one global 3D transform).
+
+    ``Denoiser(**config, threads=None, bad_pixels=None)``: every key of the filter's TOML config
+    is a keyword argument (``alpha``, ``block``, ``search_window``, ``group_size``, ``basis``
+    — "bior1.5", "bior4.4", "haar", "dct", "pca:FILE.npz", "dict:FILE.npz" —, ``levels``,
+    ``depth_levels``, ``alpha_scheme`` (dict), ``cycle_spin``, ``clip_negative``,
+    ``translations``, ``tv_epsilon``, ``sine_window``, ``matching``, ``estimator``, ``sigma``,
+    ``noise`` ("global", "map", "gat", "fit"), ``pilot`` ("smooth", "previous", "mean"),
+    ``pilot_smoothing``, ``detector`` (dict: gain, excess_factor, ron, dark, background,
+    quantization_step), ``pupils`` ("frame", "hadamard")). ``threads``: workers of the
+    denoiser's own pool (default: all cores; results do not depend on it). ``bad_pixels``: a
+    2-D map, non-zero = bad.
+
+    Raises ValueError for an unknown key or a value out of range (the message names the key),
+    TypeError for a value of an unsupported type, OSError (FileNotFoundError, ...) for a basis
+    file that cannot be read.
+    """
+
+    def __init__(
+        self,
+        threads: int | None = None,
+        bad_pixels: ArrayLike | None = None,
+        **config: Any,
+    ) -> None: ...
+    @staticmethod
+    def from_toml(
+        path: str | PathLike[str],
+        threads: int | None = None,
+        bad_pixels: ArrayLike | None = None,
+    ) -> Denoiser:
+        """The config from a TOML file (the CLI's --config format)."""
+    @overload
+    def denoise(
+        self, frame: ArrayLike, pilot: ArrayLike | None = None, return_sigma: Literal[False] = False
+    ) -> F32: ...
+    @overload
+    def denoise(
+        self, frame: ArrayLike, pilot: ArrayLike | None = None, *, return_sigma: Literal[True]
+    ) -> tuple[F32, float | F32]: ...
+    def denoise(
+        self, frame: ArrayLike, pilot: ArrayLike | None = None, return_sigma: bool = False
+    ) -> F32 | tuple[F32, float | F32]:
+        """Denoise a frame [H, W] or a stack [N, H, W] (any real dtype, any memory layout).
+
+        Returns float32 of the same shape; with ``return_sigma`` also σ̂ (a float for a frame,
+        float32 [N] for a stack). ``pilot``: the signal estimate of the ``map`` / ``fit`` noise
+        models (same shape as ``frame``), e.g. the previous denoised frame of a loop. A stack
+        with the ``previous`` or ``mean`` pilot and no ``pilot`` is a time series, filtered in
+        order; other stacks are filtered frame-parallel.
+        """
+    def denoise_at_alphas(
+        self,
+        frame: ArrayLike,
+        alphas: Sequence[float],
+        pilot: ArrayLike | None = None,
+        return_sigma: bool = False,
+    ) -> F32 | tuple[F32, float | F32]:
+        """Denoise at several α at once: float32 [len(alphas), *frame.shape]."""
+    def estimate_sigma(self, frame: ArrayLike) -> float | F32:
+        """σ̂ of the configured noise model (a float, or float32 [N] for a stack)."""
+    def config_toml(self) -> str:
+        """The full filter config as TOML text."""
+    @property
+    def threads(self) -> int:
+        """Workers of the denoiser's thread pool."""
+    def _rust_call_seconds(self, frame: ArrayLike, repeats: int) -> list[float]:
+        """Benchmark helper: seconds per Rust filter call, timed in Rust."""
+
+class SlopeGeometry:
+    """Slopes of a 4-pupil frame in OOPAO's slopes-maps convention.
+
+    ``SlopeGeometry(valid_mask, reference_slopes, pupil=20, starts=(2, 26))``: the valid-pixel
+    mask [H, W] (the same pattern in the four windows), the flat frame's [2·pupil, pupil] slopes
+    map (Sx rows, then Sy). Windows: I1 = F[a:a+p, a:a+p], I2 = F[a:a+p, b:b+p],
+    I3 = F[b:b+p, b:b+p], I4 = F[b:b+p, a:a+p]; Sx = (I1 − I2 + I4 − I3)/norm,
+    Sy = (I1 − I4 + I2 − I3)/norm, norm = mean valid 4-pupil intensity.
+    """
+
+    def __init__(
+        self,
+        valid_mask: ArrayLike,
+        reference_slopes: ArrayLike,
+        pupil: int = 20,
+        starts: tuple[int, int] = (2, 26),
+    ) -> None: ...
+    @property
+    def n_slopes(self) -> int: ...
+    def slopes(self, frames: ArrayLike) -> F64:
+        """Reference-subtracted slopes: [S] for a frame, [N, S] for a stack."""
+    def valid_flux(self, frames: ArrayLike) -> float | F64:
+        """Flux summed over the valid pixels."""
+
+def modal_scores(
+    noiseless_slopes: ArrayLike,
+    noisy_slopes: ArrayLike,
+    denoised_slopes: ArrayLike,
+    interaction_matrix: ArrayLike,
+    n_modes: int,
+) -> dict[str, float]:
+    """Modal error ratio, modal gain (denoised and noisy) and the two floors, with
+    m = pinv(IM[:, :n_modes]) s. Keys: modal_error_ratio, modal_gain, modal_gain_noisy,
+    zero_signal_ratio, oracle_wiener_ratio, frames, n_modes."""
+
+def score_frames(
+    denoiser: Denoiser,
+    noisy_frames: ArrayLike,
+    noiseless_slopes: ArrayLike,
+    noiseless_valid_flux: Sequence[float],
+    geometry: SlopeGeometry,
+    interaction_matrix: ArrayLike,
+    n_modes: int,
+    alphas: Sequence[float] | None = None,
+    mag: int = 0,
+) -> list[dict[str, float]]:
+    """Denoise every frame at each α and score it as `tetrad evaluate` does (one dict per α)."""
+
+def train_pca(
+    frames: ArrayLike,
+    path: str | PathLike[str] | None = None,
+    block: int = 8,
+    components: int = 12,
+    classes: str = "shared",
+    unitary_iterations: int = 0,
+    sparsity: int = 8,
+    keep: int | None = None,
+    pupils: str = "frame",
+    threads: int | None = None,
+) -> bytes | None:
+    """Train a PCA tile basis on noiseless frames [N, H, W] (as `tetrad train-pca
+    --frames-from`); writes the .npz to ``path`` (atomically) or returns its bytes."""
