@@ -21,7 +21,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Denoise one frame [H, W] or a stack [N, H, W] (.npy, f32 or f64, electrons).
+    /// Denoise one frame [H, W] or a stack [N, H, W] (.npy f32 or f64, or FITS; electrons).
     Denoise(cmd::denoise::Args),
     /// Benchmarks (print JSON on stdout).
     Bench {

@@ -6,15 +6,15 @@ use std::time::Instant;
 use anyhow::{Result, bail};
 use ndarray::Axis;
 use tetrad_denoise::Denoiser;
-use tetrad_experiments::npy::read_frames;
 use tetrad_experiments::reference::default_data_dir;
+use tetrad_io::read_frames;
 
 use super::common::{FilterOpts, check_frames};
 
 /// Options of `tetrad bench denoise`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Frames to denoise (default: 20 OOPAO mag-14 frames shipped in the repo).
+    /// Frames to denoise, .npy or FITS (default: 20 OOPAO mag-14 frames shipped in the repo).
     #[arg(long)]
     input: Option<PathBuf>,
     /// Timed passes over the frames.

@@ -53,7 +53,7 @@ pub(crate) struct FilterOpts {
     /// cross-pupil Hadamard channels of the four frame quadrants).
     #[arg(long)]
     pupils: Option<String>,
-    /// Bad-pixel map (.npy [H, W], bool or numbers; non-zero = bad): those pixels are not
+    /// Bad-pixel map (.npy or FITS, [H, W], bool or numbers; non-zero = bad): those pixels are not
     /// trusted (replaced from their good neighbours before filtering).
     #[arg(long)]
     pub(crate) bad_pixels: Option<PathBuf>,

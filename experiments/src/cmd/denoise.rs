@@ -7,16 +7,17 @@ use anyhow::{Context, Result, bail};
 use ndarray::{Array3, Axis};
 use rayon::prelude::*;
 use tetrad_denoise::Denoiser;
-use tetrad_experiments::npy::{read_frames, write_frames_atomic};
+use tetrad_io::{read_frames_with_header, write_frames_with_header_atomic};
 
 use super::common::{FilterOpts, check_frames, progress_bar};
 
 /// Options of `tetrad denoise`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Input .npy.
+    /// Input frames: .npy or FITS (.fits, .fit, .fits.gz; a 2-D image or a 3-D cube of frames).
     input: PathBuf,
-    /// Output .npy (f32, same shape), written atomically.
+    /// Output: .npy or FITS by extension (f32, same shape), written atomically; FITS output
+    /// from FITS input keeps the input's header cards that still hold.
     output: PathBuf,
     #[command(flatten)]
     opts: FilterOpts,
@@ -26,7 +27,7 @@ pub struct Args {
 pub fn run(args: &Args) -> Result<()> {
     let (input, output, opts) = (args.input.as_path(), args.output.as_path(), &args.opts);
     let cfg = opts.config()?;
-    let frames = read_frames(input)?;
+    let (frames, header) = read_frames_with_header(input)?;
     check_frames(&frames.data, input)?;
     let (n, h, w) = frames.data.dim();
     if h < cfg.block || w < cfg.block {
@@ -73,7 +74,7 @@ pub fn run(args: &Args) -> Result<()> {
     for (i, r) in results.iter().enumerate() {
         out.index_axis_mut(Axis(0), i).assign(&r.frame);
     }
-    write_frames_atomic(output, &out, frames.single)?;
+    write_frames_with_header_atomic(output, &out, frames.single, header.as_ref())?;
     let sig: Vec<f32> = results.iter().map(|r| r.sigma).collect();
     let (smin, smax) = sig
         .iter()
@@ -93,7 +94,7 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// A bad-pixel map: 2-D, the frames' shape, finite values; non-zero (or true) = bad.
 fn read_bad_pixels(path: &Path, shape: (usize, usize)) -> Result<ndarray::Array2<bool>> {
-    let m = tetrad_experiments::npy::read_2d(path, None)
+    let m = tetrad_io::read_2d(path, None)
         .with_context(|| format!("bad-pixel map {}", path.display()))?;
     if m.dim() != shape {
         bail!(

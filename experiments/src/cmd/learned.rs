@@ -12,10 +12,11 @@ use tetrad_experiments::learned::{
     EVAL_SEED_LIMIT, Trainer, TrainingFrames, record_loop_frames, train_basis, training_frames,
 };
 use tetrad_experiments::loop_run::load_config;
-use tetrad_experiments::npy::{read_frames, write_bytes_atomic};
+use tetrad_experiments::npy::write_bytes_atomic;
 use tetrad_experiments::reference::{
     FrameSet, OopaoReference, Score, default_data_dir, score_frames,
 };
+use tetrad_io::read_frames;
 
 use tetrad_experiments::sweep::cached;
 
@@ -45,7 +46,7 @@ pub struct TrainArgs {
     /// First seed (≥ 1000: evaluation runs use the seeds below).
     #[arg(long, default_value_t = 1000)]
     seed: u64,
-    /// Train on these frames instead (.npy [N, H, W] or [H, W], noiseless, e-).
+    /// Train on these frames instead (.npy or FITS, [N, H, W] or [H, W], noiseless, e-).
     #[arg(long)]
     frames_from: Option<PathBuf>,
     /// Frame representation the tiles are cut from: frame (default) or hadamard (the

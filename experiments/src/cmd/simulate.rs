@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use tetrad_denoise::{BasisSpec, DenoiseConfig, EstimatorKind};
 use tetrad_experiments::loop_run::{RunFile, load_config};
-use tetrad_experiments::npy::{write_bytes_atomic, write_f32_atomic};
+use tetrad_experiments::npy::write_bytes_atomic;
+use tetrad_io::write_f32_atomic;
 use tetrad_sim::scao::{RunOptions, ScaoConfig};
 
 use super::common::{parse_normalisation, pool, run_loop_with};
@@ -94,12 +95,13 @@ pub struct Args {
     /// Loop configuration overrides (TOML, any subset of the preset's keys).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Also save the long-exposure K-band PSF (.npy, centred, in units of the diffraction-limited
-    /// peak; λ/(4D) pixels); its peak is reported as `sr_long_exposure_k_peak`.
+    /// Also save the long-exposure K-band PSF (.npy or FITS by extension, centred, in units of
+    /// the diffraction-limited peak; λ/(4D) pixels); its peak is reported as
+    /// `sr_long_exposure_k_peak`.
     #[arg(long)]
     psf: Option<PathBuf>,
     /// Also save the residual's coefficients on all modes of the basis at every step
-    /// (.npy, [steps, modes], m RMS).
+    /// (.npy or FITS by extension, [steps, modes], m RMS).
     #[arg(long)]
     kl_coefficients: Option<PathBuf>,
     /// Result file (JSON, written atomically).
@@ -227,6 +229,10 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
 
 /// `tetrad simulate`: writes the result file (JSON) and prints a summary on stderr.
 pub fn run(a: &Args) -> Result<()> {
+    // refuse an output type we cannot write before running the loop
+    for p in [&a.psf, &a.kl_coefficients].into_iter().flatten() {
+        tetrad_io::Format::require(p)?;
+    }
     let overrides = match &a.config {
         Some(p) => {
             Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
