@@ -388,3 +388,43 @@ def test_train_pca_equals_cli(tmp_path, sample):
     a = tetrad.Denoiser(basis=f"pca:{out}").denoise(sample[:2])
     b = tetrad.Denoiser(basis=f"pca:{ours}").denoise(sample[:2])
     assert np.array_equal(bits(a), bits(b))
+
+
+def test_random_inputs_raise_or_work():
+    """Random shapes, dtypes, values and config values: a result or a Python exception, never
+    a crash of the interpreter (which would end this test run)."""
+    rng = np.random.default_rng(1000)
+    d = tetrad.Denoiser(threads=1, translations=[0.0], cycle_spin=False)
+    dtypes = [np.float32, np.float64, np.float16, np.int8, np.uint16, np.int64, bool,
+              np.complex64, ">f4", "<f8", "U3", object]
+    outcomes = {"ok": 0, "error": 0}
+    for _ in range(300):
+        nd = int(rng.integers(0, 5))
+        shape = tuple(int(rng.choice([0, 1, 7, 8, 9, 16, 24])) for _ in range(nd))
+        dt = dtypes[int(rng.integers(len(dtypes)))]
+        try:
+            a = np.asarray(rng.normal(5, 3, size=shape) * 10).astype(dt)
+        except (TypeError, ValueError):
+            continue
+        if a.size and rng.random() < 0.2 and a.dtype.kind == "f":
+            a.flat[int(rng.integers(a.size))] = rng.choice([np.nan, np.inf, -np.inf])
+        try:
+            out = d.denoise(a, return_sigma=bool(rng.random() < 0.5))
+            outcomes["ok"] += 1
+            o = out[0] if isinstance(out, tuple) else out
+            assert o.shape == a.shape and o.dtype == np.float32
+        except (ValueError, TypeError):
+            outcomes["error"] += 1
+    keys = ["alpha", "block", "group_size", "levels", "depth_levels", "search_window",
+            "translations", "sigma", "noise", "pilot", "detector", "basis", "tv_epsilon"]
+    values = [0, 1, -1, 3, 2**40, -2**62, 0.5, float("nan"), float("inf"), "x", "bior1.5",
+              [0.0, 1e9], [], {}, {"ron": -3.0}, None, True, (1, 2)]
+    for _ in range(300):
+        kw = {str(rng.choice(keys)): values[int(rng.integers(len(values)))]
+              for _ in range(int(rng.integers(1, 4)))}
+        try:
+            tetrad.Denoiser(threads=1, **kw).denoise(np.ones((16, 16), dtype=np.float32))
+            outcomes["ok"] += 1
+        except (ValueError, TypeError, OSError):
+            outcomes["error"] += 1
+    assert outcomes["ok"] > 0 and outcomes["error"] > 0

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use ndarray::{Array3, Axis};
+use ndarray::Array3;
 use tetrad_bases::learned::{LearnedBasis, TileClasses};
 use tetrad_denoise::{BasisKind, BasisSpec, DenoiseConfig, Denoiser, PupilTransform};
 use tetrad_experiments::learned::{
@@ -69,20 +69,9 @@ fn frames_for(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
     Ok((frames, dims, meta))
 }
 
-/// Replace every frame of `frames` (`[frames][rows·cols]`) by its `pupils` representation.
-fn to_pupils(frames: &mut [f32], dims: (usize, usize), pupils: PupilTransform) -> Result<()> {
-    if pupils == PupilTransform::Frame || frames.is_empty() {
-        return Ok(());
-    }
-    tetrad_denoise::pupils::check_even(dims)
-        .context("training frames (after padding to the block)")?;
-    for f in frames.chunks_exact_mut(dims.0 * dims.1) {
-        let view = ndarray::ArrayView2::from_shape(dims, &*f)?;
-        let h = tetrad_denoise::pupils::forward(view);
-        f.copy_from_slice(h.as_slice().context("contiguous channel image")?);
-    }
-    Ok(())
-}
+use tetrad_experiments::learned::{
+    frames_to_pupils as to_pupils, pad_frames_to_block, training_shifts as shifts,
+};
 
 /// [`frames_for`] before the pupil transform.
 fn raw_frames(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
@@ -92,7 +81,7 @@ fn raw_frames(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
     if let Some(p) = &a.frames_from {
         let f = read_frames(p).with_context(|| format!("training frames {}", p.display()))?;
         let data = f.data;
-        let (n, h, w) = data.dim();
+        let n = data.dim().0;
         if n == 0 {
             bail!("{}: no frame", p.display());
         }
@@ -100,20 +89,8 @@ fn raw_frames(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
         let meta = serde_json::json!({"frames_from": p.display().to_string(), "frames": n});
         // pad as the filter does (mirror at the bottom and right, to a multiple of the block),
         // so the basis is trained on the geometry the filter will plan for
-        let (hp, wp) = (h.div_ceil(a.block) * a.block, w.div_ceil(a.block) * a.block);
-        let reflect = |i: usize, n: usize| {
-            let m = i % (2 * n);
-            if m < n { m } else { 2 * n - 1 - m }
-        };
-        let mut out = Vec::with_capacity(n * hp * wp);
-        for fr in data.axis_iter(Axis(0)) {
-            for y in 0..hp {
-                for x in 0..wp {
-                    out.push(fr[[reflect(y, h), reflect(x, w)]]);
-                }
-            }
-        }
-        return Ok((out, (hp, wp), meta));
+        let (out, dims) = pad_frames_to_block(data.view(), a.block);
+        return Ok((out, dims, meta));
     }
     if a.mags.is_empty() || a.frames == 0 {
         bail!("--mags and --frames must not be empty / zero");
@@ -138,14 +115,6 @@ fn raw_frames(a: &TrainArgs) -> Result<(Vec<f32>, (usize, usize), serde_json::Va
     })?;
     pb.finish_and_clear();
     Ok((frames, dims, serde_json::to_value(&t)?))
-}
-
-fn shifts(block: usize) -> Vec<usize> {
-    DenoiseConfig {
-        block,
-        ..DenoiseConfig::default()
-    }
-    .translation_pixels()
 }
 
 fn save(lb: &LearnedBasis, out: &Path) -> Result<()> {
