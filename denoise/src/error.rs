@@ -43,6 +43,14 @@ pub enum DenoiseError {
         /// (rows, cols) of the frame.
         frame: (usize, usize),
     },
+    /// The output buffer of [`crate::Denoiser::denoise_into`] does not have the frame's shape.
+    #[error("output is {}x{} but the frame is {}x{}", out.0, out.1, frame.0, frame.1)]
+    OutputShape {
+        /// (rows, cols) of the output.
+        out: (usize, usize),
+        /// (rows, cols) of the frame.
+        frame: (usize, usize),
+    },
     /// From the basis.
     #[error(transparent)]
     Basis(#[from] BasisError),

@@ -5,14 +5,14 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 use tetrad_bases::{Basis, CoefficientNoise, VolumeShape, VolumeTransform};
 use tetrad_noise::{Gat, GatInverse, NoiseModel};
 
 use crate::DenoiseError;
 use crate::alpha::{AlphaScheme, AlphaSchemeConfig, FrameContext, TableAxis};
 use crate::config::{DenoiseConfig, NoiseKind, PupilTransform};
-use crate::matching::{Matcher, Matches};
+use crate::matching::{MatchScratch, Matcher, Matches};
 use crate::noise::{FrameNoise, check_pilot, inpaint};
 use crate::pupils;
 
@@ -52,8 +52,9 @@ impl FramePlan {
 }
 
 /// The paper's full-frame denoiser. Build once, call per frame; `&self` methods, safe to share
-/// between threads. Translations run in parallel on the current rayon pool; results do not depend
-/// on the number of threads.
+/// between threads. Translations run in parallel on the current rayon pool (except in
+/// [`Denoiser::denoise_into`], which runs on the calling thread); results do not depend on the
+/// number of threads.
 #[derive(Debug)]
 pub struct Denoiser {
     config: DenoiseConfig,
@@ -69,6 +70,42 @@ pub struct Denoiser {
     gat: Option<Gat>,
     /// The α scheme of the config.
     scheme: Box<dyn AlphaScheme>,
+    /// The config's `translation_pixels` (computed once for [`Denoiser::denoise_into`]).
+    shifts: Vec<usize>,
+    /// The config's fixed `sigma` when the noise model is the [`tetrad_noise::FixedSigma`]
+    /// that [`Denoiser::new`] builds for it (the σ̂ it would return, without its σ map).
+    fixed_sigma: Option<f32>,
+    /// Reused buffers of [`Denoiser::denoise_into`], one set per concurrent caller.
+    workspaces: Mutex<Vec<Workspace>>,
+}
+
+/// Every buffer of one [`Denoiser::denoise_into`] call, kept between calls (they grow on the
+/// first frame of a size, then are reused: contents are always overwritten or zeroed first).
+#[derive(Debug, Default)]
+struct Workspace {
+    /// The GAT-stabilised frame (`gat` model), frame shape.
+    stabilised: Vec<f32>,
+    /// The padded frame and its block norms.
+    padded: Vec<f32>,
+    norms: Vec<f32>,
+    /// The translated frame and norms of one translation.
+    g: Vec<f32>,
+    g_norms: Vec<f32>,
+    matches: Matches,
+    match_scratch: MatchScratch,
+    /// Block pixel indices (used only by geometries other than 8×8 blocks with K = 16).
+    index: BlockIndex,
+    assemble_index: (Vec<usize>, Vec<usize>),
+    ext: Vec<f32>,
+    /// The volume of each cycle spin, and the transforms' scratch.
+    volumes: [Vec<f32>; 2],
+    scratch: Vec<f32>,
+    agg: AggBuffers,
+    /// One translation's numerator or weight image rolled back to padded coordinates.
+    rolled: Vec<f32>,
+    /// Numerator and weight summed over translations.
+    num: Vec<f32>,
+    wgt: Vec<f32>,
 }
 
 /// The estimates of one frame under the config's α scheme ([`Denoiser::denoise_scheme`]).
@@ -97,7 +134,10 @@ impl Denoiser {
             Some(s) => Arc::new(tetrad_noise::FixedSigma { sigma: s as f32 }),
             None => Arc::from(config.estimator.build()),
         };
-        Self::with_parts(config, basis, noise)
+        let fixed_sigma = config.sigma.map(|s| s as f32);
+        let mut d = Self::with_parts(config, basis, noise)?;
+        d.fixed_sigma = fixed_sigma;
+        Ok(d)
     }
 
     /// Build with any basis and noise model (the plug points).
@@ -142,7 +182,11 @@ impl Denoiser {
             _ => None,
         };
         let scheme = config.alpha_scheme.build(config.alpha);
+        let shifts = config.translation_pixels();
         Ok(Denoiser {
+            shifts,
+            fixed_sigma: None,
+            workspaces: Mutex::new(Vec::new()),
             config,
             basis,
             noise,
@@ -315,9 +359,18 @@ impl Denoiser {
         frame: ArrayView2<'_, f32>,
         pilot: Option<ArrayView2<'_, f32>>,
     ) -> Result<Denoised, DenoiseError> {
-        // a flux table gives this frame's α; the global scheme, a magnitude table (no
-        // magnitude here) and a per-mode scheme use the `alpha` key
-        let alpha = match &self.config.alpha_scheme {
+        let alpha = self.frame_alpha(frame)?;
+        let (mut out, sigma) = self.denoise_at_alphas(frame, pilot, &[alpha])?;
+        Ok(Denoised {
+            frame: out.pop().unwrap_or_default(),
+            sigma,
+        })
+    }
+
+    /// The α of [`Denoiser::denoise_with_pilot`]: a flux table gives this frame's α; the global
+    /// scheme, a magnitude table (no magnitude here) and a per-mode scheme use the `alpha` key.
+    fn frame_alpha(&self, frame: ArrayView2<'_, f32>) -> Result<f64, DenoiseError> {
+        Ok(match &self.config.alpha_scheme {
             AlphaSchemeConfig::Table {
                 by: TableAxis::Flux,
                 ..
@@ -334,12 +387,218 @@ impl Denoiser {
                     .unwrap_or(self.config.alpha)
             }
             _ => self.config.alpha,
-        };
-        let (mut out, sigma) = self.denoise_at_alphas(frame, pilot, &[alpha])?;
-        Ok(Denoised {
-            frame: out.pop().unwrap_or_default(),
-            sigma,
         })
+    }
+
+    /// [`Denoiser::denoise`] into a caller's buffer, reusing the denoiser's own buffers:
+    /// writes the filtered frame into `out` (the frame's shape; any layout) and returns σ̂
+    /// (as [`Denoised::sigma`]). The output bits are those of [`Denoiser::denoise`].
+    ///
+    /// Everything runs on the calling thread (no rayon: translations, cycle spins and the tile
+    /// rows of block matching in order). Each concurrent caller takes its own set of buffers
+    /// from the denoiser (one per thread after the first call of each), sized on the first
+    /// frame of a size.
+    ///
+    /// **Allocations.** After a first call on a frame size, later calls on frames of that size
+    /// allocate nothing on the heap when: no bad-pixel map is set, `pupils = "frame"`, the noise
+    /// model is `global` with a fixed `sigma` (no per-frame estimator) or `gat`, the α scheme is
+    /// not a table by flux, and the basis is a built-in one (`bior1.5`, `bior4.4`, `haar`,
+    /// `dct`; learned bases are not covered). Otherwise the result is the same but some steps
+    /// allocate per frame: the σ̂ estimator (`sigma` unset: the estimators of `tetrad_noise`
+    /// build temporary planes and matrices), the flux table's α list, and for the `map` and
+    /// `fit` models, bad pixels and the Hadamard channels the whole call goes through
+    /// [`Denoiser::denoise`] and is copied into `out`.
+    pub fn denoise_into(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) -> Result<f32, DenoiseError> {
+        let (h0, w0) = check_frame(frame, self.config.block)?;
+        if out.dim() != (h0, w0) {
+            return Err(DenoiseError::OutputShape {
+                out: out.dim(),
+                frame: (h0, w0),
+            });
+        }
+        let reusable = self.bad_pixels.is_none()
+            && self.config.pupils == PupilTransform::Frame
+            && matches!(self.config.noise, NoiseKind::Global | NoiseKind::Gat);
+        if !reusable {
+            let d = self.denoise(frame)?;
+            out.assign(&d.frame);
+            return Ok(d.sigma);
+        }
+        let alpha = self.frame_alpha(frame)?;
+        let mut ws = self
+            .workspaces
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default();
+        let result = self.denoise_into_with(frame, alpha, &mut ws, out);
+        self.workspaces
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(ws);
+        result
+    }
+
+    /// [`Denoiser::denoise_into`] for the `global` and `gat` models, no bad pixels, the frame
+    /// pupils (checked by the caller), with the buffers of `ws`.
+    fn denoise_into_with(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        alpha: f64,
+        ws: &mut Workspace,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) -> Result<f32, DenoiseError> {
+        let (h0, w0) = frame.dim();
+        let clip = self.config.clip_negative;
+        if let Some(gat) = &self.gat {
+            // as `denoise_at_alphas`: the stabilised frame at σ = 1, then the exact inverse
+            let mut z = std::mem::take(&mut ws.stabilised);
+            z.clear();
+            z.extend(frame.iter().map(|&x| gat.forward(f64::from(x)) as f32));
+            let zv = ArrayView2::from_shape((h0, w0), &z[..]).expect("frame-sized buffer");
+            let r = self.filter_into(zv, 1.0, alpha, clip, ws, out.view_mut());
+            ws.stabilised = z;
+            r?;
+            out.mapv_inplace(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32);
+            return Ok(1.0);
+        }
+        let sigma = match self.fixed_sigma {
+            Some(s) => s,
+            None => match self.frame_noise(frame, None)? {
+                FrameNoise::Uniform(s) => s,
+                // a plugged-in per-pixel model: the general path
+                noise @ FrameNoise::Map { .. } => {
+                    let outs = self.filter_checked(frame, (h0, w0), &noise, &[alpha])?;
+                    out.assign(&outs[0]);
+                    return Ok(noise.sigma());
+                }
+            },
+        };
+        self.filter_into(frame, sigma, alpha, clip, ws, out)?;
+        Ok(sigma)
+    }
+
+    /// [`Denoiser::filter_checked`] for one α, white noise of σ `sigma` and the frame pupils,
+    /// on the calling thread with the buffers of `ws`, into `out`: the same arithmetic in the
+    /// same order (translations summed in order).
+    fn filter_into(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        sigma: f32,
+        alpha: f64,
+        clip: bool,
+        ws: &mut Workspace,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) -> Result<(), DenoiseError> {
+        if !sigma.is_finite() || sigma < 0.0 {
+            return Err(DenoiseError::Parameter {
+                key: "sigma".into(),
+                reason: format!("must be finite and ≥ 0, got {sigma}"),
+            });
+        }
+        if !alpha.is_finite() || alpha < 0.0 {
+            return Err(DenoiseError::Parameter {
+                key: "alpha".into(),
+                reason: format!("must be finite and ≥ 0, got {alpha}"),
+            });
+        }
+        let (h0, w0) = frame.dim();
+        let plan = self.plan_for(h0, w0)?;
+        let (h, w) = (plan.rows, plan.cols);
+        pad_reflect_into(frame, h, w, &mut ws.padded);
+        plan.matcher
+            .norm_map_into(&ws.padded, &mut ws.match_scratch, &mut ws.norms);
+        for acc in [&mut ws.num, &mut ws.wgt] {
+            acc.clear();
+            acc.resize(h * w, 0.0);
+        }
+        for &t in &self.shifts {
+            self.one_translation_into(&plan, t, sigma, clip, alpha, ws)?;
+            // back to padded coordinates, added in translation order as `filter_checked` does
+            let AggBuffers { tiles, .. } = &ws.agg;
+            for (img, acc) in [(&tiles.num, &mut ws.num), (&tiles.wgt, &mut ws.wgt)] {
+                roll2_into(img, h, w, h - t % h, w - t % w, &mut ws.rolled);
+                for (a, v) in acc.iter_mut().zip(&ws.rolled) {
+                    *a += v;
+                }
+            }
+        }
+        for ((y, x), o) in out.indexed_iter_mut() {
+            *o = ws.num[y * w + x] / ws.wgt[y * w + x];
+        }
+        Ok(())
+    }
+
+    /// [`Denoiser::one_translation`] for one α and white noise, on the calling thread with the
+    /// buffers of `ws`: the numerator and weight images (translated coordinates) are left in
+    /// `ws.agg.tiles`.
+    fn one_translation_into(
+        &self,
+        plan: &FramePlan,
+        t: usize,
+        sigma: f32,
+        clip: bool,
+        alpha: f64,
+        ws: &mut Workspace,
+    ) -> Result<(), DenoiseError> {
+        let (h, w) = (plan.rows, plan.cols);
+        let n = self.config.block;
+        let k = self.config.group_size;
+        roll2_into(&ws.padded, h, w, t, t, &mut ws.g);
+        roll2_into(&ws.norms, h, w, t, t, &mut ws.g_norms);
+        plan.matcher
+            .match_frame_into(&ws.g, &ws.g_norms, &mut ws.match_scratch, &mut ws.matches);
+        let fixed = n == 8 && k == 16 && h >= n && w >= n;
+        if !fixed {
+            ws.index.fill(&ws.matches, n, h, w);
+        }
+        let transform = plan.transform(t);
+        let len = transform.shape().len();
+        let pre_haar = transform.leading_depth_haar() && fixed;
+        let spins = if self.config.cycle_spin { 2 } else { 1 };
+        for spin in 0..spins {
+            let v = &mut ws.volumes[spin];
+            v.resize(len, 0.0);
+            if pre_haar {
+                assemble_8x16_haar_in(&ws.g, h, w, &ws.matches, v, spin, &mut ws.ext);
+            } else if fixed {
+                assemble_fixed::<8, 16>(&ws.g, h, w, &ws.matches, v, spin, &mut ws.ext);
+            } else {
+                let (g, m, bi) = (&ws.g, &ws.matches, &ws.index);
+                assemble_impl_in(g, h, w, n, k, m, bi, v, spin, &mut ws.assemble_index);
+            }
+            // the scratch's length as `one_translation` takes it (contents never read)
+            ws.scratch.resize(transform.scratch_len(), 0.0);
+            if pre_haar {
+                transform.forward_after_depth_haar_unchecked(v, &mut ws.scratch);
+            } else {
+                transform.forward_unchecked(v, &mut ws.scratch);
+            }
+            transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
+            if pre_haar {
+                transform.inverse_before_depth_haar_unchecked(v, &mut ws.scratch);
+            } else {
+                transform.inverse_unchecked(v, &mut ws.scratch);
+            }
+        }
+        let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
+        let [est, spun] = &ws.volumes;
+        let spun = self.config.cycle_spin.then_some(&spun[..]);
+        let m = &ws.matches;
+        if pre_haar {
+            let tiles = &mut ws.agg.tiles;
+            aggregate_8x16_haar_in(est, spun, clip, h, w, m, &self.window, eps, tiles);
+        } else if fixed {
+            aggregate_fixed_in::<8, 16>(est, spun, clip, h, w, m, &self.window, eps, &mut ws.agg);
+        } else {
+            let (bi, win) = (&ws.index, &self.window);
+            aggregate_impl_in(est, spun, clip, h, w, n, k, m, bi, win, eps, &mut ws.agg);
+        }
+        Ok(())
     }
 
     /// Denoise one frame at several α values with the configured noise model (global σ̂, map,
@@ -715,15 +974,21 @@ fn reflect(i: usize, n: usize) -> usize {
 
 /// Pad to `h × w` by mirror reflection at the bottom and right edges.
 fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec<f32> {
+    let mut out = Vec::new();
+    pad_reflect_into(frame, h, w, &mut out);
+    out
+}
+
+/// [`pad_reflect`] into `out` (resized; every value overwritten).
+fn pad_reflect_into(frame: ArrayView2<'_, f32>, h: usize, w: usize, out: &mut Vec<f32>) {
     let (h0, w0) = frame.dim();
-    let mut out = vec![0f32; h * w];
+    out.resize(h * w, 0.0);
     for y in 0..h {
         let sy = reflect(y, h0);
         for x in 0..w {
             out[y * w + x] = frame[[sy, reflect(x, w0)]];
         }
     }
-    out
 }
 
 /// The [`BlockIndex`] of one translation's matches, built on first use (only the paths for
@@ -755,6 +1020,7 @@ impl<'a> LazyIndex<'a> {
 
 /// Wrapped row and column indices of the `n` pixels of every matched block (tile-major, then
 /// block, then pixel), computed once per translation and shared by assembly and aggregation.
+#[derive(Debug, Default)]
 struct BlockIndex {
     ys: Vec<usize>,
     xs: Vec<usize>,
@@ -762,15 +1028,25 @@ struct BlockIndex {
 
 impl BlockIndex {
     fn new(m: &Matches, n: usize, h: usize, w: usize) -> Self {
-        let mut ys = Vec::with_capacity(m.positions.len() * n);
-        let mut xs = Vec::with_capacity(m.positions.len() * n);
+        let mut index = BlockIndex {
+            ys: Vec::with_capacity(m.positions.len() * n),
+            xs: Vec::with_capacity(m.positions.len() * n),
+        };
+        index.fill(m, n, h, w);
+        index
+    }
+
+    /// Recompute for `m`, reusing the buffers.
+    fn fill(&mut self, m: &Matches, n: usize, h: usize, w: usize) {
+        let BlockIndex { ys, xs } = self;
+        ys.clear();
+        xs.clear();
         // positions are inside the frame and n ≤ h, w: one conditional subtraction wraps
         for &(my, mx) in &m.positions {
             let (my, mx) = (my as usize, mx as usize);
             ys.extend((0..n).map(|a| wrap_once(my + a, h)));
             xs.extend((0..n).map(|b| wrap_once(mx + b, w)));
         }
-        BlockIndex { ys, xs }
     }
 
     /// Rows and cols of the blocks of tile `t` (`k·n` each, block-major).
@@ -784,7 +1060,14 @@ impl BlockIndex {
 
 /// `out[y][x] = v[(y + dy) mod h][(x + dx) mod w]` (a circular shift of an image).
 fn roll2(v: &[f32], h: usize, w: usize, dy: usize, dx: usize) -> Vec<f32> {
-    let mut out = vec![0f32; h * w];
+    let mut out = Vec::new();
+    roll2_into(v, h, w, dy, dx, &mut out);
+    out
+}
+
+/// [`roll2`] into `out` (resized; every value overwritten).
+fn roll2_into(v: &[f32], h: usize, w: usize, dy: usize, dx: usize, out: &mut Vec<f32>) {
+    out.resize(h * w, 0.0);
     let dx = dx % w;
     for y in 0..h {
         let src = &v[((y + dy) % h) * w..((y + dy) % h + 1) * w];
@@ -792,7 +1075,6 @@ fn roll2(v: &[f32], h: usize, w: usize, dy: usize, dx: usize) -> Vec<f32> {
         dst[..w - dx].copy_from_slice(&src[dx..]);
         dst[w - dx..].copy_from_slice(&src[..dx]);
     }
-    out
 }
 
 /// The frame-sized volume (stored `[row][col][depth]`): slice z holds, at each tile's position,
@@ -811,7 +1093,7 @@ fn assemble(
 ) {
     // the default geometry gets constant loop bounds (unrolled, vectorised)
     if n == 8 && m.k == 16 && h >= n && w >= n {
-        assemble_fixed::<8, 16>(g, h, w, m, vol, shift)
+        assemble_fixed::<8, 16>(g, h, w, m, vol, shift, &mut Vec::new())
     } else {
         assemble_impl(g, h, w, n, m.k, m, bi.get(), vol, shift)
     }
@@ -819,15 +1101,15 @@ fn assemble(
 
 /// The `h × w` frame `g` extended periodically by `n − 1` columns (right) and rows (bottom), so
 /// that the `n × n` block at any frame position is a plain sub-array of rows `w + n − 1` long.
-fn extend_for_blocks(g: &[f32], h: usize, w: usize, n: usize) -> Vec<f32> {
+/// Written into `ext` (resized; every value overwritten).
+fn extend_for_blocks(g: &[f32], h: usize, w: usize, n: usize, ext: &mut Vec<f32>) {
     let ew = w + n - 1;
-    let mut ext = vec![0f32; (h + n - 1) * ew];
+    ext.resize((h + n - 1) * ew, 0.0);
     for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
         let src = &g[(u % h) * w..(u % h + 1) * w];
         row[..w].copy_from_slice(src);
         row[w..].copy_from_slice(&src[..n - 1]);
     }
-    ext
 }
 
 /// [`assemble_fixed`] for 8×8 blocks and 16 per group, followed at every pixel by the Haar
@@ -835,10 +1117,23 @@ fn extend_for_blocks(g: &[f32], h: usize, w: usize, n: usize) -> Vec<f32> {
 /// `h·(a − b)` at 8 + o), done on whole block rows before they are transposed into depth runs
 /// (vertical vector operations instead of shuffles within each run).
 fn assemble_8x16_haar(g: &[f32], h: usize, w: usize, m: &Matches, vol: &mut [f32], shift: usize) {
+    assemble_8x16_haar_in(g, h, w, m, vol, shift, &mut Vec::new());
+}
+
+/// [`assemble_8x16_haar`] with the extended frame's buffer `ext` given.
+fn assemble_8x16_haar_in(
+    g: &[f32],
+    h: usize,
+    w: usize,
+    m: &Matches,
+    vol: &mut [f32],
+    shift: usize,
+    ext: &mut Vec<f32>,
+) {
     const N: usize = 8;
     const K: usize = 16;
     let ew = w + N - 1;
-    let ext = extend_for_blocks(g, h, w, N);
+    extend_for_blocks(g, h, w, N, ext);
     let hs = std::f32::consts::FRAC_1_SQRT_2;
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
@@ -937,9 +1232,10 @@ fn assemble_fixed<const N: usize, const K: usize>(
     m: &Matches,
     vol: &mut [f32],
     shift: usize,
+    ext: &mut Vec<f32>,
 ) {
     let ew = w + N - 1;
-    let ext = extend_for_blocks(g, h, w, N);
+    extend_for_blocks(g, h, w, N, ext);
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * N, (t % tx) * N);
@@ -974,7 +1270,6 @@ fn assemble_fixed<const N: usize, const K: usize>(
 }
 
 #[allow(clippy::too_many_arguments)]
-#[inline(always)]
 fn assemble_impl(
     g: &[f32],
     h: usize,
@@ -986,9 +1281,30 @@ fn assemble_impl(
     vol: &mut [f32],
     shift: usize,
 ) {
+    let mut idx = (Vec::new(), Vec::new());
+    assemble_impl_in(g, h, w, n, k, m, bi, vol, shift, &mut idx);
+}
+
+/// [`assemble_impl`] with its per-tile index buffers given.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn assemble_impl_in(
+    g: &[f32],
+    h: usize,
+    w: usize,
+    n: usize,
+    k: usize,
+    m: &Matches,
+    bi: &BlockIndex,
+    vol: &mut [f32],
+    shift: usize,
+    (roff, col): &mut (Vec<usize>, Vec<usize>),
+) {
     let (ty, tx) = m.tiles;
     // per tile, pixel-major: `roff[a][z]` frame offset of row a of block z, `col[b][z]` col b
-    let (mut roff, mut col) = (vec![0; n * k], vec![0; n * k]);
+    // (every entry written for every tile)
+    roff.resize(n * k, 0);
+    col.resize(n * k, 0);
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
         let (ys, xs) = bi.tile(t, k * n);
@@ -1125,7 +1441,27 @@ fn aggregate_fixed<const N: usize, const K: usize>(
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
-    let mut acc = vec![0f32; 2 * K];
+    let mut b = AggBuffers::default();
+    aggregate_fixed_in::<N, K>(est, spun, clip, h, w, m, window, eps, &mut b);
+    (b.tiles.num, b.tiles.wgt)
+}
+
+/// [`aggregate_fixed`] into `bufs` (numerator and weight images in `bufs.tiles`).
+#[allow(clippy::too_many_arguments)]
+fn aggregate_fixed_in<const N: usize, const K: usize>(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+    bufs: &mut AggBuffers,
+) {
+    let AggBuffers { tiles, acc } = bufs;
+    // (`tv3d` zeroes the 2K values it uses)
+    acc.resize(2 * K, 0.0);
     let fill = |py: usize, px: usize, group: &mut [[f32; K]]| {
         for a in 0..N {
             let y = py + a;
@@ -1173,24 +1509,45 @@ fn aggregate_fixed<const N: usize, const K: usize>(
             }
         }
     };
-    aggregate_tiles::<N, K>(
+    aggregate_tiles_in::<N, K>(
         (h, w),
         m,
         window,
         eps,
         fill,
-        |group| tv3d(group, N, K, &mut acc),
+        |group| tv3d(group, N, K, acc),
         // [a][b][z] → [z][a][b], so each block row is contiguous
         transpose_runs::<K>,
+        tiles,
     )
+}
+
+/// The buffers of one aggregation: [`TileBuffers`] and the TV accumulators.
+#[derive(Debug, Default)]
+struct AggBuffers {
+    tiles: TileBuffers,
+    acc: Vec<f32>,
+}
+
+/// The numerator and weight images of one aggregation and its per-group scratch (the group,
+/// in pixel and in block order, and its weights).
+#[derive(Debug, Default)]
+struct TileBuffers {
+    num: Vec<f32>,
+    wgt: Vec<f32>,
+    group: Vec<f32>,
+    gt: Vec<f32>,
+    ww: Vec<f32>,
 }
 
 /// The tile loop of the fixed-size aggregations: for every reference tile (top-left `py, px`)
 /// `fill` writes its group (`[a][b]`, runs of `K`), `tv` gives the group's total variation and
 /// `order` puts it in block order (`[z][a][b]`); the group is then weighted by
-/// `window / (TV + ε)` and added in at its matched positions.
+/// `window / (TV + ε)` and added in at its matched positions. The images and scratch are
+/// `bufs` (the images zeroed first; the scratch is overwritten for every group).
 #[inline(always)]
-fn aggregate_tiles<const N: usize, const K: usize>(
+#[allow(clippy::too_many_arguments)]
+fn aggregate_tiles_in<const N: usize, const K: usize>(
     (h, w): (usize, usize),
     m: &Matches,
     window: &[f32],
@@ -1198,23 +1555,33 @@ fn aggregate_tiles<const N: usize, const K: usize>(
     mut fill: impl FnMut(usize, usize, &mut [[f32; K]]),
     mut tv: impl FnMut(&[f32]) -> f32,
     mut order: impl FnMut(&[[f32; K]], &mut [f32]),
-) -> (Vec<f32>, Vec<f32>) {
-    let mut num = vec![0f32; h * w];
-    let mut wgt = vec![0f32; h * w];
+    bufs: &mut TileBuffers,
+) {
+    let TileBuffers {
+        num,
+        wgt,
+        group,
+        gt,
+        ww,
+    } = bufs;
+    num.clear();
+    num.resize(h * w, 0.0);
+    wgt.clear();
+    wgt.resize(h * w, 0.0);
     let (ty, tx) = m.tiles;
-    let mut group = vec![[0f32; K]; N * N];
-    let mut gt = vec![0f32; K * N * N];
-    let mut ww = vec![0f32; N * N];
+    group.resize(N * N * K, 0.0);
+    let group: &mut [[f32; K]] = group.as_chunks_mut::<K>().0;
+    gt.resize(K * N * N, 0.0);
+    ww.resize(N * N, 0.0);
     for t in 0..ty * tx {
-        fill((t / tx) * N, (t % tx) * N, &mut group);
+        fill((t / tx) * N, (t % tx) * N, group);
         let wt = 1.0 / (tv(group.as_flattened()) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
             *o = wt * wv;
         }
-        order(&group, &mut gt);
-        scatter_group::<N>(m.group(t), &gt, &ww, (h, w), &mut num, &mut wgt);
+        order(group, gt);
+        scatter_group::<N>(m.group(t), gt, ww, (h, w), num, wgt);
     }
-    (num, wgt)
 }
 
 /// `i mod len` for `i < 2·len`.
@@ -1281,6 +1648,24 @@ fn aggregate_8x16_haar(
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
+    let mut b = TileBuffers::default();
+    aggregate_8x16_haar_in(est, spun, clip, h, w, m, window, eps, &mut b);
+    (b.num, b.wgt)
+}
+
+/// [`aggregate_8x16_haar`] into `bufs`.
+#[allow(clippy::too_many_arguments)]
+fn aggregate_8x16_haar_in(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    m: &Matches,
+    window: &[f32],
+    eps: f32,
+    bufs: &mut TileBuffers,
+) {
     const N: usize = 8;
     const K: usize = 16;
     const H: usize = K / 2;
@@ -1356,7 +1741,7 @@ fn aggregate_8x16_haar(
             }
         }
     };
-    aggregate_tiles::<N, K>(
+    aggregate_tiles_in::<N, K>(
         (h, w),
         m,
         window,
@@ -1364,6 +1749,7 @@ fn aggregate_8x16_haar(
         fill,
         |group| tv3d_split(group, N),
         order,
+        bufs,
     )
 }
 
@@ -1456,7 +1842,6 @@ fn transpose_runs<const K: usize>(runs: &[[f32; K]], out: &mut [f32]) {
 }
 
 #[allow(clippy::too_many_arguments)]
-#[inline(always)]
 fn aggregate_impl(
     est: &[f32],
     spun: Option<&[f32]>,
@@ -1470,13 +1855,48 @@ fn aggregate_impl(
     window: &[f32],
     eps: f32,
 ) -> (Vec<f32>, Vec<f32>) {
-    let mut num = vec![0f32; h * w];
-    let mut wgt = vec![0f32; h * w];
+    let mut b = AggBuffers::default();
+    aggregate_impl_in(est, spun, clip, h, w, n, k, m, bi, window, eps, &mut b);
+    (b.tiles.num, b.tiles.wgt)
+}
+
+/// [`aggregate_impl`] into `bufs` (the images zeroed first, the scratch overwritten per group).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn aggregate_impl_in(
+    est: &[f32],
+    spun: Option<&[f32]>,
+    clip: bool,
+    h: usize,
+    w: usize,
+    n: usize,
+    k: usize,
+    m: &Matches,
+    bi: &BlockIndex,
+    window: &[f32],
+    eps: f32,
+    bufs: &mut AggBuffers,
+) {
+    let AggBuffers {
+        tiles:
+            TileBuffers {
+                num,
+                wgt,
+                group,
+                gt,
+                ww,
+            },
+        acc,
+    } = bufs;
+    num.clear();
+    num.resize(h * w, 0.0);
+    wgt.clear();
+    wgt.resize(h * w, 0.0);
     let (ty, tx) = m.tiles;
-    let mut group = vec![0f32; k * n * n];
-    let mut gt = vec![0f32; k * n * n];
-    let mut ww = vec![0f32; n * n];
-    let mut acc = vec![0f32; 2 * k];
+    group.resize(k * n * n, 0.0);
+    gt.resize(k * n * n, 0.0);
+    ww.resize(n * n, 0.0);
+    acc.resize(2 * k, 0.0);
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * n, (t % tx) * n);
         for a in 0..n {
@@ -1503,7 +1923,7 @@ fn aggregate_impl(
                 }
             }
         }
-        let wt = 1.0 / (tv3d(&group, n, k, &mut acc) + eps);
+        let wt = 1.0 / (tv3d(group, n, k, acc) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
             *o = wt * wv;
         }
@@ -1538,7 +1958,6 @@ fn aggregate_impl(
             }
         }
     }
-    (num, wgt)
 }
 
 #[cfg(test)]

@@ -61,6 +61,11 @@
 //! Frames of any size ≥ one block are accepted: they are padded by mirror reflection (bottom,
 //! right) to a multiple of lcm(N, 2^levels) and cropped back.
 //!
+//! **Reused buffers.** [`Denoiser::denoise_into`] filters into a caller's buffer on the
+//! calling thread with buffers kept in the denoiser: the bits of [`Denoiser::denoise`], and no
+//! heap allocation per frame after the first of a size for a fixed `sigma` or `gat` (the scope
+//! is in its docs). The C API (`tetrad-capi`) runs it for handles with `threads = 1`.
+//!
 //! ```
 //! use ndarray::Array2;
 //! use tetrad_denoise::{DenoiseConfig, Denoiser};

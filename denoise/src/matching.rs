@@ -32,7 +32,7 @@ use crate::config::MatchingMethod;
 
 /// Matches of one frame: for each reference tile (row-major over the tile grid) `k` block
 /// positions `(row, col)` of top-left corners, the reference first.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Matches {
     /// Blocks per group.
     pub k: usize,
@@ -149,11 +149,27 @@ impl Matcher {
 
     /// Squared norms of all N×N blocks (top-left at every pixel, periodic), row-major.
     pub fn norm_map(&self, frame: &[f32]) -> Vec<f32> {
+        let mut out = Vec::new();
+        self.norm_map_into(frame, &mut MatchScratch::default(), &mut out);
+        out
+    }
+
+    /// [`Matcher::norm_map`] into `out` (resized to the frame's length), with the row sums in
+    /// `scratch`: no allocation once the buffers have grown to the frame size.
+    pub(crate) fn norm_map_into(
+        &self,
+        frame: &[f32],
+        scratch: &mut MatchScratch,
+        out: &mut Vec<f32>,
+    ) {
         let (h, w, n) = (self.rows, self.cols, self.block);
-        let mut hs = vec![0f32; h * w];
-        let mut sq = vec![0f32; w + n];
+        let (hs, sq) = (&mut scratch.norm_rows, &mut scratch.norm_sq);
+        hs.clear();
+        hs.resize(h * w, 0.0);
+        // (`sq` is overwritten by every cyclic copy)
+        sq.resize(w + n, 0.0);
         for y in 0..h {
-            cyclic_copy(&frame[y * w..(y + 1) * w], 0, &mut sq);
+            cyclic_copy(&frame[y * w..(y + 1) * w], 0, sq);
             for v in sq.iter_mut() {
                 *v *= *v;
             }
@@ -164,7 +180,8 @@ impl Matcher {
                 }
             }
         }
-        let mut out = vec![0f32; h * w];
+        out.clear();
+        out.resize(h * w, 0.0);
         for y in 0..h {
             let o = &mut out[y * w..(y + 1) * w];
             for a in 0..n {
@@ -174,17 +191,17 @@ impl Matcher {
                 }
             }
         }
-        out
     }
 
     /// Periodic extension of the frame so that every tile's window is a plain sub-array:
-    /// `ext[u][v] = frame[(u − My/2) mod H][(v − Mx/2) mod W]`.
-    fn extend(&self, frame: &[f32]) -> (Vec<f32>, usize) {
+    /// `ext[u][v] = frame[(u − My/2) mod H][(v − Mx/2) mod W]`, written into `ext` (every value
+    /// overwritten); returns the row length `ew`.
+    fn extend_into(&self, frame: &[f32], ext: &mut Vec<f32>) -> usize {
         let (h, w) = (self.rows, self.cols);
         let eh = h + self.win.0 + self.block;
         let ew = w + self.win.1 + self.block;
         let (oy, ox) = (self.win.0 / 2, self.win.1 / 2);
-        let mut ext = vec![0f32; eh * ew];
+        ext.resize(eh * ew, 0.0);
         let x0 = (w - ox % w) % w;
         for u in 0..eh {
             let sy = (u + h * 4 - oy % h) % h;
@@ -194,7 +211,7 @@ impl Matcher {
                 &mut ext[u * ew..(u + 1) * ew],
             );
         }
-        (ext, ew)
+        ew
     }
 
     /// Match every non-overlapping tile of `frame` (row-major `rows × cols`, periodic).
@@ -206,140 +223,262 @@ impl Matcher {
     /// rolled with the frame: the norms of a circularly shifted frame are those of the frame,
     /// shifted, bit for bit). `norms` must have the frame's length.
     pub fn match_frame_with_norms(&self, frame: &[f32], norms: &[f32]) -> Matches {
-        let (h, w, n, k) = (self.rows, self.cols, self.block, self.k);
-        let (ext, ew) = self.extend(frame);
+        let (mut ext, mut norms_ext) = (Vec::new(), Vec::new());
+        let ew = self.extend_into(frame, &mut ext);
         // the norm map extended like the frame: window norms of a tile are plain sub-rows
-        let (norms_ext, _) = self.extend(norms);
-        let (ty, tx) = (h / n, w / n);
-        let (my, mx) = self.win;
-        // bits of a column index (the frame holds fewer than 2^31 pixels, as the u32 keys assume)
-        let col_bits = usize::BITS - (w.max(2) - 1).leading_zeros();
-        let col_mask = (1u32 << col_bits) - 1;
-        let keep = (k - 1).min(my * mx - 1);
-        let centre = (my / 2) * mx + mx / 2;
+        self.extend_into(norms, &mut norms_ext);
+        let ctx = self.row_context(frame, norms, &ext, ew, &norms_ext);
+        let (ty, tx) = (self.rows / self.block, self.cols / self.block);
         // tile rows are independent: matched in parallel (on the current rayon pool), each with
         // its own buffers, and concatenated in order (identical for any number of threads)
         // the buffers of one tile row, allocated once per rayon job (not per row: fewer
         // allocations, and no heap growth and trimming per frame)
-        let init = || RowScratch {
-            ip: vec![0f32; my * mx],
-            dist: vec![0f32; my * mx],
-            reference: vec![0f32; n * n],
-            fft_buf: FftBuffers::default(),
-            keys: Vec::with_capacity(my * mx),
-            short: Shortlist::new(),
-            rowpos: Vec::with_capacity(my),
-            colpos: Vec::with_capacity(mx),
-        };
-        let match_row = |scratch: &mut RowScratch, tyi: usize| -> Vec<(u32, u32)> {
-            let RowScratch {
-                ip,
-                dist,
-                reference,
-                fft_buf,
-                keys,
-                short,
-                rowpos,
-                colpos,
-            } = scratch;
-            let mut positions = Vec::with_capacity(tx * k);
-            for txi in 0..tx {
-                let (py, px) = (tyi * n, txi * n);
-                for a in 0..n {
-                    reference[a * n..(a + 1) * n]
-                        .copy_from_slice(&frame[(py + a) * w + px..(py + a) * w + px + n]);
-                }
-                let nr = norms[py * w + px];
-                // candidate (i, j) of the window has its top-left at ext (py + i, px + j), which is
-                // frame pixel ((py + i − My/2) mod H, (px + j − Mx/2) mod W)
-                // positions are keyed as (row << col_bits) | col: the same order as the
-                // row-major index (col < 2^col_bits), decoded without a division
-                let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
-                rowpos.clear();
-                let mut y = (py + h * 4 - my / 2) % h;
-                for _ in 0..my {
-                    rowpos.push((y as u32) << col_bits);
-                    y = wrap(y + 1, h);
-                }
-                colpos.clear();
-                let mut x = (px + w * 4 - mx / 2) % w;
-                for _ in 0..mx {
-                    colpos.push(x as u32);
-                    x = wrap(x + 1, w);
-                }
-                match &self.fft {
-                    None => {
-                        direct_inner_products(reference, n, &ext, ew, py, px, my, mx, ip);
-                        for i in 0..my {
-                            let nrow = &norms_ext[(py + i) * ew + px..][..mx];
-                            let drow = &mut dist[i * mx..(i + 1) * mx];
-                            for ((d, nc), p) in drow.iter_mut().zip(nrow).zip(&ip[i * mx..]) {
-                                *d = nr + nc - 2.0 * p;
-                            }
-                        }
-                    }
-                    Some(plan) => {
-                        let approx =
-                            fft_buf.correlate(plan, reference, n, &ext, ew, py, px, my, mx);
-                        // approximate (f64) distances; then an exact recomputation, with the
-                        // arithmetic of the direct path, of every candidate within a safe margin
-                        // of the K-th smallest (the FFT error is far below the margin; f32
-                        // direct distances differ from the true ones by < 1e-5·(‖r‖² + ‖c‖²))
-                        let mut nmax = 0f32;
-                        let mut ds: Vec<f64> = Vec::with_capacity(my * mx);
-                        for i in 0..my {
-                            let nrow = &norms_ext[(py + i) * ew + px..][..mx];
-                            for (j, &nc) in nrow.iter().enumerate() {
-                                nmax = nmax.max(nc);
-                                ds.push(nr as f64 + nc as f64 - 2.0 * approx[i * mx + j]);
-                            }
-                        }
-                        ds[centre] = f64::INFINITY;
-                        let mut sorted = ds.clone();
-                        let limit = if keep > 0 {
-                            sorted.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
-                            sorted[keep - 1] + 1e-4 * (nr as f64 + nmax as f64) + 1e-30
-                        } else {
-                            f64::NEG_INFINITY
-                        };
-                        for (idx, d) in dist.iter_mut().enumerate() {
-                            *d = if ds[idx] <= limit {
-                                let (i, j) = (idx / mx, idx % mx);
-                                let dot = direct_dot(reference, n, &ext, ew, py + i, px + j);
-                                nr + norms_ext[(py + i) * ew + px + j] - 2.0 * dot
-                            } else {
-                                f32::INFINITY
-                            };
-                        }
-                    }
-                }
-                dist[centre] = f32::INFINITY;
-                select_nearest(dist, mx, centre, keep, rowpos, colpos, keys, short);
-                positions.push((py as u32, px as u32));
-                for &kk in keys.iter() {
-                    let pos = kk as u32;
-                    positions.push((pos >> col_bits, pos & col_mask));
-                }
-                // fewer candidates than K − 1 (tiny frames): pad with the reference
-                for _ in keys.len()..k - 1 {
-                    positions.push((py as u32, px as u32));
-                }
-            }
-            positions
+        let init = || {
+            let mut s = RowScratch::default();
+            self.prepare_row_scratch(&mut s);
+            s
         };
         let rows: Vec<Vec<(u32, u32)>> = {
             use rayon::prelude::*;
-            (0..ty).into_par_iter().map_init(init, match_row).collect()
+            (0..ty)
+                .into_par_iter()
+                .map_init(init, |scratch, tyi| {
+                    let mut positions = Vec::with_capacity(tx * self.k);
+                    self.match_row(&ctx, scratch, tyi, &mut positions);
+                    positions
+                })
+                .collect()
         };
         Matches {
-            k,
+            k: self.k,
             tiles: (ty, tx),
             positions: rows.concat(),
         }
     }
+
+    /// [`Matcher::match_frame_with_norms`] on the calling thread (tile rows in order, no rayon)
+    /// into `out`, with every buffer in `scratch`: the same matches, and no allocation once
+    /// `scratch` and `out` have grown to this frame size (FFT path included).
+    pub(crate) fn match_frame_into(
+        &self,
+        frame: &[f32],
+        norms: &[f32],
+        scratch: &mut MatchScratch,
+        out: &mut Matches,
+    ) {
+        let ew = self.extend_into(frame, &mut scratch.ext);
+        self.extend_into(norms, &mut scratch.norms_ext);
+        let ctx = self.row_context(frame, norms, &scratch.ext, ew, &scratch.norms_ext);
+        let (ty, tx) = (self.rows / self.block, self.cols / self.block);
+        // as fresh as the parallel path's per-job buffers
+        self.prepare_row_scratch(&mut scratch.row);
+        out.k = self.k;
+        out.tiles = (ty, tx);
+        out.positions.clear();
+        for tyi in 0..ty {
+            self.match_row(&ctx, &mut scratch.row, tyi, &mut out.positions);
+        }
+    }
+
+    /// The per-frame constants of [`Matcher::match_row`].
+    fn row_context<'a>(
+        &self,
+        frame: &'a [f32],
+        norms: &'a [f32],
+        ext: &'a [f32],
+        ew: usize,
+        norms_ext: &'a [f32],
+    ) -> RowContext<'a> {
+        let (w, k) = (self.cols, self.k);
+        let (my, mx) = self.win;
+        // bits of a column index (the frame holds fewer than 2^31 pixels, as the u32 keys assume)
+        let col_bits = usize::BITS - (w.max(2) - 1).leading_zeros();
+        RowContext {
+            frame,
+            norms,
+            ext,
+            ew,
+            norms_ext,
+            col_bits,
+            col_mask: (1u32 << col_bits) - 1,
+            keep: (k - 1).min(my * mx - 1),
+            centre: (my / 2) * mx + mx / 2,
+        }
+    }
+
+    /// Size the buffers of one tile row for this matcher; the distance buffers are zeroed, as
+    /// freshly allocated ones are.
+    fn prepare_row_scratch(&self, s: &mut RowScratch) {
+        let (my, mx) = self.win;
+        let n = self.block;
+        s.ip.clear();
+        s.ip.resize(my * mx, 0.0);
+        s.dist.clear();
+        s.dist.resize(my * mx, 0.0);
+        s.reference.clear();
+        s.reference.resize(n * n, 0.0);
+        s.keys.reserve(my * mx);
+        s.rowpos.reserve(my);
+        s.colpos.reserve(mx);
+        s.ds.reserve(my * mx);
+        s.sorted.reserve(my * mx);
+    }
+
+    /// Match the tiles of tile row `tyi`, appending their `k` positions each to `out`.
+    fn match_row(
+        &self,
+        ctx: &RowContext<'_>,
+        scratch: &mut RowScratch,
+        tyi: usize,
+        out: &mut Vec<(u32, u32)>,
+    ) {
+        let (h, w, n, k) = (self.rows, self.cols, self.block, self.k);
+        let tx = w / n;
+        let (my, mx) = self.win;
+        let RowContext {
+            frame,
+            norms,
+            ext,
+            ew,
+            norms_ext,
+            col_bits,
+            col_mask,
+            keep,
+            centre,
+        } = *ctx;
+        let RowScratch {
+            ip,
+            dist,
+            reference,
+            fft_buf,
+            keys,
+            short,
+            rowpos,
+            colpos,
+            ds,
+            sorted,
+        } = scratch;
+        for txi in 0..tx {
+            let (py, px) = (tyi * n, txi * n);
+            for a in 0..n {
+                reference[a * n..(a + 1) * n]
+                    .copy_from_slice(&frame[(py + a) * w + px..(py + a) * w + px + n]);
+            }
+            let nr = norms[py * w + px];
+            // candidate (i, j) of the window has its top-left at ext (py + i, px + j), which is
+            // frame pixel ((py + i − My/2) mod H, (px + j − Mx/2) mod W)
+            // positions are keyed as (row << col_bits) | col: the same order as the
+            // row-major index (col < 2^col_bits), decoded without a division
+            let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+            rowpos.clear();
+            let mut y = (py + h * 4 - my / 2) % h;
+            for _ in 0..my {
+                rowpos.push((y as u32) << col_bits);
+                y = wrap(y + 1, h);
+            }
+            colpos.clear();
+            let mut x = (px + w * 4 - mx / 2) % w;
+            for _ in 0..mx {
+                colpos.push(x as u32);
+                x = wrap(x + 1, w);
+            }
+            match &self.fft {
+                None => {
+                    direct_inner_products(reference, n, ext, ew, py, px, my, mx, ip);
+                    for i in 0..my {
+                        let nrow = &norms_ext[(py + i) * ew + px..][..mx];
+                        let drow = &mut dist[i * mx..(i + 1) * mx];
+                        for ((d, nc), p) in drow.iter_mut().zip(nrow).zip(&ip[i * mx..]) {
+                            *d = nr + nc - 2.0 * p;
+                        }
+                    }
+                }
+                Some(plan) => {
+                    let approx = fft_buf.correlate(plan, reference, n, ext, ew, py, px, my, mx);
+                    // approximate (f64) distances; then an exact recomputation, with the
+                    // arithmetic of the direct path, of every candidate within a safe margin
+                    // of the K-th smallest (the FFT error is far below the margin; f32
+                    // direct distances differ from the true ones by < 1e-5·(‖r‖² + ‖c‖²))
+                    let mut nmax = 0f32;
+                    ds.clear();
+                    for i in 0..my {
+                        let nrow = &norms_ext[(py + i) * ew + px..][..mx];
+                        for (j, &nc) in nrow.iter().enumerate() {
+                            nmax = nmax.max(nc);
+                            ds.push(nr as f64 + nc as f64 - 2.0 * approx[i * mx + j]);
+                        }
+                    }
+                    ds[centre] = f64::INFINITY;
+                    sorted.clear();
+                    sorted.extend_from_slice(ds);
+                    let limit = if keep > 0 {
+                        sorted.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
+                        sorted[keep - 1] + 1e-4 * (nr as f64 + nmax as f64) + 1e-30
+                    } else {
+                        f64::NEG_INFINITY
+                    };
+                    for (idx, d) in dist.iter_mut().enumerate() {
+                        *d = if ds[idx] <= limit {
+                            let (i, j) = (idx / mx, idx % mx);
+                            let dot = direct_dot(reference, n, ext, ew, py + i, px + j);
+                            nr + norms_ext[(py + i) * ew + px + j] - 2.0 * dot
+                        } else {
+                            f32::INFINITY
+                        };
+                    }
+                }
+            }
+            dist[centre] = f32::INFINITY;
+            select_nearest(dist, mx, centre, keep, rowpos, colpos, keys, short);
+            out.push((py as u32, px as u32));
+            for &kk in keys.iter() {
+                let pos = kk as u32;
+                out.push((pos >> col_bits, pos & col_mask));
+            }
+            // fewer candidates than K − 1 (tiny frames): pad with the reference
+            for _ in keys.len()..k - 1 {
+                out.push((py as u32, px as u32));
+            }
+        }
+    }
+}
+
+/// Per-frame constants of [`Matcher::match_row`]: the frame, its norms, both extended, and the
+/// position keys' layout.
+#[derive(Clone, Copy)]
+struct RowContext<'a> {
+    frame: &'a [f32],
+    norms: &'a [f32],
+    ext: &'a [f32],
+    ew: usize,
+    norms_ext: &'a [f32],
+    col_bits: u32,
+    col_mask: u32,
+    keep: usize,
+    centre: usize,
+}
+
+/// Every buffer of one frame's block matching on the calling thread
+/// ([`Matcher::match_frame_into`], [`Matcher::norm_map_into`]), reused from frame to frame.
+#[derive(Default)]
+pub(crate) struct MatchScratch {
+    ext: Vec<f32>,
+    norms_ext: Vec<f32>,
+    norm_rows: Vec<f32>,
+    norm_sq: Vec<f32>,
+    row: RowScratch,
+}
+
+impl std::fmt::Debug for MatchScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MatchScratch")
+            .field("ext", &self.ext.len())
+            .finish_non_exhaustive()
+    }
 }
 
 /// Per-tile-row buffers of [`Matcher::match_frame_with_norms`].
+#[derive(Default)]
 struct RowScratch {
     ip: Vec<f32>,
     dist: Vec<f32>,
@@ -349,6 +488,9 @@ struct RowScratch {
     short: Shortlist,
     rowpos: Vec<u32>,
     colpos: Vec<u32>,
+    /// Approximate distances of the FFT path, and their copy for the selection.
+    ds: Vec<f64>,
+    sorted: Vec<f64>,
 }
 
 /// `dst[i] = src[(start + i) mod src.len()]`, by segment copies.
@@ -766,6 +908,12 @@ struct Shortlist {
     pos: Vec<u32>,
 }
 
+impl Default for Shortlist {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl Shortlist {
     fn new() -> Self {
         Self {
@@ -1026,6 +1174,8 @@ struct FftBuffers {
     refb: Vec<Complex<f64>>,
     col: Vec<Complex<f64>>,
     out: Vec<f64>,
+    /// Scratch of the FFTs (`process_with_scratch`: what `process` allocates per call).
+    scratch: Vec<Complex<f64>>,
 }
 
 impl FftBuffers {
@@ -1087,13 +1237,19 @@ impl FftBuffers {
         } else {
             (&plan.inv_r, &plan.inv_c)
         };
-        row_fft.process(buf);
+        let need = row_fft
+            .get_inplace_scratch_len()
+            .max(col_fft.get_inplace_scratch_len());
+        if self.scratch.len() < need {
+            self.scratch.resize(need, Complex::new(0.0, 0.0));
+        }
+        row_fft.process_with_scratch(buf, &mut self.scratch);
         self.col.resize(ph, Complex::new(0.0, 0.0));
         for v in 0..pw {
             for u in 0..ph {
                 self.col[u] = buf[u * pw + v];
             }
-            col_fft.process(&mut self.col);
+            col_fft.process_with_scratch(&mut self.col, &mut self.scratch);
             for u in 0..ph {
                 buf[u * pw + v] = self.col[u];
             }

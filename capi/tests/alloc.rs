@@ -1,0 +1,214 @@
+//! After a warm-up call on a frame size, a `threads = 1` handle denoises further frames of that
+//! size through the C API without a single heap allocation (counted per thread by this test's
+//! own global allocator), for the configurations the header documents.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::ffi::CString;
+
+use tetrad::{TetradStatus, tetrad_denoise, tetrad_denoise_f64, tetrad_denoise_strided};
+
+/// The system allocator, counting the allocations (and reallocations) of each thread.
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count() {
+    // `try_with`: nothing to count during thread teardown
+    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
+// SAFETY: every method forwards to `System` with the caller's arguments.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        count();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made on this thread by `f`.
+fn allocations_of(f: impl FnOnce()) -> u64 {
+    let before = ALLOCATIONS.with(Cell::get);
+    f();
+    ALLOCATIONS.with(Cell::get) - before
+}
+
+/// A deterministic noisy four-pupil-like frame.
+fn frame(h: usize, w: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..h * w)
+        .map(|i| {
+            let (r, c) = ((i / w) as f32, (i % w) as f32);
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let noise = (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
+            let pupil = if ((r - h as f32 / 4.0).powi(2) + (c - w as f32 / 4.0).powi(2)) < 60.0 {
+                20.0
+            } else {
+                2.0
+            };
+            pupil + 6.0 * noise
+        })
+        .collect()
+}
+
+fn new_handle(toml: &str, threads: u32) -> *mut tetrad::TetradDenoiser {
+    let c = CString::new(toml).unwrap();
+    // SAFETY: a NUL-terminated string.
+    let h = unsafe { tetrad::tetrad_new(c.as_ptr(), threads) };
+    assert!(!h.is_null(), "config {toml:?}");
+    h
+}
+
+/// The configurations of the header's zero-allocation guarantee.
+const ZERO_ALLOCATION: &[&str] = &[
+    "sigma = 2.0",
+    "noise = \"gat\"",
+    "sigma = 2.0\nbasis = \"haar\"",
+    "sigma = 2.0\nbasis = \"bior4.4\"",
+    "sigma = 2.0\nbasis = \"dct\"",
+    "sigma = 1.5\nblock = 4\nlevels = 2\ncycle_spin = false\ngroup_size = 8",
+    "sigma = 2.0\nmatching = \"fft\"",
+    "sigma = 2.0\nalpha = 2.5\ntranslations = [0.0, 0.5]\nsine_window = false",
+];
+
+#[test]
+fn no_allocation_after_the_first_frame_of_a_size() {
+    for toml in ZERO_ALLOCATION {
+        let h = new_handle(toml, 1);
+        for (rows, cols) in [(48, 48), (37, 50), (48, 48)] {
+            let frames: Vec<Vec<f32>> = (0..6).map(|i| frame(rows, cols, i)).collect();
+            let mut out = vec![0f32; rows * cols];
+            let mut sigma = 0f32;
+            let run = |f: &[f32], out: &mut [f32], sigma: &mut f32| {
+                // SAFETY: buffers of rows × cols floats.
+                let s =
+                    unsafe { tetrad_denoise(h, f.as_ptr(), rows, cols, out.as_mut_ptr(), sigma) };
+                assert_eq!(s, TetradStatus::Ok);
+            };
+            // warm-up: buffers grow to this size
+            run(&frames[0], &mut out, &mut sigma);
+            let n = allocations_of(|| {
+                for f in &frames[1..] {
+                    run(f, &mut out, &mut sigma);
+                }
+            });
+            assert_eq!(
+                n, 0,
+                "{n} allocations in 5 frames of {rows}x{cols}, config {toml:?}"
+            );
+            assert!(out.iter().all(|v| v.is_finite()));
+        }
+        // SAFETY: a live handle.
+        unsafe { tetrad::tetrad_free(h) };
+    }
+}
+
+#[test]
+fn no_allocation_with_strides_or_doubles() {
+    let h = new_handle("sigma = 2.5", 1);
+    let (rows, cols, stride) = (48, 48, 64);
+    let f = frame(rows, cols, 3);
+    let mut padded = vec![0f32; rows * stride];
+    for r in 0..rows {
+        padded[r * stride..r * stride + cols].copy_from_slice(&f[r * cols..(r + 1) * cols]);
+    }
+    let mut out = vec![0f32; rows * stride];
+    let f64s: Vec<f64> = f.iter().map(|&v| f64::from(v)).collect();
+    let mut out64 = vec![0f64; rows * cols];
+    let mut sigma64 = 0f64;
+    let strided = |out: &mut [f32]| {
+        // SAFETY: (rows − 1)·stride + cols floats each.
+        let s = unsafe {
+            tetrad_denoise_strided(
+                h,
+                padded.as_ptr(),
+                rows,
+                cols,
+                stride,
+                out.as_mut_ptr(),
+                stride,
+                std::ptr::null_mut(),
+            )
+        };
+        assert_eq!(s, TetradStatus::Ok);
+    };
+    let doubles = |out: &mut [f64], sigma: &mut f64| {
+        // SAFETY: rows × cols doubles each.
+        let s =
+            unsafe { tetrad_denoise_f64(h, f64s.as_ptr(), rows, cols, out.as_mut_ptr(), sigma) };
+        assert_eq!(s, TetradStatus::Ok);
+    };
+    strided(&mut out);
+    doubles(&mut out64, &mut sigma64);
+    let n = allocations_of(|| {
+        for _ in 0..3 {
+            strided(&mut out);
+            doubles(&mut out64, &mut sigma64);
+        }
+    });
+    assert_eq!(n, 0);
+    assert_eq!(sigma64, 2.5);
+    for r in 0..rows {
+        for c in 0..cols {
+            assert_eq!(out[r * stride + c] as f64, out64[r * cols + c]);
+        }
+    }
+    // SAFETY: a live handle.
+    unsafe { tetrad::tetrad_free(h) };
+}
+
+/// Outside the guarantee the results are the same, with allocations per frame; printed for
+/// the record (`cargo test -- --nocapture`).
+#[test]
+fn allocations_outside_the_guarantee_are_reported() {
+    for (toml, threads) in [
+        ("", 1),
+        ("sigma = 2.0", 0),
+        ("sigma = 2.0", 2),
+        ("noise = \"map\"", 1),
+    ] {
+        let h = new_handle(toml, threads);
+        let f = frame(48, 48, 1);
+        let mut out = vec![0f32; 48 * 48];
+        let run = |out: &mut [f32]| {
+            // SAFETY: 48 × 48 floats each.
+            let s = unsafe {
+                tetrad_denoise(
+                    h,
+                    f.as_ptr(),
+                    48,
+                    48,
+                    out.as_mut_ptr(),
+                    std::ptr::null_mut(),
+                )
+            };
+            assert_eq!(s, TetradStatus::Ok);
+        };
+        run(&mut out);
+        let n = allocations_of(|| run(&mut out));
+        println!(
+            "config {toml:?}, threads {threads}: {n} allocations per frame on the calling \
+             thread (a pool's threads not counted)"
+        );
+        // SAFETY: a live handle.
+        unsafe { tetrad::tetrad_free(h) };
+    }
+}

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# C test of the tetrad C API, from a clean clone with a Rust toolchain and a C compiler:
+#   1. builds libtetrad.a (cargo build --release -p tetrad-capi),
+#   2. writes the expected output of the first frames of the shipped OOPAO stack with the Rust
+#      library (capi/examples/expected.rs, Denoiser::denoise: the parallel path of the CLI),
+#   3. compiles capi/tests/c/test_denoise.c against the static library and runs it: the
+#      frames and their sigma bit for bit through the C API, plus error cases.
+# Exits non-zero on any failure. Options by environment: CC (default cc, else gcc),
+# TETRAD_C_FRAMES (frames to check, default 5), CARGO_TARGET_DIR.
+set -euo pipefail
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../../.." && pwd)"
+cd "$root"
+frames="${TETRAD_C_FRAMES:-5}"
+input="data/oopao-vlt/frames_mag14_noisy_i8.npy"
+target="${CARGO_TARGET_DIR:-$root/target}"
+cc="${CC:-}"
+if [ -z "$cc" ]; then
+    if command -v cc >/dev/null 2>&1; then cc=cc; else cc=gcc; fi
+fi
+
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+
+cargo build --release -p tetrad-capi
+cargo run --release -q -p tetrad-capi --example expected -- \
+    "$input" "$frames" "$work/expected.npy" "$work/sigmas.npy"
+"$cc" -std=c11 -O2 -Wall -Wextra -Werror -I capi/include capi/tests/c/test_denoise.c \
+    "$target/release/libtetrad.a" -lm -lpthread -ldl -o "$work/test_denoise"
+"$work/test_denoise" "$input" "$work/expected.npy" "$work/sigmas.npy" "$frames"
