@@ -109,12 +109,13 @@ void tetrad_free(TetradDenoiser *handle);
 // same config, on any CPU and for any `threads`.
 //
 // **Allocations.** With `threads = 1`, after the first call on a frame size, further calls
-// on frames of that size make no heap allocation at all when the config has no per-frame
-// σ̂ estimator (`sigma` set, or `noise = "gat"`), `noise` is `global` or `gat`,
+// on frames of that size make no heap allocation at all when `noise` is `global` (with a
+// fixed `sigma` or any σ̂ estimator: `paper`, the default, `chen` or `mad`) or `gat`,
 // `pupils = "frame"`, the basis is a built-in one (`bior1.5`, `bior4.4`, `haar`, `dct`; not a
 // learned basis) and the α scheme is not a table by flux (a failing call allocates its error
-// message). Otherwise, and with `threads != 1` (rayon jobs, per-frame buffers), calls
-// allocate per frame; the results are the same.
+// message). Otherwise (the `map` and `fit` noise models, bad pixels, Hadamard pupils), and
+// with `threads != 1` (rayon jobs, per-frame buffers), calls allocate per frame; the results
+// are the same.
 //
 // # Safety
 // `handle` must be a live handle; `in` must point to `rows * cols` readable floats and `out`

@@ -1,6 +1,7 @@
 //! After a warm-up call on a frame size, a `threads = 1` handle denoises further frames of that
 //! size through the C API without a single heap allocation (counted per thread by this test's
-//! own global allocator), for the configurations the header documents.
+//! own global allocator), for the configurations the header documents: the default config (the
+//! `paper` σ̂ estimator on every frame) included.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -79,6 +80,13 @@ fn new_handle(toml: &str, threads: u32) -> *mut tetrad::TetradDenoiser {
 
 /// The configurations of the header's zero-allocation guarantee.
 const ZERO_ALLOCATION: &[&str] = &[
+    // the defaults: the `paper` σ̂ estimator per frame
+    "",
+    "estimator = \"chen\"",
+    "estimator = \"mad\"",
+    "estimator = \"paper\"\nbasis = \"haar\"\ncycle_spin = false",
+    "estimator = \"chen\"\nblock = 4\nlevels = 2\ngroup_size = 8",
+    "noise = \"global\"\nmatching = \"fft\"",
     "sigma = 2.0",
     "noise = \"gat\"",
     "sigma = 2.0\nbasis = \"haar\"",
@@ -175,12 +183,93 @@ fn no_allocation_with_strides_or_doubles() {
     unsafe { tetrad::tetrad_free(h) };
 }
 
+/// The default config (the `paper` σ̂ estimator on every frame) through the strided and the
+/// `double` entry points: no allocation after the warm-up, and the same bits (σ̂ included).
+#[test]
+fn no_allocation_with_the_default_estimator_strided_or_doubles() {
+    let h = new_handle("", 1);
+    let (rows, cols, stride) = (48, 48, 61);
+    let frames: Vec<Vec<f32>> = (0..4).map(|i| frame(rows, cols, 20 + i)).collect();
+    let padded: Vec<Vec<f32>> = frames
+        .iter()
+        .map(|f| {
+            let mut p = vec![f32::NAN; rows * stride];
+            for r in 0..rows {
+                p[r * stride..r * stride + cols].copy_from_slice(&f[r * cols..(r + 1) * cols]);
+            }
+            p
+        })
+        .collect();
+    let f64s: Vec<Vec<f64>> = frames
+        .iter()
+        .map(|f| f.iter().map(|&v| f64::from(v)).collect())
+        .collect();
+    let mut out = vec![0f32; rows * stride];
+    let mut out64 = vec![0f64; rows * cols];
+    let mut plain = vec![0f32; rows * cols];
+    let (mut sigma, mut sigma64, mut sigma_plain) = (0f32, 0f64, 0f32);
+    let mut run = |i: usize| {
+        // SAFETY: (rows − 1)·stride + cols floats, rows × cols doubles and floats.
+        let s = unsafe {
+            tetrad_denoise_strided(
+                h,
+                padded[i].as_ptr(),
+                rows,
+                cols,
+                stride,
+                out.as_mut_ptr(),
+                stride,
+                &mut sigma,
+            )
+        };
+        assert_eq!(s, TetradStatus::Ok);
+        // SAFETY: as above.
+        let s = unsafe {
+            tetrad_denoise_f64(
+                h,
+                f64s[i].as_ptr(),
+                rows,
+                cols,
+                out64.as_mut_ptr(),
+                &mut sigma64,
+            )
+        };
+        assert_eq!(s, TetradStatus::Ok);
+        // SAFETY: as above.
+        let s = unsafe {
+            tetrad_denoise(
+                h,
+                frames[i].as_ptr(),
+                rows,
+                cols,
+                plain.as_mut_ptr(),
+                &mut sigma_plain,
+            )
+        };
+        assert_eq!(s, TetradStatus::Ok);
+        assert_eq!(sigma.to_bits(), sigma_plain.to_bits());
+        assert_eq!(f64::from(sigma), sigma64);
+        for r in 0..rows {
+            for c in 0..cols {
+                let v = plain[r * cols + c];
+                assert_eq!(out[r * stride + c].to_bits(), v.to_bits());
+                assert_eq!(out64[r * cols + c], f64::from(v));
+            }
+        }
+    };
+    run(0);
+    let n = allocations_of(|| (1..4).for_each(&mut run));
+    assert_eq!(n, 0, "{n} allocations in 3 frames of each entry point");
+    // SAFETY: a live handle.
+    unsafe { tetrad::tetrad_free(h) };
+}
+
 /// Outside the guarantee the results are the same, with allocations per frame; printed for
 /// the record (`cargo test -- --nocapture`).
 #[test]
 fn allocations_outside_the_guarantee_are_reported() {
     for (toml, threads) in [
-        ("", 1),
+        ("", 0),
         ("sigma = 2.0", 0),
         ("sigma = 2.0", 2),
         ("noise = \"map\"", 1),

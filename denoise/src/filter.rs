@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 use tetrad_bases::{Basis, CoefficientNoise, VolumeShape, VolumeTransform};
-use tetrad_noise::{Gat, GatInverse, NoiseModel};
+use tetrad_noise::{Gat, GatInverse, NoiseModel, NoiseScratch};
 
 use crate::DenoiseError;
 use crate::alpha::{AlphaScheme, AlphaSchemeConfig, FrameContext, TableAxis};
@@ -85,6 +85,8 @@ pub struct Denoiser {
 struct Workspace {
     /// The GAT-stabilised frame (`gat` model), frame shape.
     stabilised: Vec<f32>,
+    /// The σ̂ estimator's buffers ([`NoiseModel::global_sigma_with`]).
+    noise: NoiseScratch,
     /// The padded frame and its block norms.
     padded: Vec<f32>,
     norms: Vec<f32>,
@@ -401,12 +403,14 @@ impl Denoiser {
     ///
     /// **Allocations.** After a first call on a frame size, later calls on frames of that size
     /// allocate nothing on the heap when: no bad-pixel map is set, `pupils = "frame"`, the noise
-    /// model is `global` with a fixed `sigma` (no per-frame estimator) or `gat`, the α scheme is
+    /// model is `global` with a fixed `sigma` or a built-in σ̂ estimator (`paper`, the default,
+    /// `chen`, `mad`, and any model whose [`NoiseModel::global_sigma_with`] allocates nothing:
+    /// its [`tetrad_noise::NoiseScratch`] is kept with the buffers) or `gat`, the α scheme is
     /// not a table by flux, and the basis is a built-in one (`bior1.5`, `bior4.4`, `haar`,
     /// `dct`; learned bases are not covered). Otherwise the result is the same but some steps
-    /// allocate per frame: the σ̂ estimator (`sigma` unset: the estimators of `tetrad_noise`
-    /// build temporary planes and matrices), the flux table's α list, and for the `map` and
-    /// `fit` models, bad pixels and the Hadamard channels the whole call goes through
+    /// allocate per frame: a plugged-in model without [`NoiseModel::global_sigma_with`] (its
+    /// [`NoiseModel::estimate`] map), the flux table's α list, and for the `map` and `fit`
+    /// models, bad pixels and the Hadamard channels the whole call goes through
     /// [`Denoiser::denoise`] and is copied into `out`.
     pub fn denoise_into(
         &self,
@@ -468,14 +472,20 @@ impl Denoiser {
         }
         let sigma = match self.fixed_sigma {
             Some(s) => s,
-            None => match self.frame_noise(frame, None)? {
-                FrameNoise::Uniform(s) => s,
-                // a plugged-in per-pixel model: the general path
-                noise @ FrameNoise::Map { .. } => {
-                    let outs = self.filter_checked(frame, (h0, w0), &noise, &[alpha])?;
-                    out.assign(&outs[0]);
-                    return Ok(noise.sigma());
-                }
+            None => match self.noise.global_sigma_with(frame, &mut ws.noise) {
+                // the σ̂ of `frame_noise` (the constant of the model's σ map), with reused
+                // buffers; a NaN σ̂ takes the general path as `FrameNoise::estimate` would
+                Some(Ok(s)) if !(s as f32).is_nan() => s as f32,
+                Some(Err(e)) => return Err(e.into()),
+                _ => match self.frame_noise(frame, None)? {
+                    FrameNoise::Uniform(s) => s,
+                    // a plugged-in per-pixel model: the general path
+                    noise @ FrameNoise::Map { .. } => {
+                        let outs = self.filter_checked(frame, (h0, w0), &noise, &[alpha])?;
+                        out.assign(&outs[0]);
+                        return Ok(noise.sigma());
+                    }
+                },
             },
         };
         self.filter_into(frame, sigma, alpha, clip, ws, out)?;

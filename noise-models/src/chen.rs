@@ -48,8 +48,9 @@
 
 use ndarray::ArrayView2;
 
+use crate::NoiseScratch;
 use crate::error::NoiseError;
-use crate::linalg::symmetric_eigenvalues_pair_in_place;
+use crate::linalg::{EigenScratch, symmetric_eigenvalues_pair_with};
 use crate::plane::{Plane, require_size};
 
 /// Default patch side of the Chen estimator.
@@ -69,9 +70,23 @@ pub const MAX_PATCH: usize = 32;
 /// [`NoiseError::NonFinite`] on a NaN/inf pixel, [`NoiseError::FrameTooSmall`] when the frame
 /// has fewer than `patch` rows or columns.
 pub fn chen_sigma(frame: ArrayView2<'_, f32>, patch: usize) -> Result<f64, NoiseError> {
+    chen_sigma_with(frame, patch, &mut NoiseScratch::default())
+}
+
+/// [`chen_sigma`] with the reusable buffers of `scratch`: the same σ, bit for bit, and no heap
+/// allocation once `scratch` has served a frame of this size and patch (and no larger one
+/// has shrunk it: buffers only grow).
+///
+/// # Errors
+/// As [`chen_sigma`].
+pub fn chen_sigma_with(
+    frame: ArrayView2<'_, f32>,
+    patch: usize,
+    scratch: &mut NoiseScratch,
+) -> Result<f64, NoiseError> {
     check_patch(patch)?;
-    let plane = Plane::from_frame(frame)?;
-    chen_sigma_plane(&plane, patch)
+    scratch.plane.fill_from_frame(frame)?;
+    chen_sigma_plane_with(&scratch.plane, patch, &mut scratch.chen)
 }
 
 pub(crate) fn check_patch(patch: usize) -> Result<(), NoiseError> {
@@ -84,14 +99,48 @@ pub(crate) fn check_patch(patch: usize) -> Result<(), NoiseError> {
     Ok(())
 }
 
-/// Chen's estimator on an already validated `f64` plane.
-pub(crate) fn chen_sigma_plane(plane: &Plane, patch: usize) -> Result<f64, NoiseError> {
+/// Every buffer of one Chen estimate, kept between estimates (contents are always overwritten
+/// or zeroed before use).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct ChenScratch {
+    lag_buffers: LagBuffers,
+    lags: Lags,
+    spectrum: SpectrumScratch,
+    /// Prefix sums of Chen's rule.
+    sums: Vec<f64>,
+}
+
+/// Chen's estimator on an already validated `f64` plane, with the buffers of `scratch`.
+pub(crate) fn chen_sigma_plane_with(
+    plane: &Plane,
+    patch: usize,
+    scratch: &mut ChenScratch,
+) -> Result<f64, NoiseError> {
     require_size(plane.rows, plane.cols, patch)?;
-    let eig = patch_spectrum(&Lags::of(plane, patch))?;
-    Ok(chen_rule(&eig).max(0.0).sqrt())
+    let ChenScratch {
+        lag_buffers,
+        lags,
+        spectrum,
+        sums,
+    } = scratch;
+    lags.fill(plane, patch, lag_buffers);
+    let eig = patch_spectrum_into(lags, spectrum)?;
+    Ok(chen_rule_with(eig, sums).max(0.0).sqrt())
+}
+
+/// The working buffers of [`Lags::fill`].
+#[derive(Clone, Debug, Default)]
+struct LagBuffers {
+    /// The mean-subtracted frame.
+    centred: Vec<f64>,
+    /// Its rows extended periodically.
+    ext: Vec<f64>,
+    /// The (row lag, block of shifts) jobs.
+    jobs: Vec<(usize, usize)>,
 }
 
 /// `R(u, v)/n` of the mean-subtracted frame for `u ∈ [0, p)`, `v ∈ [−(p−1), p−1]`.
+#[derive(Clone, Debug, Default)]
 struct Lags {
     p: usize,
     /// Row stride of `table` (`2p − 1` rounded up to whole `LAG_BLOCK`s).
@@ -101,7 +150,16 @@ struct Lags {
 }
 
 impl Lags {
+    #[cfg(test)]
     fn of(plane: &Plane, p: usize) -> Self {
+        let mut lags = Self::default();
+        lags.fill(plane, p, &mut LagBuffers::default());
+        lags
+    }
+
+    /// The lags of `plane` for `p × p` patches, into this table (buffers reused).
+    fn fill(&mut self, plane: &Plane, p: usize, buffers: &mut LagBuffers) {
+        let LagBuffers { centred, ext, jobs } = buffers;
         let (rows, cols) = (plane.rows, plane.cols);
         let n = rows * cols;
         let mean = plane.data.iter().sum::<f64>() / n as f64;
@@ -112,9 +170,10 @@ impl Lags {
         let halo = p - 1;
         let stride = (2 * p - 1).div_ceil(LAG_BLOCK) * LAG_BLOCK;
         let width = cols + stride - 1;
-        let mut centred = Vec::with_capacity(n);
+        centred.clear();
         centred.extend(plane.data.iter().map(|v| v - mean));
-        let mut ext = vec![0.0; rows * width];
+        ext.clear();
+        ext.resize(rows * width, 0.0);
         for r in 0..rows {
             let src = &centred[r * cols..(r + 1) * cols];
             let dst = &mut ext[r * width..(r + 1) * width];
@@ -138,10 +197,11 @@ impl Lags {
         // order, of the rounded products.
         const JOBS: usize = 4;
         let blocks = stride / LAG_BLOCK;
-        let jobs: Vec<(usize, usize)> = (0..p)
-            .flat_map(|u| (0..blocks).map(move |block| (u, block)))
-            .collect();
-        let mut table = vec![0.0; p * stride];
+        jobs.clear();
+        jobs.extend((0..p).flat_map(|u| (0..blocks).map(move |block| (u, block))));
+        let table = &mut self.table;
+        table.clear();
+        table.resize(p * stride, 0.0);
         for r in 0..rows {
             let a = &centred[r * cols..(r + 1) * cols];
             for chunk in jobs.chunks(JOBS) {
@@ -181,7 +241,8 @@ impl Lags {
         }
         let inv_n = 1.0 / n as f64;
         table.iter_mut().for_each(|v| *v *= inv_n);
-        Self { p, stride, table }
+        self.p = p;
+        self.stride = stride;
     }
 
     /// Covariance entry `C[i][j]` between patch offsets `i = a·p + b` and `j = c·p + e`:
@@ -213,15 +274,51 @@ impl Lags {
 /// `A[i][j] = C[i][j] − C[i][j']` (for odd `p²` the centre offset joins `S` with the coupling
 /// `√2·C[i][centre]`). Two half-size eigenproblems cost a quarter of the Householder work and
 /// half of the QR work of the full one.
+#[cfg(test)]
 fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
+    let mut scratch = SpectrumScratch::default();
+    patch_spectrum_into(lags, &mut scratch)?;
+    Ok(scratch.eig)
+}
+
+/// The buffers of [`patch_spectrum_into`].
+#[derive(Clone, Debug, Default)]
+struct SpectrumScratch {
+    /// The symmetric and antisymmetric blocks.
+    sym: Vec<f64>,
+    anti: Vec<f64>,
+    /// Patch offsets (row, col) of every index.
+    offsets: Vec<(usize, usize)>,
+    eigen: EigenScratch,
+    /// The spectrum, ascending.
+    eig: Vec<f64>,
+}
+
+/// [`patch_spectrum`] with the buffers of `scratch`; the spectrum is left in (and returned
+/// from) `scratch.eig`.
+fn patch_spectrum_into<'s>(
+    lags: &Lags,
+    scratch: &'s mut SpectrumScratch,
+) -> Result<&'s [f64], NoiseError> {
+    let SpectrumScratch {
+        sym,
+        anti,
+        offsets,
+        eigen,
+        eig,
+    } = scratch;
     let d = lags.p * lags.p;
     let h = d / 2;
     let centre = d % 2 == 1;
     let hs = h + usize::from(centre);
-    let mut sym = vec![0.0; hs * hs];
-    let mut anti = vec![0.0; h * h];
+    // zeroed: the upper triangles are never written (and must be finite)
+    sym.clear();
+    sym.resize(hs * hs, 0.0);
+    anti.clear();
+    anti.resize(h * h, 0.0);
     // patch offsets (row, col) of every index, without a division per entry
-    let offsets: Vec<(usize, usize)> = (0..d).map(|i| (i / lags.p, i % lags.p)).collect();
+    offsets.clear();
+    offsets.extend((0..d).map(|i| (i / lags.p, i % lags.p)));
     // Only the lower triangles are read by the eigenvalue routine.
     for i in 0..h {
         for j in 0..=i {
@@ -237,8 +334,11 @@ fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
         }
         sym[h * hs + h] = lags.cov(h, h);
     }
-    let (mut eig, anti_eig) = symmetric_eigenvalues_pair_in_place(&mut sym, hs, &mut anti, h)?;
-    eig.extend(anti_eig);
+    let (sym_eig, anti_eig) = symmetric_eigenvalues_pair_with(sym, hs, anti, h, eigen)?;
+    eig.clear();
+    eig.extend_from_slice(sym_eig);
+    eig.extend_from_slice(anti_eig);
+    // (a total order: the sorted sequence is unique, whatever the algorithm)
     eig.sort_unstable_by(f64::total_cmp);
     Ok(eig)
 }
@@ -247,9 +347,17 @@ fn patch_spectrum(lags: &Lags) -> Result<Vec<f64>, NoiseError> {
 /// eigenvalues for the largest `m` at which that mean is also their median (as many above as
 /// below). Returns 0 for an empty input.
 pub fn chen_rule(sorted_eigenvalues: &[f64]) -> f64 {
+    chen_rule_with(
+        sorted_eigenvalues,
+        &mut Vec::with_capacity(sorted_eigenvalues.len()),
+    )
+}
+
+/// [`chen_rule`] with `sums` as the buffer of its prefix sums.
+fn chen_rule_with(sorted_eigenvalues: &[f64], sums: &mut Vec<f64>) -> f64 {
     let e = sorted_eigenvalues;
     let mut prefix = 0.0;
-    let mut sums = Vec::with_capacity(e.len());
+    sums.clear();
     for &v in e {
         prefix += v;
         sums.push(prefix);

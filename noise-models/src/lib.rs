@@ -26,6 +26,10 @@
 //! their row and column, frames too small for an estimator are rejected, frames with negative
 //! values are valid and an all-zero frame gives `σ = 0`.
 //!
+//! For streams of frames, [`mad_sigma_with`], [`chen_sigma_with`], [`multilayer_sigma_with`]
+//! and [`NoiseModel::global_sigma_with`] take a caller-owned [`NoiseScratch`]: the same σ bit
+//! for bit, with no heap allocation per frame once the scratch has seen the frame size.
+//!
 //! [`EstimatorKind`] is the serde-friendly configuration enum (`"paper" | "chen" | "mad"`).
 
 #![warn(missing_docs)]
@@ -39,6 +43,7 @@ pub mod mad;
 pub mod map;
 pub mod multilayer;
 mod plane;
+mod scratch;
 
 use std::fmt;
 use std::str::FromStr;
@@ -46,13 +51,14 @@ use std::str::FromStr;
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
-pub use chen::chen_sigma;
+pub use chen::{chen_sigma, chen_sigma_with};
 pub use error::NoiseError;
 pub use fit::{PgFit, PoissonGaussianFit};
 pub use gat::{Gat, GatInverse};
-pub use mad::mad_sigma;
+pub use mad::{mad_sigma, mad_sigma_with};
 pub use map::{DetectorNoise, PhotonReadMap, rounded_normal_variance, smooth_masked};
-pub use multilayer::{MultilayerParams, MultilayerReport, multilayer_sigma};
+pub use multilayer::{MultilayerParams, MultilayerReport, multilayer_sigma, multilayer_sigma_with};
+pub use scratch::NoiseScratch;
 
 /// A per-frame noise estimator.
 pub trait NoiseModel: Send + Sync + fmt::Debug {
@@ -64,6 +70,22 @@ pub trait NoiseModel: Send + Sync + fmt::Debug {
     /// A [`NoiseError`] when the frame has a non-finite pixel, is too small for the estimator,
     /// or the model's parameters are invalid.
     fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError>;
+
+    /// For a global model: the σ of [`NoiseModel::estimate`] (its map holds `σ as f32` in
+    /// every pixel, and its errors are the same), computed with the reusable buffers of
+    /// `scratch` so that repeated frames of one size allocate nothing. `None` when the model
+    /// has no such path (the default: per-pixel models, or plugged-in ones that do not
+    /// provide it); callers then use [`NoiseModel::estimate`].
+    ///
+    /// The built-in [`Mad`], [`ChenPca`], [`Multilayer`] and [`FixedSigma`] provide it.
+    fn global_sigma_with(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        scratch: &mut NoiseScratch,
+    ) -> Option<Result<f64, NoiseError>> {
+        let _ = (frame, scratch);
+        None
+    }
 }
 
 /// σ per pixel (e-). Global estimators return a constant map.
@@ -116,6 +138,14 @@ impl NoiseModel for Mad {
     fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError> {
         Ok(uniform_for(&frame, mad_sigma(frame)?))
     }
+
+    fn global_sigma_with(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        scratch: &mut NoiseScratch,
+    ) -> Option<Result<f64, NoiseError>> {
+        Some(mad_sigma_with(frame, scratch))
+    }
 }
 
 /// Chen, Zhu & Heng patch-PCA estimator ([`chen_sigma`]). Name: `"chen"`.
@@ -141,6 +171,14 @@ impl NoiseModel for ChenPca {
     fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError> {
         Ok(uniform_for(&frame, chen_sigma(frame, self.patch)?))
     }
+
+    fn global_sigma_with(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        scratch: &mut NoiseScratch,
+    ) -> Option<Result<f64, NoiseError>> {
+        Some(chen_sigma_with(frame, self.patch, scratch))
+    }
 }
 
 /// The paper's multilayer wavelet + PCA estimator ([`multilayer_sigma`]). Name: `"paper"`.
@@ -158,6 +196,14 @@ impl NoiseModel for Multilayer {
     fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError> {
         let report = multilayer_sigma(frame, &self.params)?;
         Ok(uniform_for(&frame, report.sigma))
+    }
+
+    fn global_sigma_with(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        scratch: &mut NoiseScratch,
+    ) -> Option<Result<f64, NoiseError>> {
+        Some(multilayer_sigma_with(frame, &self.params, scratch))
     }
 }
 
@@ -193,12 +239,9 @@ impl FixedSigma {
     }
 }
 
-impl NoiseModel for FixedSigma {
-    fn name(&self) -> &str {
-        "fixed"
-    }
-
-    fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError> {
+impl FixedSigma {
+    /// The checks of [`NoiseModel::estimate`]: valid σ, finite pixels.
+    fn check(&self, frame: ArrayView2<'_, f32>) -> Result<(), NoiseError> {
         self.validate()?;
         for (row, line) in frame.outer_iter().enumerate() {
             if let Some(col) = line.iter().position(|v| !v.is_finite()) {
@@ -209,7 +252,26 @@ impl NoiseModel for FixedSigma {
                 });
             }
         }
+        Ok(())
+    }
+}
+
+impl NoiseModel for FixedSigma {
+    fn name(&self) -> &str {
+        "fixed"
+    }
+
+    fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError> {
+        self.check(frame)?;
         Ok(NoiseEstimate::uniform(frame.dim(), self.sigma))
+    }
+
+    fn global_sigma_with(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        _scratch: &mut NoiseScratch,
+    ) -> Option<Result<f64, NoiseError>> {
+        Some(self.check(frame).map(|()| f64::from(self.sigma)))
     }
 }
 

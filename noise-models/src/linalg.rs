@@ -75,14 +75,41 @@ fn check_square(matrix: &[f64], n: usize) -> Result<(), NoiseError> {
 /// # Errors
 /// [`NoiseError::InvalidParameter`] when `matrix.len() != n * n` or an entry is not finite.
 pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64>), NoiseError> {
+    let (mut diag, mut off) = (Vec::new(), Vec::new());
+    tridiagonalize_into(
+        matrix,
+        n,
+        &mut diag,
+        &mut off,
+        &mut Vec::new(),
+        &mut Vec::new(),
+    )?;
+    Ok((diag, off))
+}
+
+/// [`tridiagonalize`] into `diag` and `off`, with `v` and `w` as the reflector workspace: every
+/// buffer is reused (no allocation when its capacity suffices). Same arithmetic in the same
+/// order.
+fn tridiagonalize_into(
+    matrix: &mut [f64],
+    n: usize,
+    diag: &mut Vec<f64>,
+    off: &mut Vec<f64>,
+    v: &mut Vec<f64>,
+    w: &mut Vec<f64>,
+) -> Result<(), NoiseError> {
     check_square(matrix, n)?;
+    diag.clear();
+    off.clear();
     if n == 0 {
-        return Ok((Vec::new(), Vec::new()));
+        return Ok(());
     }
     // Only the lower triangle (j ≤ i) is read and updated from here on.
-    let mut off = vec![0.0; n - 1];
-    let mut v = vec![0.0; n];
-    let mut w = vec![0.0; n];
+    off.resize(n - 1, 0.0);
+    v.clear();
+    v.resize(n, 0.0);
+    w.clear();
+    w.resize(n, 0.0);
     for (k, off_k) in off.iter_mut().enumerate().take(n.saturating_sub(2)) {
         let m = n - k - 1;
         let base = (k + 1) * n + (k + 1);
@@ -141,8 +168,8 @@ pub fn tridiagonalize(matrix: &mut [f64], n: usize) -> Result<(Vec<f64>, Vec<f64
     if n >= 2 {
         off[n - 2] = matrix[(n - 1) * n + (n - 2)];
     }
-    let diag = (0..n).map(|k| matrix[k * n + k]).collect();
-    Ok((diag, off))
+    diag.extend((0..n).map(|k| matrix[k * n + k]));
+    Ok(())
 }
 
 /// Eigenvalues of the symmetric tridiagonal matrix with diagonal `diag` (length `n`) and
@@ -175,26 +202,63 @@ pub fn symmetric_eigenvalues_pair_in_place(
     b: &mut [f64],
     nb: usize,
 ) -> Result<(Vec<f64>, Vec<f64>), NoiseError> {
+    let mut scratch = EigenScratch::default();
+    symmetric_eigenvalues_pair_with(a, na, b, nb, &mut scratch)?;
+    let [da, db] = scratch.diag;
+    Ok((da, db))
+}
+
+/// Reusable buffers of [`symmetric_eigenvalues_pair_with`]: they grow to the largest problems
+/// seen and are then reused, so that repeated solves of the same sizes allocate nothing.
+#[derive(Clone, Debug, Default)]
+pub struct EigenScratch {
+    /// Diagonal (then eigenvalues) of each problem.
+    diag: [Vec<f64>; 2],
+    /// Off-diagonal of each problem.
+    off: [Vec<f64>; 2],
+    /// Householder vector and its image.
+    v: Vec<f64>,
+    w: Vec<f64>,
+}
+
+/// [`symmetric_eigenvalues_pair_in_place`] with the buffers of `scratch`: the two spectra,
+/// ascending, as slices into it (bit for bit the same numbers; no allocation once `scratch` has
+/// seen problems of these sizes).
+///
+/// # Errors
+/// As [`symmetric_eigenvalues`], for either matrix.
+pub fn symmetric_eigenvalues_pair_with<'s>(
+    a: &mut [f64],
+    na: usize,
+    b: &mut [f64],
+    nb: usize,
+    scratch: &'s mut EigenScratch,
+) -> Result<(&'s [f64], &'s [f64]), NoiseError> {
     check_square(a, na)?;
     check_square(b, nb)?;
-    let (mut da, mut oa) = tridiagonalize(a, na)?;
-    let (mut db, mut ob) = tridiagonalize(b, nb)?;
-    let sa = prepare_tridiagonal(&mut da, &mut oa)?;
-    let sb = prepare_tridiagonal(&mut db, &mut ob)?;
+    let EigenScratch {
+        diag: [da, db],
+        off: [oa, ob],
+        v,
+        w,
+    } = scratch;
+    tridiagonalize_into(a, na, da, oa, v, w)?;
+    tridiagonalize_into(b, nb, db, ob, v, w)?;
+    let sa = prepare_tridiagonal(da, oa)?;
+    let sb = prepare_tridiagonal(db, ob)?;
     match (sa, sb) {
         (Some(scale_a), Some(scale_b)) => {
-            let result =
-                root_free_ql_pair((&mut da, &mut oa[..na - 1]), (&mut db, &mut ob[..nb - 1]));
-            finish_tridiagonal(&mut da, &mut oa, scale_a, result)?;
-            finish_tridiagonal(&mut db, &mut ob, scale_b, Ok(()))?;
+            let result = root_free_ql_pair((da, &mut oa[..na - 1]), (db, &mut ob[..nb - 1]));
+            finish_tridiagonal(da, oa, scale_a, result)?;
+            finish_tridiagonal(db, ob, scale_b, Ok(()))?;
         }
         (Some(scale_a), None) => {
-            let result = root_free_ql(&mut da, &mut oa[..na - 1]);
-            finish_tridiagonal(&mut da, &mut oa, scale_a, result)?;
+            let result = root_free_ql(da, &mut oa[..na - 1]);
+            finish_tridiagonal(da, oa, scale_a, result)?;
         }
         (None, Some(scale_b)) => {
-            let result = root_free_ql(&mut db, &mut ob[..nb - 1]);
-            finish_tridiagonal(&mut db, &mut ob, scale_b, result)?;
+            let result = root_free_ql(db, &mut ob[..nb - 1]);
+            finish_tridiagonal(db, ob, scale_b, result)?;
         }
         (None, None) => {}
     }

@@ -20,8 +20,9 @@
 
 use ndarray::ArrayView2;
 
+use crate::NoiseScratch;
 use crate::error::NoiseError;
-use crate::plane::{haar_diagonal_of_frame, mad_of_band, require_size};
+use crate::plane::{haar_diagonal_of_frame_into, mad_of_band_in_place, require_size};
 
 /// Global noise σ (e-) of a frame by `median(|HH|)/0.6745` on one orthonormal Haar level.
 ///
@@ -29,8 +30,20 @@ use crate::plane::{haar_diagonal_of_frame, mad_of_band, require_size};
 /// [`NoiseError::FrameTooSmall`] for frames below 2×2, [`NoiseError::NonFinite`] on a NaN/inf
 /// pixel.
 pub fn mad_sigma(frame: ArrayView2<'_, f32>) -> Result<f64, NoiseError> {
+    mad_sigma_with(frame, &mut NoiseScratch::default())
+}
+
+/// [`mad_sigma`] with the reusable buffers of `scratch`: the same σ, bit for bit, and no heap
+/// allocation once `scratch` has served a frame of this size.
+///
+/// # Errors
+/// As [`mad_sigma`].
+pub fn mad_sigma_with(
+    frame: ArrayView2<'_, f32>,
+    scratch: &mut NoiseScratch,
+) -> Result<f64, NoiseError> {
     let (rows, cols) = frame.dim();
     require_size(rows, cols, 2)?;
-    let band = haar_diagonal_of_frame(frame)?;
-    Ok(mad_of_band(band))
+    haar_diagonal_of_frame_into(frame, &mut scratch.band)?;
+    Ok(mad_of_band_in_place(&mut scratch.band))
 }

@@ -37,9 +37,10 @@
 use ndarray::ArrayView2;
 use serde::{Deserialize, Serialize};
 
-use crate::chen::{DEFAULT_PATCH, check_patch, chen_sigma_plane};
+use crate::NoiseScratch;
+use crate::chen::{DEFAULT_PATCH, check_patch, chen_sigma_plane_with};
 use crate::error::NoiseError;
-use crate::plane::{MAD_CONSTANT, Plane, mad_of_band, require_size};
+use crate::plane::{MAD_CONSTANT, mad_of_band_in_place, require_size};
 
 /// Smallest layer (rows and columns) on which a Haar + PCA layer is still computed.
 pub const MIN_LAYER_SIZE: usize = 4;
@@ -105,26 +106,83 @@ pub fn multilayer_sigma(
     frame: ArrayView2<'_, f32>,
     params: &MultilayerParams,
 ) -> Result<MultilayerReport, NoiseError> {
+    let mut scratch = NoiseScratch::default();
+    let outcome = multilayer_run(frame, params, &mut scratch)?;
+    Ok(MultilayerReport {
+        sigma: outcome.sigma,
+        pca_per_layer: std::mem::take(&mut scratch.pca),
+        mad_per_layer: std::mem::take(&mut scratch.mad),
+        layers_kept: outcome.layers_kept,
+        fell_back_to_pca: outcome.fell_back_to_pca,
+    })
+}
+
+/// [`multilayer_sigma`]'s σ ([`MultilayerReport::sigma`]) with the reusable buffers of
+/// `scratch`: the same value, bit for bit, and no heap allocation once `scratch` has served a
+/// frame of this size with these parameters.
+///
+/// # Errors
+/// As [`multilayer_sigma`].
+pub fn multilayer_sigma_with(
+    frame: ArrayView2<'_, f32>,
+    params: &MultilayerParams,
+    scratch: &mut NoiseScratch,
+) -> Result<f64, NoiseError> {
+    Ok(multilayer_run(frame, params, scratch)?.sigma)
+}
+
+/// The scalar results of one multilayer estimate (the per-layer values are left in the
+/// scratch's `pca` and `mad`).
+struct Outcome {
+    sigma: f64,
+    layers_kept: usize,
+    fell_back_to_pca: bool,
+}
+
+/// The multilayer estimator on the buffers of `scratch`.
+fn multilayer_run(
+    frame: ArrayView2<'_, f32>,
+    params: &MultilayerParams,
+    scratch: &mut NoiseScratch,
+) -> Result<Outcome, NoiseError> {
     params.validate()?;
     let (rows, cols) = frame.dim();
     require_size(rows, cols, MIN_LAYER_SIZE)?;
-    let mut current = Plane::from_frame(frame)?;
+    let NoiseScratch {
+        plane,
+        next,
+        band,
+        chen,
+        pca: pca_per_layer,
+        mad: mad_per_layer,
+    } = scratch;
+    plane.fill_from_frame(frame)?;
 
-    let mut pca_per_layer = Vec::with_capacity(params.levels);
-    let mut mad_per_layer = Vec::with_capacity(params.levels);
-    for _ in 0..params.levels {
+    // (at most one layer per halving of the frame: no larger reservation is ever needed)
+    let layers = params.levels.min(usize::BITS as usize);
+    for per_layer in [&mut *pca_per_layer, &mut *mad_per_layer] {
+        per_layer.clear();
+        per_layer.reserve(layers);
+    }
+    for layer in 0..params.levels {
+        // the layers alternate between the two planes (which keep their buffers: `plane` the
+        // frame-sized one, as the other estimators expect)
+        let (current, next) = if layer % 2 == 0 {
+            (&*plane, &mut *next)
+        } else {
+            (&*next, &mut *plane)
+        };
         if current.rows < MIN_LAYER_SIZE || current.cols < MIN_LAYER_SIZE {
             break;
         }
         let side = current.rows.min(current.cols);
         let patch = params.patch.min((side / 6).max(2));
-        pca_per_layer.push(chen_sigma_plane(&current, patch)?);
-        let (approx, diag) = current.haar_level();
-        mad_per_layer.push(mad_of_band(diag));
-        current = approx;
+        pca_per_layer.push(chen_sigma_plane_with(current, patch, chen)?);
+        current.haar_level_into(next, band);
+        mad_per_layer.push(mad_of_band_in_place(band));
     }
 
-    let layers_kept = kept_layers(&mad_per_layer);
+    let layers_kept = kept_layers(mad_per_layer);
     let mean_sq = pca_per_layer[..layers_kept]
         .iter()
         .map(|p| p * p)
@@ -136,10 +194,8 @@ pub fn multilayer_sigma(
         sigma = pca_per_layer[0];
         fell_back_to_pca = true;
     }
-    Ok(MultilayerReport {
+    Ok(Outcome {
         sigma,
-        pca_per_layer,
-        mad_per_layer,
         layers_kept,
         fell_back_to_pca,
     })

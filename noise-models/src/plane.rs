@@ -8,7 +8,7 @@ use crate::error::NoiseError;
 pub(crate) const MAD_CONSTANT: f64 = 0.6745;
 
 /// A dense row-major `f64` image.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub(crate) struct Plane {
     pub(crate) rows: usize,
     pub(crate) cols: usize,
@@ -17,9 +17,22 @@ pub(crate) struct Plane {
 
 impl Plane {
     /// Copy a frame into a contiguous `f64` buffer, rejecting non-finite pixels.
+    #[cfg(test)]
     pub(crate) fn from_frame(frame: ArrayView2<'_, f32>) -> Result<Self, NoiseError> {
+        let mut plane = Self::default();
+        plane.fill_from_frame(frame)?;
+        Ok(plane)
+    }
+
+    /// [`Plane::from_frame`] into this plane, reusing its buffer (no allocation when its
+    /// capacity suffices). On an error the contents are unspecified.
+    pub(crate) fn fill_from_frame(&mut self, frame: ArrayView2<'_, f32>) -> Result<(), NoiseError> {
         let (rows, cols) = frame.dim();
-        let mut data = Vec::with_capacity(rows * cols);
+        self.rows = rows;
+        self.cols = cols;
+        let data = &mut self.data;
+        data.clear();
+        data.reserve(rows * cols);
         for (row, line) in frame.outer_iter().enumerate() {
             for (col, &value) in line.iter().enumerate() {
                 if !value.is_finite() {
@@ -28,7 +41,7 @@ impl Plane {
                 data.push(f64::from(value));
             }
         }
-        Ok(Self { rows, cols, data })
+        Ok(())
     }
 
     /// Row `r` as a slice.
@@ -43,29 +56,35 @@ impl Plane {
     /// approximation `(a + b + c + d) / 2` as a new plane and the diagonal detail band
     /// `(a − b − c + d) / 2` as a flat vector. Both bands keep the white-noise σ of the input.
     /// Needs at least 2×2 pixels (checked by the callers).
+    #[cfg(test)]
     pub(crate) fn haar_level(&self) -> (Plane, Vec<f64>) {
+        let mut approx = Plane::default();
+        let mut diag = Vec::new();
+        self.haar_level_into(&mut approx, &mut diag);
+        (approx, diag)
+    }
+
+    /// [`Plane::haar_level`] into `approx` and `diag`, reusing their buffers.
+    pub(crate) fn haar_level_into(&self, approx: &mut Plane, diag: &mut Vec<f64>) {
         let rows = self.rows / 2;
         let cols = self.cols / 2;
-        let mut approx = Vec::with_capacity(rows * cols);
-        let mut diag = Vec::with_capacity(rows * cols);
+        approx.rows = rows;
+        approx.cols = cols;
+        let out = &mut approx.data;
+        out.clear();
+        out.reserve(rows * cols);
+        diag.clear();
+        diag.reserve(rows * cols);
         for r in 0..rows {
             let top = self.row(2 * r);
             let bottom = self.row(2 * r + 1);
             // `chunks_exact(2)` drops an odd last column.
             for (t, b) in top.chunks_exact(2).zip(bottom.chunks_exact(2)) {
                 let (a, bb, c, d) = (t[0], t[1], b[0], b[1]);
-                approx.push(0.5 * (a + bb + c + d));
+                out.push(0.5 * (a + bb + c + d));
                 diag.push(0.5 * (a - bb - c + d));
             }
         }
-        (
-            Plane {
-                rows,
-                cols,
-                data: approx,
-            },
-            diag,
-        )
     }
 }
 
@@ -73,7 +92,19 @@ impl Plane {
 ///
 /// Validates every pixel that enters the band *and* the dropped odd row/column, so that a
 /// non-finite pixel anywhere is reported with its position.
+#[cfg(test)]
 pub(crate) fn haar_diagonal_of_frame(frame: ArrayView2<'_, f32>) -> Result<Vec<f64>, NoiseError> {
+    let mut diag = Vec::new();
+    haar_diagonal_of_frame_into(frame, &mut diag)?;
+    Ok(diag)
+}
+
+/// [`haar_diagonal_of_frame`] into `diag`, reusing its buffer (contents unspecified on an
+/// error).
+pub(crate) fn haar_diagonal_of_frame_into(
+    frame: ArrayView2<'_, f32>,
+    diag: &mut Vec<f64>,
+) -> Result<(), NoiseError> {
     let (rows, cols) = frame.dim();
     for (row, line) in frame.outer_iter().enumerate() {
         for (col, &value) in line.iter().enumerate() {
@@ -83,7 +114,8 @@ pub(crate) fn haar_diagonal_of_frame(frame: ArrayView2<'_, f32>) -> Result<Vec<f
         }
     }
     let (hr, hc) = (rows / 2, cols / 2);
-    let mut diag = Vec::with_capacity(hr * hc);
+    diag.clear();
+    diag.reserve(hr * hc);
     for r in 0..hr {
         let top = frame.row(2 * r);
         let bottom = frame.row(2 * r + 1);
@@ -95,15 +127,16 @@ pub(crate) fn haar_diagonal_of_frame(frame: ArrayView2<'_, f32>) -> Result<Vec<f
             diag.push(0.5 * (a - b - cc + d));
         }
     }
-    Ok(diag)
+    Ok(())
 }
 
-/// `median(|x|) / 0.6745` of a detail band, consuming the buffer. Empty input gives 0.
-pub(crate) fn mad_of_band(mut band: Vec<f64>) -> f64 {
-    for v in &mut band {
+/// `median(|x|) / 0.6745` of a detail band, which it overwrites (absolute values, reordered).
+/// Empty input gives 0.
+pub(crate) fn mad_of_band_in_place(band: &mut [f64]) -> f64 {
+    for v in band.iter_mut() {
         *v = v.abs();
     }
-    median_in_place(&mut band) / MAD_CONSTANT
+    median_in_place(band) / MAD_CONSTANT
 }
 
 /// Median (mean of the two central values for even lengths); 0 for an empty slice.
