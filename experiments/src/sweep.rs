@@ -220,6 +220,13 @@ pub struct Point {
     pub spec: Option<RunSpec>,
 }
 
+/// Most points a grid may expand to ([`Grid::point_count`]). Every point is a closed-loop run
+/// (seconds to minutes each; the paper's grids have ≤ 120 points), so more is a mistake in the
+/// file — three 100-value ranges make 10⁶ points — and expanding it would hold every point's
+/// resolved configs (a few KiB each) in memory at once. A grid beyond this is an error naming
+/// the grid; split it into several grids.
+pub const MAX_POINTS: usize = 10_000;
+
 const TOP_KEYS: [&str; 10] = [
     "name",
     "description",
@@ -411,7 +418,7 @@ impl Grid {
                 "the denoiser is a processor key".into(),
             ));
         }
-        Ok(Grid {
+        let grid = Grid {
             name,
             description,
             scale: scale.to_string(),
@@ -424,7 +431,45 @@ impl Grid {
             record,
             source: source.to_string(),
             text: text.to_string(),
-        })
+        };
+        grid.point_count()?;
+        Ok(grid)
+    }
+
+    /// The number of points (axis values × processors × controllers × seeds); an error naming
+    /// the grid when it exceeds [`MAX_POINTS`] (checked before anything is expanded).
+    pub fn point_count(&self) -> Result<usize, SweepError> {
+        let factors: Vec<usize> = self
+            .axes
+            .iter()
+            .map(|a| a.values.len())
+            .chain([
+                self.processors.len(),
+                self.controllers.len(),
+                self.seeds.len(),
+            ])
+            .collect();
+        let n = factors
+            .iter()
+            .try_fold(1usize, |acc, &k| acc.checked_mul(k));
+        match n {
+            Some(n) if n <= MAX_POINTS => Ok(n),
+            _ => Err(SweepError::Key {
+                file: self.source.clone(),
+                key: "axes".into(),
+                message: format!(
+                    "grid '{}' expands to {} points (axes × processors × controllers × seeds = {}), \
+                     more than the limit of {MAX_POINTS}: split it into several grids",
+                    self.name,
+                    n.map_or_else(|| "too many".to_string(), |n| n.to_string()),
+                    factors
+                        .iter()
+                        .map(|k| k.to_string())
+                        .collect::<Vec<_>>()
+                        .join(" × ")
+                ),
+            }),
+        }
     }
 
     /// Read and parse a grid file.
@@ -448,6 +493,7 @@ impl Grid {
             key: key.to_string(),
             message,
         };
+        self.point_count()?;
         let base = load_config(&self.preset, None).map_err(|e| kerr("preset", e.to_string()))?;
         let base_loop = toml::Table::try_from(&base).map_err(|e| kerr("preset", e.to_string()))?;
         // Check every key once against the base configs, so that errors name the key.
@@ -657,10 +703,16 @@ fn expand_values(v: &toml::Value) -> Result<Vec<toml::Value>, String> {
             if to < from {
                 return Err(format!("empty range: to ({to}) < from ({from})"));
             }
-            let n = ((to - from) / step + 1e-9).floor() as usize + 1;
-            if n > 100_000 {
-                return Err(format!("range of {n} values is too long"));
+            // counted in f64 first: a span of ±1e308 or a tiny step gives ∞ (or more values
+            // than usize holds), which must be "too long", not wrap around to an empty range
+            let steps = ((to - from) / step + 1e-9).floor();
+            if steps.is_nan() || steps >= 100_000.0 {
+                return Err(format!(
+                    "range of {} values is too long (at most 100000)",
+                    steps + 1.0
+                ));
             }
+            let n = steps as usize + 1;
             let ints = fi && ti && si;
             Ok((0..n)
                 .map(|i| {

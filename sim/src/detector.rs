@@ -139,7 +139,7 @@ pub(crate) fn validate(cfg: &DetectorConfig, pixels: usize) -> Result<(), (Strin
             format!("must be in 1..=32, got {}", cfg.adc_bits),
         ));
     }
-    if cfg.hot_pixels + cfg.dead_pixels > pixels {
+    if cfg.hot_pixels.saturating_add(cfg.dead_pixels) > pixels {
         return Err((
             "detector.hot_pixels".into(),
             format!(

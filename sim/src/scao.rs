@@ -480,70 +480,7 @@ impl System {
                 reason,
             })
         };
-        if tel.resolution == 0 || config.pyramid.fft_size < tel.resolution {
-            return bad(
-                "pyramid.fft_size",
-                "must be at least telescope.resolution".into(),
-            );
-        }
-        if config.pyramid.binning == 0
-            || !config
-                .pyramid
-                .fft_size
-                .is_multiple_of(config.pyramid.binning)
-        {
-            return bad("pyramid.binning", "must divide pyramid.fft_size".into());
-        }
-        if config.control.delay == 0 {
-            return bad("control.delay", "must be ≥ 1".into());
-        }
-        if config.run.iterations == 0 || config.run.discard >= config.run.iterations {
-            return bad(
-                "run.discard",
-                format!(
-                    "must be smaller than run.iterations ({} ≥ {})",
-                    config.run.discard, config.run.iterations
-                ),
-            );
-        }
-        let positive = [
-            ("telescope.diameter", tel.diameter),
-            ("telescope.frequency", tel.frequency),
-            ("atmosphere.r0", config.atmosphere.r0),
-            ("atmosphere.l0", config.atmosphere.l0),
-            ("photometry.wavelength", config.photometry.wavelength),
-            ("science.wavelength", config.science.wavelength),
-            ("control.push_pull", config.control.push_pull),
-        ];
-        for (key, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(key, format!("must be finite and > 0, got {v}"));
-            }
-        }
-        if !config.run.magnitude.is_finite() {
-            return bad("run.magnitude", "must be finite".into());
-        }
-        if !(config.detector.ron.is_finite() && config.detector.ron >= 0.0) {
-            return bad(
-                "detector.ron",
-                format!("must be finite and ≥ 0, got {}", config.detector.ron),
-            );
-        }
-        if let Err((key, reason)) = crate::detector::validate(&config.detector, usize::MAX) {
-            return bad(&key, reason);
-        }
-        if config.atmosphere.screen_pixels < tel.resolution {
-            return bad(
-                "atmosphere.screen_pixels",
-                "must be at least telescope.resolution".into(),
-            );
-        }
-        if !(0.0..1.0).contains(&config.dm.coupling) || config.dm.coupling == 0.0 {
-            return bad(
-                "dm.coupling",
-                format!("must be in (0, 1), got {}", config.dm.coupling),
-            );
-        }
+        config.validate()?;
         let pyramid = Pyramid::new(&config.pyramid, tel, config.photometry.wavelength);
         let dm = Dm::new(&config.dm, tel);
         let (m2c, n_avail) = match &config.control.modal_basis {
@@ -570,9 +507,6 @@ impl System {
         }
         // valid pixels: the 4-pupil sum of a frame at large modulation, above a light ratio
         let d = pyramid.detector_size();
-        if let Err((key, reason)) = crate::detector::validate(&config.detector, d * d) {
-            return bad(&key, reason);
-        }
         let res = tel.resolution;
         let flat = vec![0.0; res * res];
         let big = Pyramid::new(
@@ -590,15 +524,6 @@ impl System {
             config.pyramid.face_shift,
             config.pyramid.binning,
         );
-        if shift > n_fft / 2
-            || (n_fft / 2 - shift) / bin < p / 2
-            || (n_fft / 2 + shift) / bin + p / 2 > d
-        {
-            return bad(
-                "pyramid.face_shift",
-                "pupil images do not fit the detector".into(),
-            );
-        }
         let starts = (
             (n_fft / 2 - shift) / bin - p / 2,
             (n_fft / 2 + shift) / bin - p / 2,
@@ -1148,6 +1073,96 @@ pub fn preset(name: &str) -> Option<&'static str> {
 }
 
 impl ScaoConfig {
+    /// Check the configuration without building anything: the checks [`System::new`] makes
+    /// before it plans the sensor, the DM and the atmosphere (which allocate per the config);
+    /// the error names the key. Parsing ([`ScaoConfig::from_toml_str`]) only checks the
+    /// structure, so call this before relying on the values.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |key: &str, reason: String| {
+            Err(SimError::Config {
+                key: key.into(),
+                reason,
+            })
+        };
+        if self.telescope.resolution == 0 || self.pyramid.fft_size < self.telescope.resolution {
+            return bad(
+                "pyramid.fft_size",
+                "must be at least telescope.resolution".into(),
+            );
+        }
+        if self.pyramid.binning == 0 || !self.pyramid.fft_size.is_multiple_of(self.pyramid.binning)
+        {
+            return bad("pyramid.binning", "must divide pyramid.fft_size".into());
+        }
+        if self.control.delay == 0 {
+            return bad("control.delay", "must be ≥ 1".into());
+        }
+        if self.run.iterations == 0 || self.run.discard >= self.run.iterations {
+            return bad(
+                "run.discard",
+                format!(
+                    "must be smaller than run.iterations ({} ≥ {})",
+                    self.run.discard, self.run.iterations
+                ),
+            );
+        }
+        let positive = [
+            ("telescope.diameter", self.telescope.diameter),
+            ("telescope.frequency", self.telescope.frequency),
+            ("atmosphere.r0", self.atmosphere.r0),
+            ("atmosphere.l0", self.atmosphere.l0),
+            ("photometry.wavelength", self.photometry.wavelength),
+            ("science.wavelength", self.science.wavelength),
+            ("control.push_pull", self.control.push_pull),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, format!("must be finite and > 0, got {v}"));
+            }
+        }
+        if !self.run.magnitude.is_finite() {
+            return bad("run.magnitude", "must be finite".into());
+        }
+        if !(self.detector.ron.is_finite() && self.detector.ron >= 0.0) {
+            return bad(
+                "detector.ron",
+                format!("must be finite and ≥ 0, got {}", self.detector.ron),
+            );
+        }
+        if self.atmosphere.screen_pixels < self.telescope.resolution {
+            return bad(
+                "atmosphere.screen_pixels",
+                "must be at least telescope.resolution".into(),
+            );
+        }
+        if !(0.0..1.0).contains(&self.dm.coupling) || self.dm.coupling == 0.0 {
+            return bad(
+                "dm.coupling",
+                format!("must be in (0, 1), got {}", self.dm.coupling),
+            );
+        }
+        // the pupil images must fit the detector (`fft_size / binning` pixels across)
+        let (n_fft, shift, bin) = (
+            self.pyramid.fft_size,
+            self.pyramid.face_shift,
+            self.pyramid.binning,
+        );
+        let (d, p) = (n_fft / bin, self.telescope.resolution / bin);
+        if let Err((key, reason)) = crate::detector::validate(&self.detector, d.saturating_mul(d)) {
+            return bad(&key, reason);
+        }
+        if shift > n_fft / 2
+            || (n_fft / 2 - shift) / bin < p / 2
+            || (n_fft / 2 + shift) / bin + p / 2 > d
+        {
+            return bad(
+                "pyramid.face_shift",
+                "pupil images do not fit the detector".into(),
+            );
+        }
+        Ok(())
+    }
+
     /// Parse a TOML configuration (unknown keys are errors naming the key).
     pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
         toml::from_str(text).map_err(|e| SimError::Config {

@@ -214,9 +214,13 @@ impl LearnedBasis {
         }
         let n2 = n * n;
         let atoms_arr = get("atoms")?;
-        if atoms_arr.shape.len() != 3 || atoms_arr.shape[2] != n2 || atoms_arr.shape[0] == 0 {
+        if atoms_arr.shape.len() != 3
+            || atoms_arr.shape[2] != n2
+            || atoms_arr.shape[0] == 0
+            || atoms_arr.shape[1] == 0
+        {
             return Err(bad(format!(
-                "atoms has shape {:?}, expected [classes, atoms, {n2}] for block {n}",
+                "atoms has shape {:?}, expected [classes ≥ 1, atoms ≥ 1, {n2}] for block {n}",
                 atoms_arr.shape
             )));
         }
@@ -252,6 +256,15 @@ impl LearnedBasis {
             }
             None => vec![vec![0.0; n_atoms]; classes],
         };
+        if let Some((c, i)) = energy
+            .iter()
+            .enumerate()
+            .find_map(|(c, e)| e.iter().position(|v| !v.is_finite()).map(|i| (c, i)))
+        {
+            return Err(bad(format!(
+                "energy of atom {i} of class {c} is not finite"
+            )));
+        }
         let lb = LearnedBasis {
             metadata,
             keys,

@@ -200,11 +200,15 @@ impl NpyArray {
             "|u1" | "<u1" => 1,
             other => return Err(bad(format!("unsupported dtype '{other}'"))),
         };
-        if body.len() != n * size {
+        // checked: a shape whose byte count wraps around (e.g. 2^62 f4 values = 2^64 bytes)
+        // must not pass for an empty array
+        let expected = n
+            .checked_mul(size)
+            .ok_or_else(|| bad(format!("shape {shape:?} overflows")))?;
+        if body.len() != expected {
             return Err(bad(format!(
-                "holds {} bytes of data for shape {shape:?} ({} expected): truncated or corrupt",
+                "holds {} bytes of data for shape {shape:?} ({expected} expected): truncated or corrupt",
                 body.len(),
-                n * size
             )));
         }
         let data = match descr {
@@ -322,6 +326,10 @@ pub fn read_npz(bytes: &[u8]) -> Result<BTreeMap<String, NpyArray>, BasisError> 
     let entries = u16_at(eocd + 10)?;
     let mut p = u32_at(eocd + 16)?;
     let mut out = BTreeMap::new();
+    // bytes of member data read so far: members may not overlap, so their sum cannot exceed
+    // the archive (central entries pointing at one member under many names would otherwise
+    // make a small file decode to many copies of it)
+    let mut member_bytes = 0usize;
     for _ in 0..entries {
         if u32_at(p)? != 0x0201_4b50 {
             return Err(bad("corrupt central directory"));
@@ -356,7 +364,18 @@ pub fn read_npz(bytes: &[u8]) -> Result<BTreeMap<String, NpyArray>, BasisError> 
                 "member {name} fails its CRC check (corrupt file)"
             )));
         }
+        member_bytes = member_bytes.saturating_add(30 + csize);
+        if member_bytes > bytes.len() {
+            return Err(BasisError::File(format!(
+                "member {name} overlaps another member (the members hold more bytes than the archive)"
+            )));
+        }
         let key = name.strip_suffix(".npy").unwrap_or(&name).to_string();
+        if out.contains_key(&key) {
+            return Err(BasisError::File(format!(
+                "member {name} appears twice in the archive"
+            )));
+        }
         let arr = NpyArray::from_npy(body, &name)?;
         out.insert(key, arr);
     }
