@@ -7,17 +7,22 @@
 //!    boundaries) is tiled by non-overlapping N×N reference blocks; for each, the K − 1 nearest
 //!    blocks in an M_loc × M_loc window (squared Euclidean distance from a norm map and
 //!    inner products, direct or by FFT) join it, the reference first.
-//! 2. **Volume**: a frame-sized volume of depth K; slice 0 is the frame, slice k holds the k-th
-//!    match of every tile at that tile's position.
+//! 2. **Volume** (`filter/assembly.rs`, with the frame's mirror padding): a frame-sized volume
+//!    of depth K; slice 0 is the frame, slice k holds the k-th match of every tile at that
+//!    tile's position.
 //! 3. **One 3D transform** of the whole volume through the [`tetrad_bases::Basis`] plug point
 //!    (default bior1.5 × Haar, 3 levels), hard threshold at α·σ̂·(subband noise gain), the
-//!    approximation band untouched, inverse transform.
-//! 4. **Cycle spinning**: a second pass on the volume shifted by (1, 1, 1), un-shifted and
-//!    averaged; then clip to ≥ 0 (switchable).
-//! 5. **Aggregation**: each group's blocks are added back at their matched positions with weight
-//!    1/(TV₃D(group) + ε) times a separable sine window.
-//! 6. **Translations** 0, N/4, N/2 of the frame (in parallel); numerators and weights are summed
-//!    over translations, then divided.
+//!    approximation band untouched, inverse transform (the threshold is
+//!    [`tetrad_bases::VolumeTransform::shrink`]; the filter's side is in `filter/shrinkage.rs`).
+//! 4. **Cycle spinning** (`filter/shrinkage.rs`): a second pass on the volume shifted by
+//!    (1, 1, 1), un-shifted and averaged; then clip to ≥ 0 (switchable).
+//! 5. **Aggregation** (`filter/aggregation.rs`): each group's blocks are added back at their
+//!    matched positions with weight 1/(TV₃D(group) + ε) times a separable sine window.
+//! 6. **Translations** (`filter/translations.rs`) 0, N/4, N/2 of the frame (in parallel);
+//!    numerators and weights are summed over translations, then divided.
+//!
+//! [`Denoiser`] and its results (`filter.rs`) run these stages on each frame, with the noise
+//! model, the bad pixels and the α scheme below.
 //!
 //! ## Noise models (`noise` key)
 //!
