@@ -3,6 +3,8 @@
 //! own global allocator), for the configurations the header documents: the default config (the
 //! `paper` σ̂ estimator on every frame) included.
 
+mod common;
+use common::frame;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::ffi::CString;
@@ -48,26 +50,6 @@ fn allocations_of(f: impl FnOnce()) -> u64 {
     let before = ALLOCATIONS.with(Cell::get);
     f();
     ALLOCATIONS.with(Cell::get) - before
-}
-
-/// A deterministic noisy four-pupil-like frame.
-fn frame(h: usize, w: usize, seed: u64) -> Vec<f32> {
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..h * w)
-        .map(|i| {
-            let (r, c) = ((i / w) as f32, (i % w) as f32);
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let noise = (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
-            let pupil = if ((r - h as f32 / 4.0).powi(2) + (c - w as f32 / 4.0).powi(2)) < 60.0 {
-                20.0
-            } else {
-                2.0
-            };
-            pupil + 6.0 * noise
-        })
-        .collect()
 }
 
 fn new_handle(toml: &str, threads: u32) -> *mut tetrad::TetradDenoiser {

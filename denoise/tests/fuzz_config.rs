@@ -35,7 +35,7 @@ mod fuzz_support;
 use std::path::Path;
 use std::time::Instant;
 
-use fuzz_support::{Counting, Report, measure, mutate_toml, text};
+use fuzz_support::{Counting, Report, measure, text, toml_case};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use tetrad_bases::BasisSpec;
@@ -212,14 +212,7 @@ fn filter_config_reader_survives_mutated_and_random_texts() {
     let mut report = Report::new("DenoiseConfig::from_toml_str + Denoiser::new");
     let mut built = 0u64;
     for case in 0..CASES {
-        let input = if case == 0 {
-            big.clone()
-        } else if (case as usize) <= seeds.len() {
-            seeds[case as usize - 1].clone()
-        } else {
-            let seed = &seeds[rng.random_range(0..seeds.len())];
-            mutate_toml(&mut rng, seed, &extra)
-        };
+        let input = toml_case(&mut rng, case, std::slice::from_ref(&big), &seeds, &extra);
         let m = measure(case, input.as_bytes(), || {
             let cfg = match DenoiseConfig::from_toml_str(&input) {
                 Ok(c) => c,

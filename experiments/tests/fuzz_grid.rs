@@ -26,7 +26,7 @@ use std::time::Instant;
 #[path = "../../bases/tests/fuzz_support/mod.rs"]
 mod fuzz_support;
 
-use fuzz_support::{Counting, Report, measure, mutate_toml, text};
+use fuzz_support::{Counting, Report, measure, text, toml_case};
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use tetrad_experiments::sweep::{Grid, MAX_POINTS, Point};
@@ -139,14 +139,7 @@ fn grid_reader_survives_mutated_and_random_texts() {
     let mut report = Report::new("Grid::from_toml_str + expand");
     let (mut expanded, mut points_total) = (0u64, 0usize);
     for case in 0..CASES {
-        let input = if (case as usize) < fixed.len() {
-            fixed[case as usize].clone()
-        } else if (case as usize) < fixed.len() + seeds.len() {
-            seeds[case as usize - fixed.len()].clone()
-        } else {
-            let seed = &seeds[rng.random_range(0..seeds.len())];
-            mutate_toml(&mut rng, seed, &extra)
-        };
+        let input = toml_case(&mut rng, case, &fixed, &seeds, &extra);
         let scale = scales[rng.random_range(0..scales.len())];
         // the valid grids themselves are expanded whatever their size
         let expand_max = if (case as usize) < fixed.len() + seeds.len() {

@@ -764,15 +764,7 @@ pub fn read_2d(path: &Path, expected: Option<(usize, usize)>) -> Result<Array2<f
         shape: shape.iter().map(|&s| s as u64).collect(),
         reason,
     };
-    if shape.len() != 2 {
-        return Err(bad("must be 2-D".into()));
-    }
-    if let Some(e) = expected
-        && (shape[0], shape[1]) != e
-    {
-        return Err(bad(format!("expected {e:?}")));
-    }
-    Array2::from_shape_vec((shape[0], shape[1]), v).map_err(|e| bad(e.to_string()))
+    crate::into_2d(&shape, v, expected, bad)
 }
 
 fn push_fixed(out: &mut Vec<u8>, key: &str, value: &str) {

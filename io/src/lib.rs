@@ -171,3 +171,22 @@ pub(crate) fn frames_shape(data: &Array3<f32>, single: bool) -> Vec<u64> {
         vec![n as u64, h as u64, w as u64]
     }
 }
+
+/// `v` as a 2-D array of `shape`, which must be 2-D (and `expected` when given); the error is
+/// made by `bad` from the reason.
+pub(crate) fn into_2d<E>(
+    shape: &[usize],
+    v: Vec<f64>,
+    expected: Option<(usize, usize)>,
+    bad: impl Fn(String) -> E,
+) -> Result<ndarray::Array2<f64>, E> {
+    if shape.len() != 2 {
+        return Err(bad("must be 2-D".into()));
+    }
+    if let Some(e) = expected
+        && (shape[0], shape[1]) != e
+    {
+        return Err(bad(format!("expected {e:?}")));
+    }
+    ndarray::Array2::from_shape_vec((shape[0], shape[1]), v).map_err(|e| bad(e.to_string()))
+}

@@ -612,15 +612,7 @@ fn shape_2d(
         shape: shape.iter().map(|&s| s as u64).collect(),
         reason,
     };
-    if shape.len() != 2 {
-        return Err(bad("must be 2-D".into()));
-    }
-    if let Some(e) = expected
-        && (shape[0], shape[1]) != e
-    {
-        return Err(bad(format!("expected {e:?}")));
-    }
-    Array2::from_shape_vec((shape[0], shape[1]), v).map_err(|e| bad(e.to_string()))
+    crate::into_2d(&shape, v, expected, bad)
 }
 
 /// Write f32 frames atomically: `[H, W]` when `single` (and N = 1), else `[N, H, W]`.

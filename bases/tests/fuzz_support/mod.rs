@@ -712,3 +712,24 @@ pub fn mutate_toml(rng: &mut Pcg64Mcg, seed: &str, extra_strings: &[String]) -> 
         }
     }
 }
+
+/// Input `case` of a TOML fuzz run: the `fixed` inputs first, then the unmutated `seeds`, then
+/// a random seed mutated by [`mutate_toml`].
+#[allow(dead_code)]
+pub fn toml_case(
+    rng: &mut Pcg64Mcg,
+    case: u64,
+    fixed: &[String],
+    seeds: &[String],
+    extra_strings: &[String],
+) -> String {
+    let i = case as usize;
+    if i < fixed.len() {
+        fixed[i].clone()
+    } else if i < fixed.len() + seeds.len() {
+        seeds[i - fixed.len()].clone()
+    } else {
+        let seed = &seeds[rng.random_range(0..seeds.len())];
+        mutate_toml(rng, seed, extra_strings)
+    }
+}
