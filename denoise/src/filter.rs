@@ -31,8 +31,11 @@ use crate::noise::{FrameNoise, check_pilot, inpaint};
 
 mod aggregation;
 mod assembly;
+mod loop_mode;
 mod shrinkage;
 mod translations;
+
+pub use loop_mode::{LoopConfig, LoopDenoiser};
 
 use aggregation::AggBuffers;
 use assembly::{BlockIndex, pad_reflect};
@@ -126,6 +129,22 @@ struct Workspace {
     /// Numerator and weight summed over translations.
     num: Vec<f32>,
     wgt: Vec<f32>,
+    /// Loop mode: whether this frame matches afresh, keeps its matches, or reuses the kept ones.
+    reuse: MatchReuse,
+    /// Loop mode: the matches of each translation from the last refresh.
+    kept: Vec<Matches>,
+}
+
+/// How the single-thread path treats block matches (the loop mode's reuse).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+enum MatchReuse {
+    /// Match every translation (the per-frame filter).
+    #[default]
+    Off,
+    /// Match, and keep the matches of every translation.
+    Refresh,
+    /// Use the kept matches instead of matching.
+    Reuse,
 }
 
 /// The estimates of one frame under the config's α scheme ([`Denoiser::denoise_scheme`]).
@@ -457,7 +476,7 @@ impl Denoiser {
             .unwrap_or_else(|e| e.into_inner())
             .pop()
             .unwrap_or_default();
-        let result = self.denoise_into_with(frame, alpha, &mut ws, out);
+        let result = self.denoise_into_with(frame, alpha, None, &mut ws, out);
         self.workspaces
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -471,6 +490,7 @@ impl Denoiser {
         &self,
         frame: ArrayView2<'_, f32>,
         alpha: f64,
+        given_sigma: Option<f32>,
         ws: &mut Workspace,
         mut out: ArrayViewMut2<'_, f32>,
     ) -> Result<f32, DenoiseError> {
@@ -488,7 +508,7 @@ impl Denoiser {
             out.mapv_inplace(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32);
             return Ok(1.0);
         }
-        let sigma = match self.fixed_sigma {
+        let sigma = match given_sigma.or(self.fixed_sigma) {
             Some(s) => s,
             None => match self.noise.global_sigma_with(frame, &mut ws.noise) {
                 // the σ̂ of `frame_noise` (the constant of the model's σ map), with reused

@@ -430,3 +430,41 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
     let cspec = format!("pca:{}", corrupt.display());
     denoise_fails(&input, &["--basis", &cspec], &["corrupt.npz"]);
 }
+
+#[test]
+fn loop_mode_refreshing_every_frame_is_the_per_frame_filter() {
+    let dir = tempfile::tempdir().unwrap();
+    let src =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/oopao-vlt/sample_mag14_noisy.npy");
+    let src = src.to_str().unwrap();
+    let out = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    succeeds(&["denoise", src, &out("frame.npy"), "--threads", "1"]);
+    succeeds(&["denoise", src, &out("loop1.npy"), "--loop-mode", "1"]);
+    succeeds(&["denoise", src, &out("loop5.npy"), "--loop-mode", "5"]);
+    let frame = read_frames(Path::new(&out("frame.npy"))).unwrap().data;
+    let loop1 = read_frames(Path::new(&out("loop1.npy"))).unwrap().data;
+    let loop5 = read_frames(Path::new(&out("loop5.npy"))).unwrap().data;
+    let bits = |a: ndarray::ArrayView2<'_, f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    use ndarray::Axis;
+    for i in 0..frame.dim().0 {
+        let (f, l1, l5) = (
+            frame.index_axis(Axis(0), i),
+            loop1.index_axis(Axis(0), i),
+            loop5.index_axis(Axis(0), i),
+        );
+        assert_eq!(bits(l1), bits(f), "refresh 1, frame {i}");
+        // frames 0, 5, 10, 15 refresh: the per-frame filter's bits; the others reuse
+        assert_eq!(bits(l5) == bits(f), i % 5 == 0, "refresh 5, frame {i}");
+    }
+    let bad = out("bad.npy");
+    fails(
+        &["denoise", src, &bad, "--loop-mode", "0"],
+        Path::new(&bad),
+        &["loop.refresh"],
+    );
+    fails(
+        &["denoise", src, &bad, "--loop-mode", "2", "--noise", "map"],
+        Path::new(&bad),
+        &["--loop-mode", "'noise'"],
+    );
+}

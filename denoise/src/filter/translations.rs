@@ -17,7 +17,7 @@ use super::assembly::{
     LazyIndex, assemble, assemble_8x16_haar, assemble_8x16_haar_in, assemble_fixed,
     assemble_impl_in, pad_reflect, pad_reflect_into, roll2, roll2_into,
 };
-use super::{Denoiser, FramePlan, Workspace};
+use super::{Denoiser, FramePlan, MatchReuse, Workspace};
 use crate::DenoiseError;
 use crate::config::PupilTransform;
 use crate::noise::FrameNoise;
@@ -55,14 +55,19 @@ impl Denoiser {
         let plan = self.plan_for(h0, w0)?;
         let (h, w) = (plan.rows, plan.cols);
         pad_reflect_into(frame, h, w, &mut ws.padded);
-        plan.matcher
-            .norm_map_into(&ws.padded, &mut ws.match_scratch, &mut ws.norms);
+        if ws.reuse != MatchReuse::Reuse {
+            plan.matcher
+                .norm_map_into(&ws.padded, &mut ws.match_scratch, &mut ws.norms);
+        }
+        if ws.reuse != MatchReuse::Off {
+            ws.kept.resize_with(self.shifts.len(), Default::default);
+        }
         for acc in [&mut ws.num, &mut ws.wgt] {
             acc.clear();
             acc.resize(h * w, 0.0);
         }
-        for &t in &self.shifts {
-            self.one_translation_into(&plan, t, sigma, clip, alpha, ws)?;
+        for (ti, &t) in self.shifts.iter().enumerate() {
+            self.one_translation_into(&plan, ti, t, sigma, clip, alpha, ws)?;
             // back to padded coordinates, added in translation order as `filter_checked` does
             let AggBuffers { tiles, .. } = &ws.agg;
             for (img, acc) in [(&tiles.num, &mut ws.num), (&tiles.wgt, &mut ws.wgt)] {
@@ -81,9 +86,11 @@ impl Denoiser {
     /// [`Denoiser::one_translation`] for one α and white noise, on the calling thread with the
     /// buffers of `ws`: the numerator and weight images (translated coordinates) are left in
     /// `ws.agg.tiles`.
+    #[allow(clippy::too_many_arguments)]
     fn one_translation_into(
         &self,
         plan: &FramePlan,
+        ti: usize,
         t: usize,
         sigma: f32,
         clip: bool,
@@ -94,9 +101,19 @@ impl Denoiser {
         let n = self.config.block;
         let k = self.config.group_size;
         roll2_into(&ws.padded, h, w, t, t, &mut ws.g);
-        roll2_into(&ws.norms, h, w, t, t, &mut ws.g_norms);
-        plan.matcher
-            .match_frame_into(&ws.g, &ws.g_norms, &mut ws.match_scratch, &mut ws.matches);
+        match ws.reuse {
+            // the matches kept from the last refresh (swapped in, swapped back below)
+            MatchReuse::Reuse => std::mem::swap(&mut ws.matches, &mut ws.kept[ti]),
+            MatchReuse::Off | MatchReuse::Refresh => {
+                roll2_into(&ws.norms, h, w, t, t, &mut ws.g_norms);
+                plan.matcher.match_frame_into(
+                    &ws.g,
+                    &ws.g_norms,
+                    &mut ws.match_scratch,
+                    &mut ws.matches,
+                );
+            }
+        }
         let fixed = n == 8 && k == 16 && h >= n && w >= n;
         if !fixed {
             ws.index.fill(&ws.matches, n, h, w);
@@ -142,6 +159,10 @@ impl Denoiser {
         } else {
             let (bi, win) = (&ws.index, &self.window);
             aggregate_impl_in(est, spun, clip, h, w, n, k, m, bi, win, eps, &mut ws.agg);
+        }
+        if ws.reuse != MatchReuse::Off {
+            // keep this translation's matches (a refresh) or give them back (a reuse)
+            std::mem::swap(&mut ws.matches, &mut ws.kept[ti]);
         }
         Ok(())
     }

@@ -20,6 +20,11 @@ pub struct Args {
     /// Timed passes over the frames.
     #[arg(long, default_value_t = 10)]
     repeats: usize,
+    /// Time the loop mode instead: the frames as a time series, in order, on the calling
+    /// thread, block matches and σ̂ refreshed every R frames (1 = every frame). Each pass starts
+    /// a new series.
+    #[arg(long, value_name = "R")]
+    loop_mode: Option<usize>,
     #[command(flatten)]
     opts: FilterOpts,
 }
@@ -47,6 +52,9 @@ pub fn run(args: &Args) -> Result<()> {
     let n = frames.data.dim().0;
     if repeats == 0 {
         bail!("--repeats must be ≥ 1");
+    }
+    if let Some(refresh) = args.loop_mode {
+        return bench_loop_mode(&path, &frames.data, cfg, refresh, repeats, &pool);
     }
     // a per-mode scheme is timed as the loop calls it: all its distinct α at once
     let per_scheme = denoiser.alpha_scheme().mode_alphas().is_some();
@@ -93,6 +101,58 @@ pub fn run(args: &Args) -> Result<()> {
         "median_ms_sigma_estimate": percentile(&ssorted, 0.5),
         "alpha_values_per_frame": denoiser.alpha_scheme().frame_alphas(&tetrad_denoise::FrameContext::default()).len(),
         "includes": "noise estimation (sigma or variance map) + full filter (all translations and cycle spins), as Denoiser::denoise; median_ms_sigma_estimate times the estimate alone",
+        "config": cfg,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+/// `bench denoise --loop-mode R`: the loop mode over the frames in order, each pass a new
+/// series (the first frame of a pass refreshes).
+fn bench_loop_mode(
+    path: &Path,
+    data: &ndarray::Array3<f32>,
+    cfg: tetrad_denoise::DenoiseConfig,
+    refresh: usize,
+    repeats: usize,
+    pool: &rayon::ThreadPool,
+) -> Result<()> {
+    let mut lm = tetrad_denoise::LoopDenoiser::new(
+        Denoiser::new(cfg.clone())?,
+        tetrad_denoise::LoopConfig { refresh },
+    )?;
+    let (n, h, w) = data.dim();
+    let mut out = ndarray::Array2::<f32>::zeros((h, w));
+    let times = pool.install(|| -> Result<Vec<f64>> {
+        // warm-up pass: plans and buffers
+        for f in data.axis_iter(Axis(0)) {
+            lm.denoise_into(f, out.view_mut())?;
+        }
+        let mut times = Vec::with_capacity(n * repeats);
+        for _ in 0..repeats {
+            lm.reset();
+            for f in data.axis_iter(Axis(0)) {
+                let t0 = Instant::now();
+                std::hint::black_box(lm.denoise_into(f, out.view_mut())?);
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(times)
+    })?;
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let report = serde_json::json!({
+        "benchmark": "denoise --loop-mode",
+        "input": path.display().to_string(),
+        "frames": n,
+        "repeats": repeats,
+        "frame_shape": [h, w],
+        "refresh": refresh,
+        "threads": 1,
+        "median_ms_per_frame": percentile(&sorted, 0.5),
+        "p90_ms_per_frame": percentile(&sorted, 0.9),
+        "min_ms_per_frame": sorted.first(),
+        "includes": "LoopDenoiser::denoise_into over the frames in order (calling thread): block matches and sigma refreshed every `refresh` frames, the rest of the filter on every frame",
         "config": cfg,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -19,6 +19,10 @@ pub struct Args {
     /// Output: .npy or FITS by extension (f32, same shape), written atomically; FITS output
     /// from FITS input keeps the input's header cards that still hold.
     output: PathBuf,
+    /// Loop mode: the stack is a time series, filtered in order on one thread, with the block
+    /// matches and σ̂ refreshed every R frames (1 = every frame, the per-frame filter's bits).
+    #[arg(long, value_name = "R")]
+    loop_mode: Option<usize>,
     #[command(flatten)]
     opts: FilterOpts,
 }
@@ -46,7 +50,20 @@ pub fn run(args: &Args) -> Result<()> {
     let pool = opts.pool()?;
     let pb = progress_bar(n as u64, "", "frames");
     let t0 = Instant::now();
-    let results: Vec<_> = if sequential {
+    let results: Vec<_> = if let Some(refresh) = args.loop_mode {
+        let mut lm =
+            tetrad_denoise::LoopDenoiser::new(denoiser, tetrad_denoise::LoopConfig { refresh })
+                .context("--loop-mode")?;
+        let mut out = Vec::with_capacity(n);
+        for (i, f) in frames.data.axis_iter(Axis(0)).enumerate() {
+            let d = lm
+                .denoise(f)
+                .with_context(|| format!("{}: frame {i}", input.display()))?;
+            out.push(d);
+            pb.inc(1);
+        }
+        out
+    } else if sequential {
         // the previous / mean pilots follow the stack in order
         let views: Vec<_> = frames.data.axis_iter(Axis(0)).collect();
         pool.install(|| tetrad_experiments::compare_noise::denoise_sequence(&denoiser, &views))
@@ -84,9 +101,12 @@ pub fn run(args: &Args) -> Result<()> {
     let smean = sig.iter().sum::<f32>() / n as f32;
     eprintln!(
         "tetrad denoise: {n} frame(s) {h}x{w}, sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-, \
-         {:.3} ms per frame ({} threads), wrote {}",
+         {:.3} ms per frame ({}), wrote {}",
         1e3 * elapsed / n as f64,
-        pool.current_num_threads(),
+        match args.loop_mode {
+            Some(r) => format!("loop mode, refresh {r}, 1 thread"),
+            None => format!("{} threads", pool.current_num_threads()),
+        },
         output.display()
     );
     Ok(())
