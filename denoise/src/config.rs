@@ -179,6 +179,12 @@ pub struct DenoiseConfig {
     /// `frame` (default, the paper) or `hadamard`: filter the cross-pupil Hadamard channels of
     /// the four frame quadrants (see [`crate::pupils`]).
     pub pupils: PupilTransform,
+    /// Loop mode (`loop_refresh = R`): where frames come as a time series — the loop's frame
+    /// processor, a stack given to `tetrad denoise` — filter them with
+    /// [`crate::LoopDenoiser`], refreshing the block matches and σ̂ every R frames. Absent (the
+    /// default): the per-frame filter. A single-frame call ignores it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loop_refresh: Option<usize>,
 }
 
 impl Default for DenoiseConfig {
@@ -205,6 +211,7 @@ impl Default for DenoiseConfig {
             pilot_smoothing: 1.5,
             detector: DetectorNoise::default(),
             pupils: PupilTransform::Frame,
+            loop_refresh: None,
         }
     }
 }
@@ -299,6 +306,12 @@ impl DenoiseConfig {
                     "must be finite and in 0..=64 px, got {}",
                     self.pilot_smoothing
                 ),
+            );
+        }
+        if self.loop_refresh == Some(0) {
+            return bad(
+                "loop_refresh",
+                "must be ≥ 1 (1 = refresh every frame)".into(),
             );
         }
         if let Err(tetrad_noise::NoiseError::InvalidParameter { name, reason }) =

@@ -77,7 +77,12 @@ pub fn loop_processor(
             if bad.iter().any(|&b| b) {
                 den = den.with_bad_pixels(bad);
             }
-            Box::new(DenoiseProcessor::from_denoiser(den))
+            match d.loop_refresh {
+                Some(refresh) => Box::new(crate::loop_run::LoopModeProcessor::new(
+                    tetrad_denoise::LoopDenoiser::new(den, tetrad_denoise::LoopConfig { refresh })?,
+                )),
+                None => Box::new(DenoiseProcessor::from_denoiser(den)),
+            }
         }
         None => Box::new(NoProcessing),
     })

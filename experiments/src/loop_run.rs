@@ -125,6 +125,44 @@ impl FrameProcessor for DenoiseProcessor {
     }
 }
 
+/// The denoiser's loop mode as the frame processor (`loop_refresh` in the filter config): the
+/// run's frames as a time series, block matches and σ̂ refreshed every R frames
+/// ([`tetrad_denoise::LoopDenoiser`]); a new run (magnitude) starts a new series.
+pub struct LoopModeProcessor {
+    lm: tetrad_denoise::LoopDenoiser,
+}
+
+impl LoopModeProcessor {
+    /// Wrap a loop-mode denoiser.
+    pub fn new(lm: tetrad_denoise::LoopDenoiser) -> Self {
+        LoopModeProcessor { lm }
+    }
+}
+
+impl FrameProcessor for LoopModeProcessor {
+    fn name(&self) -> String {
+        let c = self.lm.denoiser().config();
+        format!(
+            "paper(alpha={}, loop refresh {})",
+            c.alpha,
+            self.lm.config().refresh
+        )
+    }
+
+    fn process(&mut self, mut frame: ArrayViewMut2<'_, f32>) -> Result<(), String> {
+        if self.lm.denoiser().alpha_scheme().mode_alphas().is_some() {
+            return Err("the loop mode does not take a per-mode α scheme".into());
+        }
+        let out = self.lm.denoise(frame.view()).map_err(|e| e.to_string())?;
+        frame.assign(&out.frame);
+        Ok(())
+    }
+
+    fn set_magnitude(&mut self, _magnitude: f64) {
+        self.lm.reset();
+    }
+}
+
 /// The filter's detector keys of the `map` and `gat` models for a loop detector: gain 1, read
 /// noise the loop's (its rounding to whole electrons included), EMCCD: excess factor 2 and the
 /// read noise divided by the EM gain, the loop's dark and background. The loop's ADC step is

@@ -468,3 +468,42 @@ fn loop_mode_refreshing_every_frame_is_the_per_frame_filter() {
         &["--loop-mode", "'noise'"],
     );
 }
+
+#[test]
+fn simulate_loop_mode_refreshing_every_frame_is_the_per_frame_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        let r = tetrad()
+            .args([
+                "simulate",
+                "--mag",
+                "15",
+                "--iterations",
+                "40",
+                "--discard",
+                "10",
+            ])
+            .args(["--modes", "30", "--denoise", "paper", "--seed", "5"])
+            .args(extra)
+            .args(["--out", out.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        v
+    };
+    let per_frame = run(&[], "a.json");
+    let loop1 = run(&["--loop-mode", "1"], "b.json");
+    let loop5 = run(&["--loop-mode", "5"], "c.json");
+    let key = "residual_rms_nm";
+    assert_eq!(per_frame[key], loop1[key]);
+    assert_ne!(per_frame[key], loop5[key]);
+    assert_eq!(loop5["denoise"]["loop_refresh"], 5);
+    assert!(
+        loop5["processor"]
+            .as_str()
+            .unwrap()
+            .contains("loop refresh 5")
+    );
+}

@@ -321,6 +321,11 @@ impl PyDenoiser {
                         .map(|r| vec![r])
                         .map_err(denoise_error);
                 }
+                if let (Some(refresh), None, None) = (d.config().loop_refresh, pilots, alphas)
+                    && n > 1
+                {
+                    return loop_series(d, frames, refresh);
+                }
                 if sequential {
                     return sequence(d, frames, alphas);
                 }
@@ -379,6 +384,23 @@ fn sequence(d: &Denoiser, frames: &Array3<f32>, alphas: Option<&[f64]>) -> PyRes
              'mean' pilots (pass pilot=…)",
         )),
     }
+}
+
+/// A stack as a time series in the loop mode (`loop_refresh`), as `tetrad denoise` does.
+fn loop_series(d: &Denoiser, frames: &Array3<f32>, refresh: usize) -> PyResult<StackOut> {
+    let mut fresh = Denoiser::new(d.config().clone()).map_err(denoise_error)?;
+    if let Some(b) = d.bad_pixels() {
+        // refused by the loop mode, with its message
+        fresh = fresh.with_bad_pixels(b.clone());
+    }
+    let mut lm = tetrad_denoise::LoopDenoiser::new(fresh, tetrad_denoise::LoopConfig { refresh })
+        .map_err(denoise_error)?;
+    let mut out = Vec::with_capacity(frames.dim().0);
+    for (i, f) in frames.axis_iter(Axis(0)).enumerate() {
+        let r = lm.denoise(f).map_err(|e| frame_error(i, e))?;
+        out.push((vec![r.frame], r.sigma));
+    }
+    Ok(out)
 }
 
 /// Stack the per-frame outputs: `[N, H, W]` per α.

@@ -101,6 +101,21 @@ def test_previous_pilot_time_series_equals_cli(tmp_path, mag16):
         prev = o
 
 
+def test_loop_mode_equals_cli(tmp_path, sample):
+    per_frame = tetrad.Denoiser().denoise(sample)
+    one = tetrad.Denoiser(loop_refresh=1).denoise(sample)
+    assert np.array_equal(bits(one), bits(per_frame))
+    five = tetrad.Denoiser(loop_refresh=5, threads=2).denoise(sample)
+    ref = run_cli(tmp_path, sample, "--loop-mode", "5")
+    assert np.array_equal(bits(five), bits(ref))
+    same = [np.array_equal(bits(five[i]), bits(per_frame[i])) for i in range(len(sample))]
+    assert same == [i % 5 == 0 for i in range(len(sample))]
+    with pytest.raises(ValueError, match="loop_refresh"):
+        tetrad.Denoiser(loop_refresh=0)
+    with pytest.raises(ValueError, match="'noise'"):
+        tetrad.Denoiser(loop_refresh=3, noise="map").denoise(sample[:3])
+
+
 def test_bad_pixels_equal_cli(tmp_path, sample):
     bad = np.zeros((48, 48), dtype=bool)
     bad[10, 12] = bad[30, 40] = True

@@ -21,7 +21,8 @@ class Denoiser:
     ``depth_levels``, ``alpha_scheme`` (dict), ``cycle_spin``, ``clip_negative``,
     ``translations``, ``tv_epsilon``, ``sine_window``, ``matching``, ``estimator``, ``sigma``,
     ``noise`` ("global", "map", "gat", "fit"), ``pilot`` ("smooth", "previous", "mean"),
-    ``pilot_smoothing``, ``detector`` (dict: gain, excess_factor, ron, dark, background,
+    ``pilot_smoothing``, ``loop_refresh`` (a stack is then a time series filtered by the loop
+    mode, block matches and σ̂ refreshed every R frames), ``detector`` (dict: gain, excess_factor, ron, dark, background,
     quantization_step), ``pupils`` ("frame", "hadamard")). ``threads``: workers of the
     denoiser's own pool (default: all cores; results do not depend on it). ``bad_pixels``: a
     2-D map, non-zero = bad.

@@ -50,7 +50,8 @@ pub fn run(args: &Args) -> Result<()> {
     let pool = opts.pool()?;
     let pb = progress_bar(n as u64, "", "frames");
     let t0 = Instant::now();
-    let results: Vec<_> = if let Some(refresh) = args.loop_mode {
+    let loop_mode = args.loop_mode.or(denoiser.config().loop_refresh);
+    let results: Vec<_> = if let Some(refresh) = loop_mode {
         let mut lm =
             tetrad_denoise::LoopDenoiser::new(denoiser, tetrad_denoise::LoopConfig { refresh })
                 .context("--loop-mode")?;
@@ -103,7 +104,7 @@ pub fn run(args: &Args) -> Result<()> {
         "tetrad denoise: {n} frame(s) {h}x{w}, sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-, \
          {:.3} ms per frame ({}), wrote {}",
         1e3 * elapsed / n as f64,
-        match args.loop_mode {
+        match loop_mode {
             Some(r) => format!("loop mode, refresh {r}, 1 thread"),
             None => format!("{} threads", pool.current_num_threads()),
         },
