@@ -60,25 +60,30 @@ fn frame_error(i: usize, e: DenoiseError) -> PyErr {
 // ---------------------------------------------------------------------------------------------
 // inputs
 
-/// `obj` as a readonly float32 numpy array: itself when it is one (native byte order, any
-/// strides), otherwise numpy's float32 conversion of it. Non-real dtypes are a `TypeError`.
-fn f32_array<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
-    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'py, f32>>() {
+/// `obj` as a readonly numpy array of `T` (numpy name `dtype`): itself when it is one (native
+/// byte order, any strides), otherwise numpy's conversion of it. Non-real dtypes are a
+/// `TypeError`.
+fn real_array<'py, T: numpy::Element>(
+    obj: &Bound<'py, PyAny>,
+    what: &str,
+    dtype: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'py, T>>() {
         return Ok(a);
     }
-    converted(obj, what, "float32")?
-        .extract::<PyReadonlyArrayDyn<'py, f32>>()
+    converted(obj, what, dtype)?
+        .extract::<PyReadonlyArrayDyn<'py, T>>()
         .map_err(|e| value_error(format!("{what}: {e}")))
 }
 
-/// As [`f32_array`], in float64.
+/// [`real_array`] in float32.
+fn f32_array<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
+    real_array(obj, what, "float32")
+}
+
+/// [`real_array`] in float64.
 fn f64_array<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<PyReadonlyArrayDyn<'py, f64>> {
-    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'py, f64>>() {
-        return Ok(a);
-    }
-    converted(obj, what, "float64")?
-        .extract::<PyReadonlyArrayDyn<'py, f64>>()
-        .map_err(|e| value_error(format!("{what}: {e}")))
+    real_array(obj, what, "float64")
 }
 
 /// numpy's conversion of `obj` to a C-contiguous native array of `dtype`, after checking that
