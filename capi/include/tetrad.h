@@ -99,6 +99,16 @@ TetradDenoiser *tetrad_new(const char *config_toml, uint32_t threads);
 // be using it.
 void tetrad_free(TetradDenoiser *handle);
 
+// Start a new time series on a loop-mode handle (a config with a loop key: `loop_refresh`,
+// `loop_rotate`, `temporal`, …): the kept block matches, σ̂ and frame history are dropped, so
+// the next frame is filtered as the first of a series (after a loop reset or an offload).
+// Does nothing on a per-frame handle. Returns `TETRAD_STATUS_OK`, or an error code for a NULL
+// handle.
+//
+// # Safety
+// `handle` must be NULL or a live handle from `tetrad_new`.
+TetradStatus tetrad_reset(TetradDenoiser *handle);
+
 // Denoise one frame: `rows × cols` float pixels (row-major, contiguous) from `in` into the
 // caller's buffer `out` (same size; must not overlap `in`). `sigma_out` (may be NULL)
 // receives the noise σ̂ the frame was filtered with (e-; the RMS σ̂ of a per-pixel noise
@@ -106,7 +116,9 @@ void tetrad_free(TetradDenoiser *handle);
 // `tetrad_last_error()`; on error `out` may have been partly written.
 //
 // The output is bit for bit that of the Rust `Denoiser::denoise` (and of the CLI) with the
-// same config, on any CPU and for any `threads`.
+// same config, on any CPU and for any `threads`. With a loop key in the config (the loop
+// mode, `LoopDenoiser`), successive calls on the handle are one time series, in call order:
+// bit for bit `tetrad denoise` on the stack of those frames (see `tetrad_reset`).
 //
 // **Allocations.** With `threads = 1`, after the first call on a frame size, further calls
 // on frames of that size make no heap allocation at all when `noise` is `global` (with a

@@ -57,6 +57,9 @@ pub struct TetradDenoiser {
 /// The state behind a handle.
 struct Inner {
     denoiser: Denoiser,
+    /// The loop mode, when the config sets a loop key (`loop_refresh`, `loop_rotate`,
+    /// `temporal`, …): successive calls are one time series.
+    series: Option<tetrad_denoise::LoopDenoiser>,
     threads: Threads,
     /// f32 copies of an f64 frame and of its output (`tetrad_denoise_f64`), reused.
     input: Vec<f32>,
@@ -203,8 +206,17 @@ pub unsafe extern "C" fn tetrad_new(
             .map_err(|e| Failure::new(TetradStatus::Config, format!("config: not UTF-8 ({e})")))?;
         let config = DenoiseConfig::from_toml_str(text)
             .map_err(|e| Failure::new(TetradStatus::Config, e.to_string()))?;
-        let denoiser =
-            Denoiser::new(config).map_err(|e| Failure::new(TetradStatus::Config, e.to_string()))?;
+        let build = |c: DenoiseConfig| {
+            Denoiser::new(c).map_err(|e| Failure::new(TetradStatus::Config, e.to_string()))
+        };
+        let series = match config.loop_config() {
+            Some(_) => Some(
+                tetrad_denoise::LoopDenoiser::from_denoiser(build(config.clone())?)
+                    .map_err(|e| Failure::new(TetradStatus::Config, e.to_string()))?,
+            ),
+            None => None,
+        };
+        let denoiser = build(config)?;
         let threads = match threads {
             0 => Threads::Global,
             1 => Threads::Calling,
@@ -221,6 +233,7 @@ pub unsafe extern "C" fn tetrad_new(
         handle = Box::into_raw(Box::new(TetradDenoiser {
             inner: Mutex::new(Inner {
                 denoiser,
+                series,
                 threads,
                 input: Vec::new(),
                 output: Vec::new(),
@@ -247,6 +260,26 @@ pub unsafe extern "C" fn tetrad_free(handle: *mut TetradDenoiser) {
     }));
 }
 
+/// Start a new time series on a loop-mode handle (a config with a loop key: `loop_refresh`,
+/// `loop_rotate`, `temporal`, …): the kept block matches, σ̂ and frame history are dropped, so
+/// the next frame is filtered as the first of a series (after a loop reset or an offload).
+/// Does nothing on a per-frame handle. Returns `TETRAD_STATUS_OK`, or an error code for a NULL
+/// handle.
+///
+/// # Safety
+/// `handle` must be NULL or a live handle from `tetrad_new`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn tetrad_reset(handle: *mut TetradDenoiser) -> TetradStatus {
+    guarded(|| {
+        let inner = handle_ref(handle)?;
+        let mut inner = inner.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(lm) = &mut inner.series {
+            lm.reset();
+        }
+        Ok(())
+    })
+}
+
 /// Denoise one frame: `rows × cols` float pixels (row-major, contiguous) from `in` into the
 /// caller's buffer `out` (same size; must not overlap `in`). `sigma_out` (may be NULL)
 /// receives the noise σ̂ the frame was filtered with (e-; the RMS σ̂ of a per-pixel noise
@@ -254,7 +287,9 @@ pub unsafe extern "C" fn tetrad_free(handle: *mut TetradDenoiser) {
 /// `tetrad_last_error()`; on error `out` may have been partly written.
 ///
 /// The output is bit for bit that of the Rust `Denoiser::denoise` (and of the CLI) with the
-/// same config, on any CPU and for any `threads`.
+/// same config, on any CPU and for any `threads`. With a loop key in the config (the loop
+/// mode, `LoopDenoiser`), successive calls on the handle are one time series, in call order:
+/// bit for bit `tetrad denoise` on the stack of those frames (see `tetrad_reset`).
 ///
 /// **Allocations.** With `threads = 1`, after the first call on a frame size, further calls
 /// on frames of that size make no heap allocation at all when `noise` is `global` (with a
@@ -393,6 +428,11 @@ impl Inner {
         frame: ArrayView2<'_, f32>,
         mut out: ArrayViewMut2<'_, f32>,
     ) -> Result<f32, Failure> {
+        if let Some(lm) = &mut self.series {
+            // the loop mode: on the calling thread whatever `threads` says (one thread per
+            // frame; see `LoopDenoiser`)
+            return Ok(lm.denoise_into(frame, out)?);
+        }
         let d = &self.denoiser;
         let run = || d.denoise(frame);
         let result = match &self.threads {

@@ -283,3 +283,37 @@ fn allocations_outside_the_guarantee_are_reported() {
         unsafe { tetrad::tetrad_free(h) };
     }
 }
+
+#[test]
+fn loop_mode_handles_allocate_nothing_once_their_series_is_warm() {
+    // the loop modes and spatio-temporal groups: after the first frames of a series (the
+    // history of L frames and every translation's kept matches), no allocation per frame
+    for toml in [
+        "loop_refresh = 5",
+        "loop_rotate = true\nloop_refresh = 6\nloop_sigma_refresh = 20",
+        "temporal = 3",
+        "temporal = 3\nloop_rotate = true\nloop_refresh = 6\nloop_sigma_refresh = 20",
+        "temporal = 1\nnoise = \"gat\"",
+    ] {
+        let h = new_handle(toml, 1);
+        let frames: Vec<Vec<f32>> = (0..30).map(|i| frame(48, 48, 900 + i)).collect();
+        let mut out = vec![0f32; 48 * 48];
+        let mut sigma = 0f32;
+        let mut run = |f: &[f32]| {
+            // SAFETY: buffers of 48 × 48 floats.
+            let s = unsafe { tetrad_denoise(h, f.as_ptr(), 48, 48, out.as_mut_ptr(), &mut sigma) };
+            assert_eq!(s, TetradStatus::Ok);
+        };
+        for f in &frames[..10] {
+            run(f);
+        }
+        let n = allocations_of(|| {
+            for f in &frames[10..] {
+                run(f);
+            }
+        });
+        assert_eq!(n, 0, "{n} allocations in 20 warm frames, config {toml:?}");
+        // SAFETY: a live handle.
+        unsafe { tetrad::tetrad_free(h) };
+    }
+}

@@ -8,7 +8,7 @@ use std::ffi::{CStr, CString};
 use ndarray::Array2;
 use tetrad::{
     TetradDenoiser, TetradStatus, tetrad_denoise, tetrad_denoise_f64, tetrad_denoise_strided,
-    tetrad_free, tetrad_last_error, tetrad_new, tetrad_version,
+    tetrad_free, tetrad_last_error, tetrad_new, tetrad_reset, tetrad_version,
 };
 use tetrad_denoise::{DenoiseConfig, Denoiser};
 
@@ -287,4 +287,51 @@ fn an_own_pool_of_three_threads_gives_the_same_bits() {
         tetrad_free(h);
         tetrad_free(one);
     }
+}
+
+#[test]
+fn a_loop_mode_handle_filters_its_calls_as_one_series() {
+    let toml = "temporal = 3\nloop_rotate = true\nloop_refresh = 6\nloop_sigma_refresh = 20\n";
+    let frames: Vec<Vec<f32>> = (0..8).map(|i| frame(48, 48, 50 + i)).collect();
+    let series = || {
+        let cfg = DenoiseConfig::from_toml_str(toml).unwrap();
+        let mut lm =
+            tetrad_denoise::LoopDenoiser::from_denoiser(Denoiser::new(cfg).unwrap()).unwrap();
+        frames
+            .iter()
+            .map(|f| {
+                let a = Array2::from_shape_vec((48, 48), f.clone()).unwrap();
+                bits(lm.denoise(a.view()).unwrap().frame.as_slice().unwrap())
+            })
+            .collect::<Vec<_>>()
+    };
+    let want = series();
+    for threads in [1, 0, 2] {
+        let h = new(toml, threads);
+        assert!(!h.is_null(), "{}", last_error());
+        for round in 0..2 {
+            for (i, f) in frames.iter().enumerate() {
+                let (s, out, _) = denoise(h, f, 48, 48);
+                assert_eq!(s, TetradStatus::Ok);
+                assert_eq!(
+                    bits(&out),
+                    want[i],
+                    "threads {threads} round {round} frame {i}"
+                );
+            }
+            // a new series: the same bits again
+            // SAFETY: a live handle.
+            assert_eq!(unsafe { tetrad_reset(h) }, TetradStatus::Ok);
+        }
+        // SAFETY: a live handle, freed once.
+        unsafe { tetrad_free(h) };
+    }
+    // SAFETY: NULL is an error code, not a crash.
+    assert_eq!(
+        unsafe { tetrad_reset(std::ptr::null_mut()) },
+        TetradStatus::NullPointer
+    );
+    // out-of-scope loop configs are refused at construction with the key
+    assert!(new("temporal = 1\nnoise = \"map\"\n", 1).is_null());
+    assert!(last_error().contains("'noise'"), "{}", last_error());
 }

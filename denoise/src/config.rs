@@ -185,6 +185,26 @@ pub struct DenoiseConfig {
     /// default): the per-frame filter. A single-frame call ignores it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub loop_refresh: Option<usize>,
+    /// Loop mode: σ̂ is re-estimated every `loop_sigma_refresh` frames (absent: every
+    /// `loop_refresh` frames; 1 when only other loop keys are set).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loop_sigma_refresh: Option<usize>,
+    /// Loop mode: filter one translation per frame, the config's translations in turn
+    /// (frame n uses translation n mod T), instead of all of them on every frame. The loop's
+    /// integrator then averages the translations over time. Default false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub loop_rotate: bool,
+    /// Spatio-temporal groups (`temporal = L`, loop mode only): each group takes, beside blocks
+    /// of the current frame, the blocks at the same positions in the previous L (noisy) frames
+    /// of the series (causal). Absent: spatial groups (the paper).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temporal: Option<usize>,
+    /// Spatio-temporal groups: how many of a group's matched positions also take their blocks
+    /// from the previous L frames (P, the mix). The group is then the P positions × (L + 1)
+    /// frames followed by `group_size − P·L` further spatial matches of the current frame.
+    /// Absent: `group_size / (L + 1)` (every position has its history, no spatial-only blocks).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temporal_positions: Option<usize>,
 }
 
 impl Default for DenoiseConfig {
@@ -212,6 +232,10 @@ impl Default for DenoiseConfig {
             detector: DetectorNoise::default(),
             pupils: PupilTransform::Frame,
             loop_refresh: None,
+            loop_sigma_refresh: None,
+            loop_rotate: false,
+            temporal: None,
+            temporal_positions: None,
         }
     }
 }
@@ -314,12 +338,74 @@ impl DenoiseConfig {
                 "must be ≥ 1 (1 = refresh every frame)".into(),
             );
         }
+        if self.loop_sigma_refresh == Some(0) {
+            return bad(
+                "loop_sigma_refresh",
+                "must be ≥ 1 (1 = estimate σ̂ on every frame)".into(),
+            );
+        }
+        if let Some(l) = self.temporal {
+            let k = self.group_size;
+            if l == 0 || l >= k {
+                return bad(
+                    "temporal",
+                    format!("must be in 1..group_size = 1..{k} (frames of history), got {l}"),
+                );
+            }
+            if self.block != 8 || k != 16 {
+                return bad(
+                    "temporal",
+                    format!(
+                        "spatio-temporal groups need block = 8 and group_size = 16, got {} and {k}",
+                        self.block
+                    ),
+                );
+            }
+            let p = self.temporal_positions.unwrap_or(k / (l + 1));
+            if p == 0 || p * (l + 1) > k {
+                return bad(
+                    "temporal_positions",
+                    format!(
+                        "must be in 1..={} for group_size {k} and temporal = {l} \
+                         (P·(L + 1) ≤ group_size), got {p}",
+                        k / (l + 1)
+                    ),
+                );
+            }
+        } else if self.temporal_positions.is_some() {
+            return bad(
+                "temporal_positions",
+                "needs `temporal` (the frames of history) as well".into(),
+            );
+        }
         if let Err(tetrad_noise::NoiseError::InvalidParameter { name, reason }) =
             self.detector.validate()
         {
             return bad(&format!("detector.{name}"), reason);
         }
         Ok(())
+    }
+
+    /// The loop mode this config asks for: `Some` when any loop key is set (`loop_refresh`,
+    /// `loop_sigma_refresh`, `loop_rotate`, `temporal`), with the defaults filled in.
+    pub fn loop_config(&self) -> Option<crate::LoopConfig> {
+        let any = self.loop_refresh.is_some()
+            || self.loop_sigma_refresh.is_some()
+            || self.loop_rotate
+            || self.temporal.is_some();
+        any.then(|| {
+            let refresh = self.loop_refresh.unwrap_or(1);
+            let temporal = self.temporal.unwrap_or(0);
+            crate::LoopConfig {
+                refresh,
+                sigma_refresh: self.loop_sigma_refresh.unwrap_or(refresh),
+                rotate: self.loop_rotate,
+                temporal,
+                temporal_positions: self
+                    .temporal_positions
+                    .unwrap_or(self.group_size / (temporal + 1)),
+            }
+        })
     }
 
     /// Translations in pixels (rounded fractions of the block size), duplicates removed in order.

@@ -59,6 +59,9 @@ struct FramePlan {
     /// frame position of the translated tile grid.
     transforms: Vec<(usize, Arc<dyn VolumeTransform>)>,
     matcher: Matcher,
+    /// With spatio-temporal groups (`temporal`): the matcher of the `group_size − P·L` spatial
+    /// matches of the current frame.
+    temporal_matcher: Option<Matcher>,
 }
 
 impl FramePlan {
@@ -133,6 +136,17 @@ struct Workspace {
     reuse: MatchReuse,
     /// Loop mode: the matches of each translation from the last refresh.
     kept: Vec<Matches>,
+    /// Loop mode with `loop_rotate`: the one translation (index) filtered on this frame.
+    only_translation: Option<usize>,
+    /// Spatio-temporal groups on this frame: (L, P) when active (the history is full).
+    temporal: Option<(usize, usize)>,
+    /// The padded earlier frames of the series, most recent first (spatio-temporal groups).
+    history: std::collections::VecDeque<Vec<f32>>,
+    /// One history frame translated, and the spatial matches before their expansion.
+    history_g: Vec<Vec<f32>>,
+    spatial: Matches,
+    /// Set by the single-thread path when it ran (not the general path's fallback).
+    single_path: bool,
 }
 
 /// How the single-thread path treats block matches (the loop mode's reuse).
@@ -622,11 +636,26 @@ impl Denoiser {
             self.config.search_window,
             self.config.matching,
         );
+        let temporal_matcher = self
+            .config
+            .loop_config()
+            .filter(|c| c.temporal > 0)
+            .map(|c| {
+                Matcher::new(
+                    h,
+                    w,
+                    self.config.block,
+                    c.spatial_matches(self.config.group_size),
+                    self.config.search_window,
+                    self.config.matching,
+                )
+            });
         let p = Arc::new(FramePlan {
             rows: h,
             cols: w,
             transforms,
             matcher,
+            temporal_matcher,
         });
         plans.insert((h, w), p.clone());
         Ok(p)

@@ -77,9 +77,9 @@ pub fn loop_processor(
             if bad.iter().any(|&b| b) {
                 den = den.with_bad_pixels(bad);
             }
-            match d.loop_refresh {
-                Some(refresh) => Box::new(crate::loop_run::LoopModeProcessor::new(
-                    tetrad_denoise::LoopDenoiser::new(den, tetrad_denoise::LoopConfig { refresh })?,
+            match d.loop_config() {
+                Some(_) => Box::new(crate::loop_run::LoopModeProcessor::new(
+                    tetrad_denoise::LoopDenoiser::from_denoiser(den)?,
                 )),
                 None => Box::new(DenoiseProcessor::from_denoiser(den)),
             }
@@ -637,7 +637,8 @@ fn best_per_magnitude(list: impl IntoIterator<Item = TunedProfile>) -> Vec<Tuned
 /// Per magnitude and side the candidates are the OMGI chains (noisy: each normalisation;
 /// denoised: each α with the noisy winner's normalisation), fixed scalar gains on the Table-2
 /// modes (`noisy_gains`, `paper_gains`), and for the denoised side the tuned hybrid (per-mode
-/// α_k and OMGI gain from the OMGI chains). The best validation SR wins.
+/// α_k and OMGI gain from the OMGI chains; not with a loop-mode filter, which takes no per-mode
+/// α scheme). The best validation SR wins.
 pub fn tune(
     base: &ScaoConfig,
     denoise: &DenoiseConfig,
@@ -728,7 +729,10 @@ pub fn tune(
                 jobs.push(Job::Scalar(p.magnitude, Some(a), p.normalisation, g));
             }
         }
-        jobs.push(Job::Hybrid(p.magnitude, p.normalisation));
+        // the hybrid runs a per-mode α scheme, which the loop mode does not take
+        if denoise.loop_config().is_none() {
+            jobs.push(Job::Hybrid(p.magnitude, p.normalisation));
+        }
     }
     let extra: Vec<(bool, TunedProfile)> = jobs
         .par_iter()

@@ -76,12 +76,23 @@ pub fn record_frames(
     stride: usize,
     progress: impl FnMut(usize),
 ) -> Result<LoopFrames, RecordError> {
+    record_frames_with(cfg, stride, &mut NoProcessing, progress)
+}
+
+/// [`record_frames`] of the loop closed through `processor` (e.g. a denoiser): the frames
+/// recorded are the detector frames the processor is given.
+pub fn record_frames_with(
+    cfg: &ScaoConfig,
+    stride: usize,
+    processor: &mut dyn tetrad_sim::scao::FrameProcessor,
+    progress: impl FnMut(usize),
+) -> Result<LoopFrames, RecordError> {
     let sys = System::new(cfg.clone())?;
     let opts = RunOptions {
         frame_stride: Some(stride.max(1)),
         ..Default::default()
     };
-    let (_, rec) = sys.run_with(&mut NoProcessing, &opts, progress)?;
+    let (_, rec) = sys.run_with(processor, &opts, progress)?;
     let f = rec.frames.unwrap_or_default();
     let side = f.side;
     let nf = f.steps.len();

@@ -125,8 +125,8 @@ impl FrameProcessor for DenoiseProcessor {
     }
 }
 
-/// The denoiser's loop mode as the frame processor (`loop_refresh` in the filter config): the
-/// run's frames as a time series, block matches and σ̂ refreshed every R frames
+/// The denoiser's loop mode as the frame processor (any loop key in the filter config:
+/// `loop_refresh`, `loop_rotate`, `temporal`, …): the run's frames as a time series
 /// ([`tetrad_denoise::LoopDenoiser`]); a new run (magnitude) starts a new series.
 pub struct LoopModeProcessor {
     lm: tetrad_denoise::LoopDenoiser,
@@ -142,11 +142,7 @@ impl LoopModeProcessor {
 impl FrameProcessor for LoopModeProcessor {
     fn name(&self) -> String {
         let c = self.lm.denoiser().config();
-        format!(
-            "paper(alpha={}, loop refresh {})",
-            c.alpha,
-            self.lm.config().refresh
-        )
+        format!("paper(alpha={}, loop {})", c.alpha, self.lm.config())
     }
 
     fn process(&mut self, mut frame: ArrayViewMut2<'_, f32>) -> Result<(), String> {
@@ -320,4 +316,137 @@ impl<'a> RunFile<'a> {
             residual_rms_nm_per_step: &r.residual_rms_nm_per_step,
         }
     }
+}
+
+/// Times the filter of one config over a stack of frames in order, pass by pass, in a pool of
+/// its own: the loop mode ([`tetrad_denoise::LoopDenoiser`], each pass a new series) when the
+/// config sets a loop key, else [`tetrad_denoise::Denoiser::denoise`] per frame (translations
+/// on the pool's threads). Several timers can take turns pass by pass, so that a slow spell of
+/// the machine falls on all of them alike.
+pub struct FilterTimer {
+    pool: rayon::ThreadPool,
+    den: Denoiser,
+    lm: Option<tetrad_denoise::LoopDenoiser>,
+    /// ms per frame of the recorded passes.
+    pub times: Vec<f64>,
+}
+
+impl FilterTimer {
+    /// A timer of `cfg` in a pool of `threads` threads.
+    pub fn new(cfg: &DenoiseConfig, threads: usize) -> anyhow::Result<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()?;
+        let lm = match cfg.loop_config() {
+            Some(_) => Some(tetrad_denoise::LoopDenoiser::from_denoiser(Denoiser::new(
+                cfg.clone(),
+            )?)?),
+            None => None,
+        };
+        Ok(FilterTimer {
+            pool,
+            den: Denoiser::new(cfg.clone())?,
+            lm,
+            times: Vec::new(),
+        })
+    }
+
+    /// One pass over `frames` (a new series), its times kept when `record`.
+    pub fn pass(&mut self, frames: &ndarray::Array3<f32>, record: bool) -> anyhow::Result<()> {
+        use ndarray::Axis;
+        use std::time::Instant;
+        let (_, h, w) = frames.dim();
+        let FilterTimer {
+            pool,
+            den,
+            lm,
+            times,
+        } = self;
+        pool.install(|| -> anyhow::Result<()> {
+            let mut out = ndarray::Array2::<f32>::zeros((h, w));
+            if let Some(lm) = lm.as_mut() {
+                lm.reset();
+            }
+            for f in frames.axis_iter(Axis(0)) {
+                let t0 = Instant::now();
+                match lm.as_mut() {
+                    Some(lm) => {
+                        std::hint::black_box(lm.denoise_into(f, out.view_mut())?);
+                    }
+                    None => {
+                        std::hint::black_box(den.denoise(f)?);
+                    }
+                }
+                if record {
+                    times.push(t0.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            Ok(())
+        })
+    }
+
+    /// The median of the recorded times (NaN when none).
+    pub fn median(&self) -> f64 {
+        let mut t = self.times.clone();
+        t.sort_by(f64::total_cmp);
+        t.get(t.len() / 2).copied().unwrap_or(f64::NAN)
+    }
+}
+
+/// The times (ms per frame) of `repeats` passes of the filter of `cfg` over `frames` in order,
+/// after a warm-up pass, in a pool of `threads` threads ([`FilterTimer`]).
+pub fn time_filter(
+    cfg: &DenoiseConfig,
+    frames: &ndarray::Array3<f32>,
+    threads: usize,
+    repeats: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let mut t = FilterTimer::new(cfg, threads)?;
+    t.pass(frames, false)?;
+    for _ in 0..repeats {
+        t.pass(frames, true)?;
+    }
+    Ok(t.times)
+}
+
+/// The shipped stack of consecutive loop frames (200 frames of the `vlt-paper` loop at
+/// magnitude 15, `data/loop-vlt/frames_mag15_loop200.npy`; see its generator
+/// `experiments/examples/record_loop_stack.rs`).
+pub fn loop_stack_path() -> PathBuf {
+    repo_root().join("data/loop-vlt/frames_mag15_loop200.npy")
+}
+
+/// Frame metrics of a filter run over recorded loop frames **as a time series**, in order (the
+/// loop mode and the spatio-temporal groups need the series; the per-frame filter gives the
+/// same as [`crate::reference::score_frames`]): modal error ratio, modal gain of the denoised
+/// slopes and that of the noisy slopes, on the loop's controlled modes.
+pub fn score_series(
+    lf: &crate::learned::LoopFrames,
+    cfg: &DenoiseConfig,
+) -> anyhow::Result<crate::reference::ModalTally> {
+    use ndarray::Axis;
+    let proj = crate::reference::ModalProjector::new(lf.im.view(), lf.n_modes)?;
+    let (noiseless_slopes, noiseless_flux) = lf.noiseless_slopes_and_flux()?;
+    let den = Denoiser::new(cfg.clone())?;
+    let mut lm = cfg
+        .loop_config()
+        .map(|_| tetrad_denoise::LoopDenoiser::from_denoiser(Denoiser::new(cfg.clone())?))
+        .transpose()?;
+    let mut tally = crate::reference::ModalTally::default();
+    for (i, f) in lf.noisy.axis_iter(Axis(0)).enumerate() {
+        let out = match &mut lm {
+            Some(lm) => lm.denoise(f)?.frame,
+            None => den.denoise(f)?.frame,
+        };
+        let m0 = proj.project(&noiseless_slopes.row(i).to_vec());
+        let mn = proj.project(&lf.geometry.slopes(f)?);
+        let md = proj.project(&lf.geometry.slopes(out.view())?);
+        tally.add(
+            &m0,
+            &mn,
+            &md,
+            lf.geometry.valid_flux(out.view()) - noiseless_flux[i],
+        );
+    }
+    Ok(tally)
 }

@@ -29,7 +29,7 @@ enum Command {
         what: BenchCommand,
     },
     /// Run the SCAO closed loop (noisy, or with the denoiser as frame processor).
-    Simulate(cmd::simulate::Args),
+    Simulate(Box<cmd::simulate::Args>),
     /// The built-in demonstration: short vlt-paper loops, noisy vs denoised, at a few
     /// magnitudes; prints a table and writes a PNG plot of SR vs magnitude.
     Quickstart(cmd::quickstart::Args),

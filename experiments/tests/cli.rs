@@ -460,7 +460,7 @@ fn loop_mode_refreshing_every_frame_is_the_per_frame_filter() {
     fails(
         &["denoise", src, &bad, "--loop-mode", "0"],
         Path::new(&bad),
-        &["loop.refresh"],
+        &["loop_refresh"],
     );
     fails(
         &["denoise", src, &bad, "--loop-mode", "2", "--noise", "map"],
@@ -469,30 +469,32 @@ fn loop_mode_refreshing_every_frame_is_the_per_frame_filter() {
     );
 }
 
+/// A 40-step denoised loop at mag 15 (30 modes, seed 5) with `extra` options: its result JSON.
+fn short_denoised_loop(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
+    let out = dir.join(name);
+    let r = tetrad()
+        .args([
+            "simulate",
+            "--mag",
+            "15",
+            "--iterations",
+            "40",
+            "--discard",
+            "10",
+        ])
+        .args(["--modes", "30", "--denoise", "paper", "--seed", "5"])
+        .args(extra)
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap()
+}
+
 #[test]
 fn simulate_loop_mode_refreshing_every_frame_is_the_per_frame_loop() {
     let dir = tempfile::tempdir().unwrap();
-    let run = |extra: &[&str], name: &str| {
-        let out = dir.path().join(name);
-        let r = tetrad()
-            .args([
-                "simulate",
-                "--mag",
-                "15",
-                "--iterations",
-                "40",
-                "--discard",
-                "10",
-            ])
-            .args(["--modes", "30", "--denoise", "paper", "--seed", "5"])
-            .args(extra)
-            .args(["--out", out.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
-        v
-    };
+    let run = |extra: &[&str], name: &str| short_denoised_loop(dir.path(), name, extra);
     let per_frame = run(&[], "a.json");
     let loop1 = run(&["--loop-mode", "1"], "b.json");
     let loop5 = run(&["--loop-mode", "5"], "c.json");
@@ -505,5 +507,172 @@ fn simulate_loop_mode_refreshing_every_frame_is_the_per_frame_loop() {
             .as_str()
             .unwrap()
             .contains("loop refresh 5")
+    );
+}
+
+#[test]
+fn denoise_temporal_groups_and_rotation_are_the_library_series_at_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let src =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/loop-vlt/frames_mag15_loop200.npy");
+    let frames = read_frames(&src).unwrap().data;
+    // the first 12 frames of the shipped loop stack
+    let stack = dir.path().join("stack.npy");
+    tetrad_io::write_frames_atomic(
+        &stack,
+        &frames.slice(ndarray::s![..12, .., ..]).to_owned(),
+        false,
+    )
+    .unwrap();
+    let stack = stack.to_str().unwrap();
+    let out = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let args = [
+        "--temporal",
+        "3",
+        "--loop-rotate",
+        "--loop-mode",
+        "6",
+        "--loop-sigma-refresh",
+        "20",
+    ];
+    for threads in ["1", "2"] {
+        let mut a = vec!["denoise", stack, "", "--threads", threads];
+        let o = out(&format!("t{threads}.npy"));
+        a[2] = &o;
+        a.extend(args);
+        succeeds(&a);
+    }
+    let t1 = read_frames(Path::new(&out("t1.npy"))).unwrap().data;
+    let t2 = read_frames(Path::new(&out("t2.npy"))).unwrap().data;
+    let bits = |a: &ndarray::Array3<f32>| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&t1), bits(&t2));
+    let cfg = tetrad_denoise::DenoiseConfig::from_toml_str(
+        "temporal = 3\nloop_rotate = true\nloop_refresh = 6\nloop_sigma_refresh = 20\n",
+    )
+    .unwrap();
+    let mut lm =
+        tetrad_denoise::LoopDenoiser::from_denoiser(tetrad_denoise::Denoiser::new(cfg).unwrap())
+            .unwrap();
+    for i in 0..12 {
+        let want = lm
+            .denoise(frames.index_axis(ndarray::Axis(0), i))
+            .unwrap()
+            .frame;
+        let got = t1.index_axis(ndarray::Axis(0), i);
+        assert!(
+            want.iter()
+                .zip(got.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "frame {i}"
+        );
+    }
+    let bad = out("bad.npy");
+    fails(
+        &[
+            "denoise",
+            stack,
+            &bad,
+            "--temporal",
+            "1",
+            "--temporal-positions",
+            "9",
+        ],
+        Path::new(&bad),
+        &["'temporal_positions'"],
+    );
+    fails(
+        &["denoise", stack, &bad, "--temporal-positions", "2"],
+        Path::new(&bad),
+        &["needs `temporal`"],
+    );
+}
+
+#[test]
+fn simulate_with_temporal_groups_is_deterministic_across_thread_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |threads: &str, name: &str| {
+        let extra = ["--temporal", "3", "--loop-rotate", "--threads", threads];
+        short_denoised_loop(dir.path(), name, &extra)
+    };
+    let (a, b) = (run("1", "a.json"), run("2", "b.json"));
+    assert_eq!(a["residual_rms_nm"], b["residual_rms_nm"]);
+    assert_eq!(a["denoise"]["temporal"], 3);
+    let name = a["processor"].as_str().unwrap();
+    assert!(
+        name.contains("temporal 3 x 4") && name.contains("rotate"),
+        "{name}"
+    );
+    // the bench times the loop mode with its options
+    let r = tetrad()
+        .args([
+            "bench",
+            "denoise",
+            "--repeats",
+            "1",
+            "--threads",
+            "1",
+            "--temporal",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    assert_eq!(v["temporal"], 1);
+    assert!(v["median_ms_per_frame"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn tune_checks_its_filter_config_before_running_any_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tuned.toml");
+    let o = out.to_str().unwrap();
+    let missing = dir.path().join("missing.toml");
+    fails(
+        &[
+            "tune",
+            "--mags",
+            "15",
+            "--filter-config",
+            missing.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        &out,
+        &["missing.toml"],
+    );
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\nbogus = 3\n").unwrap();
+    fails(
+        &[
+            "tune",
+            "--mags",
+            "15",
+            "--filter-config",
+            bad.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        &out,
+        &["bad.toml", "bogus"],
+    );
+    fails(
+        &["tune", "--mags", "15", "--temporal", "16", "--out", o],
+        &out,
+        &["'temporal'"],
+    );
+    std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\n").unwrap();
+    fails(
+        &[
+            "tune",
+            "--mags",
+            "15",
+            "--filter-config",
+            bad.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        &out,
+        &["loop mode", "'noise'"],
     );
 }

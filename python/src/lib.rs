@@ -326,10 +326,10 @@ impl PyDenoiser {
                         .map(|r| vec![r])
                         .map_err(denoise_error);
                 }
-                if let (Some(refresh), None, None) = (d.config().loop_refresh, pilots, alphas)
+                if let (Some(_), None, None) = (d.config().loop_config(), pilots, alphas)
                     && n > 1
                 {
-                    return loop_series(d, frames, refresh);
+                    return loop_series(d, frames);
                 }
                 if sequential {
                     return sequence(d, frames, alphas);
@@ -391,15 +391,14 @@ fn sequence(d: &Denoiser, frames: &Array3<f32>, alphas: Option<&[f64]>) -> PyRes
     }
 }
 
-/// A stack as a time series in the loop mode (`loop_refresh`), as `tetrad denoise` does.
-fn loop_series(d: &Denoiser, frames: &Array3<f32>, refresh: usize) -> PyResult<StackOut> {
+/// A stack as a time series in the loop mode (any loop key), as `tetrad denoise` does.
+fn loop_series(d: &Denoiser, frames: &Array3<f32>) -> PyResult<StackOut> {
     let mut fresh = Denoiser::new(d.config().clone()).map_err(denoise_error)?;
     if let Some(b) = d.bad_pixels() {
         // refused by the loop mode, with its message
         fresh = fresh.with_bad_pixels(b.clone());
     }
-    let mut lm = tetrad_denoise::LoopDenoiser::new(fresh, tetrad_denoise::LoopConfig { refresh })
-        .map_err(denoise_error)?;
+    let mut lm = tetrad_denoise::LoopDenoiser::from_denoiser(fresh).map_err(denoise_error)?;
     let mut out = Vec::with_capacity(frames.dim().0);
     for (i, f) in frames.axis_iter(Axis(0)).enumerate() {
         let r = lm.denoise(f).map_err(|e| frame_error(i, e))?;

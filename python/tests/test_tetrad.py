@@ -116,6 +116,21 @@ def test_loop_mode_equals_cli(tmp_path, sample):
         tetrad.Denoiser(loop_refresh=3, noise="map").denoise(sample[:3])
 
 
+def test_temporal_groups_and_rotation_equal_cli(tmp_path, sample):
+    kw = dict(temporal=3, loop_rotate=True, loop_refresh=6, loop_sigma_refresh=20)
+    one = tetrad.Denoiser(**kw, threads=1).denoise(sample)
+    two = tetrad.Denoiser(**kw, threads=2).denoise(sample)
+    assert np.array_equal(bits(one), bits(two))
+    ref = run_cli(
+        tmp_path, sample, "--temporal", "3", "--loop-rotate", "--loop-mode", "6",
+        "--loop-sigma-refresh", "20",
+    )
+    assert np.array_equal(bits(one), bits(ref))
+    assert "temporal = 3" in tetrad.Denoiser(**kw).config_toml()
+    with pytest.raises(ValueError, match="temporal_positions"):
+        tetrad.Denoiser(temporal=1, temporal_positions=9)
+
+
 def test_bad_pixels_equal_cli(tmp_path, sample):
     bad = np.zeros((48, 48), dtype=bool)
     bad[10, 12] = bad[30, 40] = True

@@ -21,9 +21,12 @@ class Denoiser:
     ``depth_levels``, ``alpha_scheme`` (dict), ``cycle_spin``, ``clip_negative``,
     ``translations``, ``tv_epsilon``, ``sine_window``, ``matching``, ``estimator``, ``sigma``,
     ``noise`` ("global", "map", "gat", "fit"), ``pilot`` ("smooth", "previous", "mean"),
-    ``pilot_smoothing``, ``loop_refresh`` (a stack is then a time series filtered by the loop
-    mode, block matches and σ̂ refreshed every R frames), ``detector`` (dict: gain, excess_factor, ron, dark, background,
-    quantization_step), ``pupils`` ("frame", "hadamard")). ``threads``: workers of the
+    ``pilot_smoothing``, the loop keys ``loop_refresh``, ``loop_sigma_refresh``,
+    ``loop_rotate``, ``temporal``, ``temporal_positions`` (any of them: a stack is a time
+    series filtered in order by the loop mode — reused block matches and σ̂, one translation
+    per frame in turn, spatio-temporal groups with the previous L frames), ``detector`` (dict:
+    gain, excess_factor, ron, dark, background, quantization_step), ``pupils`` ("frame",
+    "hadamard")). ``threads``: workers of the
     denoiser's own pool (default: all cores; results do not depend on it). ``bad_pixels``: a
     2-D map, non-zero = bad.
 

@@ -235,6 +235,10 @@ fn scatter_group<const N: usize>(
 ) {
     for (z, &(my, mx)) in group.iter().enumerate() {
         let (my, mx) = (my as usize, mx as usize);
+        if my >= h {
+            // a block of an earlier frame (a spatio-temporal group): side information only
+            continue;
+        }
         let contiguous = mx + N <= w;
         for a in 0..N {
             let row = wrap_once(my + a, h) * w;

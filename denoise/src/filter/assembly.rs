@@ -147,13 +147,35 @@ pub(crate) fn assemble(
 /// The `h × w` frame `g` extended periodically by `n − 1` columns (right) and rows (bottom), so
 /// that the `n × n` block at any frame position is a plain sub-array of rows `w + n − 1` long.
 /// Written into `ext` (resized; every value overwritten).
-fn extend_for_blocks(g: &[f32], h: usize, w: usize, n: usize, ext: &mut Vec<f32>) {
-    let ew = w + n - 1;
-    ext.resize((h + n - 1) * ew, 0.0);
-    for (u, row) in ext.chunks_exact_mut(ew).enumerate() {
-        let src = &g[(u % h) * w..(u % h + 1) * w];
-        row[..w].copy_from_slice(src);
-        row[w..].copy_from_slice(&src[..n - 1]);
+pub(crate) fn extend_for_blocks(g: &[f32], h: usize, w: usize, n: usize, ext: &mut Vec<f32>) {
+    extend_stack_for_blocks(g, &[], h, w, n, ext);
+}
+
+/// The current frame `g` and the earlier frames `history` (each `h × w`), each extended as
+/// [`extend_for_blocks`] does, stacked one below the other in `ext` (resized; every value
+/// overwritten): the block at row `y`, col `x` of history frame `l` (1-based) is then the block
+/// at row `y + l·(h + n − 1)` of the stack, which is how spatio-temporal matches address it
+/// (rows ≥ `h` never name a block of the current frame).
+pub(crate) fn extend_stack_for_blocks(
+    g: &[f32],
+    history: &[Vec<f32>],
+    h: usize,
+    w: usize,
+    n: usize,
+    ext: &mut Vec<f32>,
+) {
+    let len = (h + n - 1) * (w + n - 1);
+    ext.resize(len * (history.len() + 1), 0.0);
+    for (l, src) in std::iter::once(g)
+        .chain(history.iter().map(|v| &v[..]))
+        .enumerate()
+    {
+        let ew = w + n - 1;
+        for (u, row) in ext[l * len..(l + 1) * len].chunks_exact_mut(ew).enumerate() {
+            let s = &src[(u % h) * w..(u % h + 1) * w];
+            row[..w].copy_from_slice(s);
+            row[w..].copy_from_slice(&s[..n - 1]);
+        }
     }
 }
 
@@ -184,10 +206,23 @@ pub(crate) fn assemble_8x16_haar_in(
     shift: usize,
     ext: &mut Vec<f32>,
 ) {
+    extend_for_blocks(g, h, w, 8, ext);
+    assemble_8x16_haar_from_ext(ext, h, w, m, vol, shift);
+}
+
+/// [`assemble_8x16_haar_in`] from an extended frame already in `ext` (see
+/// [`extend_stack_for_blocks`]: match rows past the first frame's address the stacked ones).
+pub(crate) fn assemble_8x16_haar_from_ext(
+    ext: &[f32],
+    h: usize,
+    w: usize,
+    m: &Matches,
+    vol: &mut [f32],
+    shift: usize,
+) {
     const N: usize = 8;
     const K: usize = 16;
     let ew = w + N - 1;
-    extend_for_blocks(g, h, w, N, ext);
     let hs = std::f32::consts::FRAC_1_SQRT_2;
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
@@ -288,8 +323,21 @@ pub(crate) fn assemble_fixed<const N: usize, const K: usize>(
     shift: usize,
     ext: &mut Vec<f32>,
 ) {
-    let ew = w + N - 1;
     extend_for_blocks(g, h, w, N, ext);
+    assemble_fixed_from_ext::<N, K>(ext, h, w, m, vol, shift);
+}
+
+/// [`assemble_fixed`] from an extended frame already in `ext` (see [`extend_stack_for_blocks`]).
+#[allow(clippy::needless_range_loop)]
+pub(crate) fn assemble_fixed_from_ext<const N: usize, const K: usize>(
+    ext: &[f32],
+    h: usize,
+    w: usize,
+    m: &Matches,
+    vol: &mut [f32],
+    shift: usize,
+) {
+    let ew = w + N - 1;
     let (ty, tx) = m.tiles;
     for t in 0..ty * tx {
         let (py, px) = ((t / tx) * N, (t % tx) * N);

@@ -1,20 +1,33 @@
-//! The loop mode (issue 14, first part): the denoiser as a stateful loop component.
+//! The loop mode (issue 14): the denoiser as a stateful loop component.
 //!
 //! In a closed loop the pupils do not move and the residual changes little from one frame to
-//! the next, so the block matches and the noise level of a frame serve the next ones too.
-//! A [`LoopDenoiser`] filters a time series of frames, in order, on the calling thread with warm
-//! buffers, and **refreshes** the block matches of every translation and σ̂ every
-//! [`LoopConfig::refresh`] frames (the first frame, and the first after a change of frame size
-//! or a [`LoopDenoiser::reset`], always refresh). The frames in between reuse the matches and
-//! σ̂ of the last refresh; everything else (assembly, transforms, threshold, aggregation, over
-//! every translation) is done on each frame. With `refresh = 1` every frame is the per-frame
-//! filter, bit for bit. A refreshed frame equals the per-frame filter's output on it.
+//! the next, so the block matches and the noise level of a frame serve the next ones too. A
+//! [`LoopDenoiser`] filters a time series of frames, in order, on the calling thread with warm
+//! buffers ([`LoopConfig`], from the filter config's loop keys):
+//!
+//! - **Reuse.** A translation's block matches are kept and reused while they are younger than
+//!   [`LoopConfig::refresh`] frames; σ̂ is re-estimated every [`LoopConfig::sigma_refresh`]
+//!   frames. The first frame, and the first after a change of frame size or a
+//!   [`LoopDenoiser::reset`], refresh everything. With both intervals 1 every frame is the
+//!   per-frame filter, bit for bit, and a frame that refreshes everything equals it.
+//! - **Rotation** ([`LoopConfig::rotate`]): one translation per frame, the config's translations
+//!   in turn (frame n filters translation n mod T); with fresh matches and σ̂ that frame is the
+//!   per-frame filter with that one translation, bit for bit.
+//! - **Spatio-temporal groups** ([`LoopConfig::temporal`] = L, [`LoopConfig::temporal_positions`]
+//!   = P): the padded frames of the last L frames are kept; block matching finds `K − P·L`
+//!   spatial matches of the current frame (the reference first), and each group is the first P
+//!   of them with their blocks in the current and the L earlier frames (position-major), then
+//!   the remaining spatial matches: K blocks, so the group volume, its transform and the
+//!   threshold are the spatial ones. Blocks of earlier frames are read from the stack of
+//!   extended frames (`extend_stack_for_blocks`) and never aggregated: only the current frame's
+//!   blocks are written back. Causal: the frames before the current one, as they came (noisy).
+//!   The first L frames of a series have no full history and are the spatial filter.
 //!
 //! Scope: the configs of [`Denoiser::denoise_into`]'s reusable path (the `global` and `gat`
 //! noise models, frame pupils, no bad-pixel map); others are an error at construction. The
-//! loop mode runs on the calling thread, so its output does not depend on any thread pool.
-//! Whether a refresh interval keeps the closed loop's Strehl ratio is for the loop to decide
-//! (issue 14's experiment); it is not decided here.
+//! loop mode runs on the calling thread (running the two cycle spins on two threads was
+//! measured slower), so its output does not depend on any thread pool. Whether a variant keeps
+//! the closed loop's Strehl ratio is for the loop to decide (`tetrad experiment loop-mode`).
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 
@@ -22,23 +35,76 @@ use super::{Denoised, Denoiser, MatchReuse, Workspace, check_frame};
 use crate::DenoiseError;
 use crate::config::{NoiseKind, PupilTransform};
 
-/// Parameters of the loop mode.
+/// Parameters of the loop mode (the filter config's `loop_*` and `temporal*` keys, see
+/// [`crate::DenoiseConfig::loop_config`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LoopConfig {
-    /// Block matches and σ̂ are recomputed every `refresh` frames (≥ 1; 1 = every frame, the
-    /// per-frame filter).
+    /// A translation's block matches are reused while they are younger than `refresh` frames
+    /// (≥ 1; 1 = match on every frame). Without rotation: matched every `refresh` frames.
     pub refresh: usize,
+    /// σ̂ is re-estimated every `sigma_refresh` frames (≥ 1).
+    pub sigma_refresh: usize,
+    /// One translation per frame, in turn (frame n filters translation n mod T).
+    pub rotate: bool,
+    /// Spatio-temporal groups: frames of history L (0 = spatial groups, the paper).
+    pub temporal: usize,
+    /// Spatio-temporal groups: the matched positions P that take their earlier blocks too.
+    pub temporal_positions: usize,
+}
+
+impl LoopConfig {
+    /// Matches and σ̂ refreshed every `refresh` frames, all translations, spatial groups.
+    pub fn with_refresh(refresh: usize) -> Self {
+        LoopConfig {
+            refresh,
+            sigma_refresh: refresh,
+            ..LoopConfig::default()
+        }
+    }
+
+    /// The spatial matches per group on the current frame: `group_size − P·L`.
+    pub fn spatial_matches(&self, group_size: usize) -> usize {
+        group_size.saturating_sub(self.temporal_positions * self.temporal)
+    }
+}
+
+impl std::fmt::Display for LoopConfig {
+    /// E.g. `refresh 6, sigma every 20, rotate, temporal 3 x 4`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "refresh {}", self.refresh)?;
+        if self.sigma_refresh != self.refresh {
+            write!(f, ", sigma every {}", self.sigma_refresh)?;
+        }
+        if self.rotate {
+            write!(f, ", rotate")?;
+        }
+        if self.temporal > 0 {
+            write!(
+                f,
+                ", temporal {} x {}",
+                self.temporal, self.temporal_positions
+            )?;
+        }
+        Ok(())
+    }
 }
 
 impl Default for LoopConfig {
-    /// `refresh = 1`: the per-frame filter (choose a larger interval in the loop).
+    /// `refresh = 1`, all translations, spatial groups: the per-frame filter.
     fn default() -> Self {
-        LoopConfig { refresh: 1 }
+        LoopConfig {
+            refresh: 1,
+            sigma_refresh: 1,
+            rotate: false,
+            temporal: 0,
+            temporal_positions: 0,
+        }
     }
 }
 
 /// A [`Denoiser`] that filters a time series of frames, reusing block matches and σ̂ between
-/// refreshes (see the module docs).
+/// refreshes, and optionally one translation per frame and spatio-temporal groups (see the
+/// module docs).
 #[derive(Debug)]
 pub struct LoopDenoiser {
     denoiser: Denoiser,
@@ -46,10 +112,12 @@ pub struct LoopDenoiser {
     ws: Workspace,
     /// Frames filtered since construction or the last reset.
     count: u64,
-    /// Frames filtered since the last refresh.
-    since: u64,
-    /// σ̂ and frame size of the last refresh, when its matches are kept.
-    kept: Option<(f32, (usize, usize))>,
+    /// Frame size of the series (the kept state belongs to it).
+    dims: Option<(usize, usize)>,
+    /// Per translation: the frame at which its kept matches were found (None: none kept).
+    matched_at: Vec<Option<u64>>,
+    /// The kept σ̂ and the frame it was estimated on.
+    sigma_at: Option<(u64, f32)>,
 }
 
 impl LoopDenoiser {
@@ -63,7 +131,10 @@ impl LoopDenoiser {
             })
         };
         if config.refresh == 0 {
-            return bad("loop.refresh", "must be ≥ 1 (1 = refresh every frame)");
+            return bad("loop_refresh", "must be ≥ 1 (1 = refresh every frame)");
+        }
+        if config.sigma_refresh == 0 {
+            return bad("loop_sigma_refresh", "must be ≥ 1 (1 = every frame)");
         }
         let c = denoiser.config();
         if !matches!(c.noise, NoiseKind::Global | NoiseKind::Gat) {
@@ -78,14 +149,51 @@ impl LoopDenoiser {
         if denoiser.bad_pixels().is_some() {
             return bad("bad_pixels", "the loop mode does not take a bad-pixel map");
         }
+        if config.temporal > 0 {
+            let k = c.group_size;
+            let (l, p) = (config.temporal, config.temporal_positions);
+            if c.block != 8 || k != 16 {
+                return bad(
+                    "temporal",
+                    "spatio-temporal groups need block = 8, group_size = 16",
+                );
+            }
+            if l >= k || p == 0 || p * (l + 1) > k {
+                return bad(
+                    "temporal_positions",
+                    "needs 1 ≤ P and P·(L + 1) ≤ group_size (L = temporal)",
+                );
+            }
+            // the plans' matcher finds `group_size − P·L` matches: the denoiser's config must
+            // say the same as the loop config
+            if c.loop_config()
+                .map(|lc| (lc.temporal, lc.temporal_positions))
+                != Some((l, p))
+            {
+                return bad(
+                    "temporal",
+                    "the LoopConfig's temporal and temporal_positions must be the denoiser \
+                     config's (set them in the DenoiseConfig)",
+                );
+            }
+        }
+        let n = denoiser.shifts.len();
         Ok(LoopDenoiser {
             denoiser,
             config,
             ws: Workspace::default(),
             count: 0,
-            since: 0,
-            kept: None,
+            dims: None,
+            matched_at: vec![None; n],
+            sigma_at: None,
         })
+    }
+
+    /// The loop mode of the denoiser's own config ([`crate::DenoiseConfig::loop_config`]; the
+    /// per-frame filter's `LoopConfig::default()` when it sets no loop key).
+    pub fn from_denoiser(denoiser: Denoiser) -> Result<Self, DenoiseError> {
+        let config = denoiser.config().loop_config().unwrap_or_default();
+        LoopDenoiser::new(denoiser, config)
     }
 
     /// The wrapped denoiser.
@@ -103,15 +211,22 @@ impl LoopDenoiser {
         self.count
     }
 
-    /// Forget the kept matches and σ̂: the next frame refreshes (e.g. after a loop reset).
+    /// Forget the kept matches, σ̂ and the history: the next frame starts a new series (e.g.
+    /// after a loop reset).
     pub fn reset(&mut self) {
         self.count = 0;
-        self.since = 0;
-        self.kept = None;
+        self.forget();
+    }
+
+    fn forget(&mut self) {
+        self.dims = None;
+        self.matched_at.iter_mut().for_each(|m| *m = None);
+        self.sigma_at = None;
+        self.ws.history.clear();
     }
 
     /// Denoise the next frame of the series into `out` (the frame's shape); returns the σ̂
-    /// used (that of the last refresh). A frame rejected before filtering (non-finite pixel,
+    /// used (that of the last σ̂ refresh). A frame rejected before filtering (non-finite pixel,
     /// too small, wrong output shape) leaves the series as it was.
     pub fn denoise_into(
         &mut self,
@@ -125,37 +240,76 @@ impl LoopDenoiser {
                 frame: dims,
             });
         }
-        let reuse = match self.kept {
-            Some((_, d)) if d == dims => self.since < self.config.refresh as u64,
-            _ => false,
-        };
         let alpha = self.denoiser.frame_alpha(frame)?;
-        let d = &self.denoiser;
-        let result = if reuse {
-            let sigma = self.kept.map(|k| k.0);
-            self.ws.reuse = MatchReuse::Reuse;
-            d.denoise_into_with(frame, alpha, sigma, &mut self.ws, out)
+        if self.dims != Some(dims) {
+            self.forget();
+        }
+        let c = self.config;
+        let n = self.count;
+        let nt = self.denoiser.shifts.len();
+        let tis = if c.rotate {
+            (n % nt as u64) as usize..(n % nt as u64) as usize + 1
         } else {
-            self.ws.reuse = MatchReuse::Refresh;
-            self.ws.kept.clear();
-            d.denoise_into_with(frame, alpha, None, &mut self.ws, out)
+            0..nt
         };
-        self.ws.reuse = MatchReuse::Off;
+        // spatio-temporal groups once L earlier frames are there; the first such frame matches
+        let temporal = (c.temporal > 0 && self.ws.history.len() == c.temporal)
+            .then_some((c.temporal, c.temporal_positions));
+        if temporal.is_some() != self.ws.temporal.is_some() {
+            self.matched_at.iter_mut().for_each(|m| *m = None);
+        }
+        let fresh = |at: Option<u64>, every: usize| at.is_some_and(|a| n - a < every as u64);
+        let reuse = tis.clone().all(|ti| fresh(self.matched_at[ti], c.refresh));
+        let sigma = self
+            .sigma_at
+            .filter(|&(a, _)| fresh(Some(a), c.sigma_refresh))
+            .map(|(_, s)| s);
+        let ws = &mut self.ws;
+        ws.temporal = temporal;
+        ws.only_translation = c.rotate.then_some(tis.start);
+        ws.single_path = false;
+        ws.reuse = if reuse {
+            MatchReuse::Reuse
+        } else {
+            MatchReuse::Refresh
+        };
+        let d = &self.denoiser;
+        let result = d.denoise_into_with(frame, alpha, sigma, ws, out);
+        ws.reuse = MatchReuse::Off;
+        ws.only_translation = None;
         match result {
-            Ok(sigma) => {
+            Ok(s) if ws.single_path => {
                 if !reuse {
-                    // keep only matches of every translation (a general-path fallback keeps none)
-                    let complete = self.ws.kept.len() == d.shifts.len()
-                        && self.ws.kept.iter().all(|m| !m.positions.is_empty());
-                    self.kept = complete.then_some((sigma, dims));
-                    self.since = 0;
+                    for ti in tis {
+                        self.matched_at[ti] = Some(n);
+                    }
                 }
-                self.since += 1;
+                if sigma.is_none() {
+                    self.sigma_at = Some((n, s));
+                }
+                self.dims = Some(dims);
+                if c.temporal > 0 {
+                    // this frame (padded) becomes the most recent one of the history
+                    let mut buf = if ws.history.len() == c.temporal {
+                        ws.history.pop_back().unwrap_or_default()
+                    } else {
+                        Vec::new()
+                    };
+                    buf.clear();
+                    buf.extend_from_slice(&ws.padded);
+                    ws.history.push_front(buf);
+                }
                 self.count += 1;
-                Ok(sigma)
+                Ok(s)
+            }
+            Ok(s) => {
+                // the general path ran (nothing kept): the next frame starts afresh
+                self.forget();
+                self.count += 1;
+                Ok(s)
             }
             Err(e) => {
-                self.kept = None;
+                self.forget();
                 Err(e)
             }
         }

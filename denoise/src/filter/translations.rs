@@ -14,12 +14,14 @@ use super::aggregation::{
     aggregate_impl_in,
 };
 use super::assembly::{
-    LazyIndex, assemble, assemble_8x16_haar, assemble_8x16_haar_in, assemble_fixed,
-    assemble_impl_in, pad_reflect, pad_reflect_into, roll2, roll2_into,
+    LazyIndex, assemble, assemble_8x16_haar, assemble_8x16_haar_from_ext, assemble_fixed_from_ext,
+    assemble_impl_in, extend_for_blocks, extend_stack_for_blocks, pad_reflect, pad_reflect_into,
+    roll2, roll2_into,
 };
 use super::{Denoiser, FramePlan, MatchReuse, Workspace};
 use crate::DenoiseError;
 use crate::config::PupilTransform;
+use crate::matching::Matches;
 use crate::noise::FrameNoise;
 use crate::pupils;
 
@@ -54,6 +56,7 @@ impl Denoiser {
         let (h0, w0) = frame.dim();
         let plan = self.plan_for(h0, w0)?;
         let (h, w) = (plan.rows, plan.cols);
+        ws.single_path = true;
         pad_reflect_into(frame, h, w, &mut ws.padded);
         if ws.reuse != MatchReuse::Reuse {
             plan.matcher
@@ -67,6 +70,9 @@ impl Denoiser {
             acc.resize(h * w, 0.0);
         }
         for (ti, &t) in self.shifts.iter().enumerate() {
+            if ws.only_translation.is_some_and(|o| o != ti) {
+                continue;
+            }
             self.one_translation_into(&plan, ti, t, sigma, clip, alpha, ws)?;
             // back to padded coordinates, added in translation order as `filter_checked` does
             let AggBuffers { tiles, .. } = &ws.agg;
@@ -106,15 +112,32 @@ impl Denoiser {
             MatchReuse::Reuse => std::mem::swap(&mut ws.matches, &mut ws.kept[ti]),
             MatchReuse::Off | MatchReuse::Refresh => {
                 roll2_into(&ws.norms, h, w, t, t, &mut ws.g_norms);
-                plan.matcher.match_frame_into(
-                    &ws.g,
-                    &ws.g_norms,
-                    &mut ws.match_scratch,
-                    &mut ws.matches,
-                );
+                match (ws.temporal, &plan.temporal_matcher) {
+                    (Some((l, p)), Some(tm)) => {
+                        let (g, gn, sc) = (&ws.g, &ws.g_norms, &mut ws.match_scratch);
+                        tm.match_frame_into(g, gn, sc, &mut ws.spatial);
+                        expand_temporal(&ws.spatial, l, p, k, h + n - 1, &mut ws.matches);
+                    }
+                    _ => plan.matcher.match_frame_into(
+                        &ws.g,
+                        &ws.g_norms,
+                        &mut ws.match_scratch,
+                        &mut ws.matches,
+                    ),
+                }
             }
         }
         let fixed = n == 8 && k == 16 && h >= n && w >= n;
+        // spatio-temporal groups: the earlier frames, translated like this one, stacked below it
+        let temporal = ws.temporal.is_some() && fixed;
+        if temporal {
+            let l = ws.history.len();
+            ws.history_g.resize_with(l, Vec::new);
+            for (src, dst) in ws.history.iter().zip(ws.history_g.iter_mut()) {
+                roll2_into(src, h, w, t, t, dst);
+            }
+            extend_stack_for_blocks(&ws.g, &ws.history_g, h, w, n, &mut ws.ext);
+        }
         if !fixed {
             ws.index.fill(&ws.matches, n, h, w);
         }
@@ -122,29 +145,52 @@ impl Denoiser {
         let len = transform.shape().len();
         let pre_haar = transform.leading_depth_haar() && fixed;
         let spins = if self.config.cycle_spin { 2 } else { 1 };
-        for spin in 0..spins {
-            let v = &mut ws.volumes[spin];
-            v.resize(len, 0.0);
-            if pre_haar {
-                assemble_8x16_haar_in(&ws.g, h, w, &ws.matches, v, spin, &mut ws.ext);
-            } else if fixed {
-                assemble_fixed::<8, 16>(&ws.g, h, w, &ws.matches, v, spin, &mut ws.ext);
-            } else {
+        if fixed {
+            // the extended frame once for both spins (the stack of frames when temporal)
+            if !temporal {
+                extend_for_blocks(&ws.g, h, w, n, &mut ws.ext);
+            }
+            let ext = &ws.ext;
+            let m = &ws.matches;
+            let one_spin = |spin: usize, v: &mut Vec<f32>, scratch: &mut Vec<f32>| {
+                v.resize(len, 0.0);
+                if pre_haar {
+                    assemble_8x16_haar_from_ext(ext, h, w, m, v, spin);
+                } else {
+                    assemble_fixed_from_ext::<8, 16>(ext, h, w, m, v, spin);
+                }
+                // the scratch's length as `one_translation` takes it (contents never read)
+                scratch.resize(transform.scratch_len(), 0.0);
+                if pre_haar {
+                    transform.forward_after_depth_haar_unchecked(v, scratch);
+                } else {
+                    transform.forward_unchecked(v, scratch);
+                }
+                transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
+                if pre_haar {
+                    transform.inverse_before_depth_haar_unchecked(v, scratch);
+                } else {
+                    transform.inverse_unchecked(v, scratch);
+                }
+            };
+            // the spins one after the other on the calling thread: run on two threads of a
+            // pool (rayon::join) they took longer (0.25 → 0.29 ms per frame in the loop mode, 2
+            // cores), the wake-up of the second thread costing more than half a spin
+            let scratch = &mut ws.scratch;
+            for (spin, v) in ws.volumes.iter_mut().enumerate().take(spins) {
+                one_spin(spin, v, scratch);
+            }
+        } else {
+            for spin in 0..spins {
+                let v = &mut ws.volumes[spin];
+                v.resize(len, 0.0);
                 let (g, m, bi) = (&ws.g, &ws.matches, &ws.index);
                 assemble_impl_in(g, h, w, n, k, m, bi, v, spin, &mut ws.assemble_index);
-            }
-            // the scratch's length as `one_translation` takes it (contents never read)
-            ws.scratch.resize(transform.scratch_len(), 0.0);
-            if pre_haar {
-                transform.forward_after_depth_haar_unchecked(v, &mut ws.scratch);
-            } else {
-                transform.forward_unchecked(v, &mut ws.scratch);
-            }
-            transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
-            if pre_haar {
-                transform.inverse_before_depth_haar_unchecked(v, &mut ws.scratch);
-            } else {
-                transform.inverse_unchecked(v, &mut ws.scratch);
+                let scratch = &mut ws.scratch;
+                scratch.resize(transform.scratch_len(), 0.0);
+                transform.forward_unchecked(v, scratch);
+                transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
+                transform.inverse_unchecked(v, scratch);
             }
         }
         let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
@@ -400,5 +446,36 @@ impl Denoiser {
             self.give(f);
         }
         Ok(result)
+    }
+}
+
+/// The spatio-temporal groups of `spatial` (per tile, `k − p·l` matches of the current frame,
+/// the reference first): the first `p` positions each with its blocks in the current frame and
+/// the `l` earlier ones (position-major: current, 1 frame back, …), then the remaining spatial
+/// matches of the current frame; `k` blocks per group. A block of earlier frame `i` (1-based)
+/// is addressed at row `y + i·stride` (`stride` = the extended frame's rows, see
+/// `extend_stack_for_blocks`).
+pub(super) fn expand_temporal(
+    spatial: &Matches,
+    l: usize,
+    p: usize,
+    k: usize,
+    stride: usize,
+    out: &mut Matches,
+) {
+    let s = spatial.k;
+    debug_assert_eq!(s + p * l, k);
+    let (ty, tx) = spatial.tiles;
+    out.k = k;
+    out.tiles = (ty, tx);
+    out.positions.clear();
+    for t in 0..ty * tx {
+        let g = spatial.group(t);
+        for &(y, x) in &g[..p] {
+            for i in 0..=l {
+                out.positions.push((y + (i * stride) as u32, x));
+            }
+        }
+        out.positions.extend_from_slice(&g[p..]);
     }
 }

@@ -9,7 +9,7 @@ use tetrad_denoise::Denoiser;
 use tetrad_experiments::reference::default_data_dir;
 use tetrad_io::read_frames;
 
-use super::common::{FilterOpts, check_frames};
+use super::common::{FilterOpts, LoopOpts, check_frames};
 
 /// Options of `tetrad bench denoise`.
 #[derive(clap::Args)]
@@ -20,11 +20,11 @@ pub struct Args {
     /// Timed passes over the frames.
     #[arg(long, default_value_t = 10)]
     repeats: usize,
-    /// Time the loop mode instead: the frames as a time series, in order, on the calling
-    /// thread, block matches and σ̂ refreshed every R frames (1 = every frame). Each pass starts
-    /// a new series.
-    #[arg(long, value_name = "R")]
-    loop_mode: Option<usize>,
+    /// Time the loop mode instead (any loop option): the frames as a time series, in order,
+    /// on the calling thread (the loop mode uses one thread whatever --threads says). Each
+    /// pass starts a new series.
+    #[command(flatten)]
+    loop_opts: LoopOpts,
     #[command(flatten)]
     opts: FilterOpts,
 }
@@ -41,7 +41,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// `tetrad bench denoise`: prints the timings as JSON on stdout.
 pub fn run(args: &Args) -> Result<()> {
     let (input, repeats, opts) = (args.input.as_deref(), args.repeats, &args.opts);
-    let cfg = opts.config()?;
+    let mut cfg = opts.config()?;
+    args.loop_opts.apply(&mut cfg)?;
     let path = input
         .map(Path::to_path_buf)
         .unwrap_or_else(|| default_data_dir().join("sample_mag14_noisy.npy"));
@@ -53,8 +54,8 @@ pub fn run(args: &Args) -> Result<()> {
     if repeats == 0 {
         bail!("--repeats must be ≥ 1");
     }
-    if let Some(refresh) = args.loop_mode {
-        return bench_loop_mode(&path, &frames.data, cfg, refresh, repeats, &pool);
+    if cfg.loop_config().is_some() {
+        return bench_loop_mode(&path, &frames.data, cfg, repeats, &pool);
     }
     // a per-mode scheme is timed as the loop calls it: all its distinct α at once
     let per_scheme = denoiser.alpha_scheme().mode_alphas().is_some();
@@ -113,32 +114,13 @@ fn bench_loop_mode(
     path: &Path,
     data: &ndarray::Array3<f32>,
     cfg: tetrad_denoise::DenoiseConfig,
-    refresh: usize,
     repeats: usize,
     pool: &rayon::ThreadPool,
 ) -> Result<()> {
-    let mut lm = tetrad_denoise::LoopDenoiser::new(
-        Denoiser::new(cfg.clone())?,
-        tetrad_denoise::LoopConfig { refresh },
-    )?;
+    let lc = cfg.loop_config().unwrap_or_default();
     let (n, h, w) = data.dim();
-    let mut out = ndarray::Array2::<f32>::zeros((h, w));
-    let times = pool.install(|| -> Result<Vec<f64>> {
-        // warm-up pass: plans and buffers
-        for f in data.axis_iter(Axis(0)) {
-            lm.denoise_into(f, out.view_mut())?;
-        }
-        let mut times = Vec::with_capacity(n * repeats);
-        for _ in 0..repeats {
-            lm.reset();
-            for f in data.axis_iter(Axis(0)) {
-                let t0 = Instant::now();
-                std::hint::black_box(lm.denoise_into(f, out.view_mut())?);
-                times.push(t0.elapsed().as_secs_f64() * 1e3);
-            }
-        }
-        Ok(times)
-    })?;
+    let times =
+        tetrad_experiments::loop_run::time_filter(&cfg, data, pool.current_num_threads(), repeats)?;
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     let report = serde_json::json!({
@@ -147,12 +129,17 @@ fn bench_loop_mode(
         "frames": n,
         "repeats": repeats,
         "frame_shape": [h, w],
-        "refresh": refresh,
+        "refresh": lc.refresh,
+        "sigma_refresh": lc.sigma_refresh,
+        "rotate": lc.rotate,
+        "temporal": lc.temporal,
+        "temporal_positions": lc.temporal_positions,
         "threads": 1,
+        "threads_requested": pool.current_num_threads(),
         "median_ms_per_frame": percentile(&sorted, 0.5),
         "p90_ms_per_frame": percentile(&sorted, 0.9),
         "min_ms_per_frame": sorted.first(),
-        "includes": "LoopDenoiser::denoise_into over the frames in order (calling thread): block matches and sigma refreshed every `refresh` frames, the rest of the filter on every frame",
+        "includes": "LoopDenoiser::denoise_into over the frames in order (on the calling thread: the loop mode uses one thread whatever --threads says): block matches reused while younger than `refresh` frames, sigma re-estimated every `sigma_refresh` frames, the rest of the filter on every frame (one translation per frame with `rotate`)",
         "config": cfg,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -228,3 +228,60 @@ pub(crate) fn parse_normalisation(n: &str) -> Result<tetrad_sim::scao::Normalisa
         other => bail!("--normalisation: unknown '{other}' (frame, mean, calibrated)"),
     })
 }
+
+/// The loop-mode options of `denoise`, `bench denoise` and `simulate` (the filter config's
+/// `loop_*` and `temporal*` keys; any of them turns the loop mode on).
+#[derive(Args, Clone, Debug, Default)]
+pub(crate) struct LoopOpts {
+    /// Loop mode: frames as a time series, in order; a translation's block matches are reused
+    /// while younger than R frames and σ̂ is re-estimated every R frames (1 = every frame:
+    /// the per-frame filter's bits). Config key `loop_refresh`.
+    #[arg(long, value_name = "R")]
+    pub(crate) loop_mode: Option<usize>,
+    /// Loop mode: σ̂ re-estimated every S frames instead (config key `loop_sigma_refresh`).
+    #[arg(long, value_name = "S")]
+    pub(crate) loop_sigma_refresh: Option<usize>,
+    /// Loop mode: one translation per frame, the translations in turn (`loop_rotate`).
+    #[arg(long)]
+    pub(crate) loop_rotate: bool,
+    /// Spatio-temporal groups: blocks of the previous L frames at the matched positions join
+    /// each group (causal; config key `temporal`).
+    #[arg(long, value_name = "L")]
+    pub(crate) temporal: Option<usize>,
+    /// Spatio-temporal groups: matched positions P that bring their earlier blocks (the mix;
+    /// `temporal_positions`, default group_size / (L + 1)).
+    #[arg(long, value_name = "P")]
+    pub(crate) temporal_positions: Option<usize>,
+}
+
+impl LoopOpts {
+    /// Whether any option is given (then the command needs a denoiser).
+    pub(crate) fn any(&self) -> bool {
+        self.loop_mode.is_some()
+            || self.loop_sigma_refresh.is_some()
+            || self.loop_rotate
+            || self.temporal.is_some()
+            || self.temporal_positions.is_some()
+    }
+
+    /// Apply the options to a filter config, and check it.
+    pub(crate) fn apply(&self, cfg: &mut DenoiseConfig) -> Result<()> {
+        if let Some(r) = self.loop_mode {
+            cfg.loop_refresh = Some(r);
+        }
+        if let Some(s) = self.loop_sigma_refresh {
+            cfg.loop_sigma_refresh = Some(s);
+        }
+        if self.loop_rotate {
+            cfg.loop_rotate = true;
+        }
+        if let Some(l) = self.temporal {
+            cfg.temporal = Some(l);
+        }
+        if let Some(p) = self.temporal_positions {
+            cfg.temporal_positions = Some(p);
+        }
+        cfg.validate().context("loop-mode options")?;
+        Ok(())
+    }
+}

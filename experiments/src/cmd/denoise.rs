@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use tetrad_denoise::Denoiser;
 use tetrad_io::{read_frames_with_header, write_frames_with_header_atomic};
 
-use super::common::{FilterOpts, check_frames, progress_bar};
+use super::common::{FilterOpts, LoopOpts, check_frames, progress_bar};
 
 /// Options of `tetrad denoise`.
 #[derive(clap::Args)]
@@ -19,10 +19,9 @@ pub struct Args {
     /// Output: .npy or FITS by extension (f32, same shape), written atomically; FITS output
     /// from FITS input keeps the input's header cards that still hold.
     output: PathBuf,
-    /// Loop mode: the stack is a time series, filtered in order on one thread, with the block
-    /// matches and σ̂ refreshed every R frames (1 = every frame, the per-frame filter's bits).
-    #[arg(long, value_name = "R")]
-    loop_mode: Option<usize>,
+    /// The loop mode (a stack read as a time series, filtered in order on one thread).
+    #[command(flatten)]
+    loop_opts: LoopOpts,
     #[command(flatten)]
     opts: FilterOpts,
 }
@@ -30,7 +29,8 @@ pub struct Args {
 /// `tetrad denoise`.
 pub fn run(args: &Args) -> Result<()> {
     let (input, output, opts) = (args.input.as_path(), args.output.as_path(), &args.opts);
-    let cfg = opts.config()?;
+    let mut cfg = opts.config()?;
+    args.loop_opts.apply(&mut cfg)?;
     let (frames, header) = read_frames_with_header(input)?;
     check_frames(&frames.data, input)?;
     let (n, h, w) = frames.data.dim();
@@ -50,11 +50,11 @@ pub fn run(args: &Args) -> Result<()> {
     let pool = opts.pool()?;
     let pb = progress_bar(n as u64, "", "frames");
     let t0 = Instant::now();
-    let loop_mode = args.loop_mode.or(denoiser.config().loop_refresh);
-    let results: Vec<_> = if let Some(refresh) = loop_mode {
-        let mut lm =
-            tetrad_denoise::LoopDenoiser::new(denoiser, tetrad_denoise::LoopConfig { refresh })
-                .context("--loop-mode")?;
+    let loop_mode = denoiser.config().loop_config();
+    let results: Vec<_> = if loop_mode.is_some() {
+        let mut lm = tetrad_denoise::LoopDenoiser::from_denoiser(denoiser)
+            .context("the loop mode (--loop-mode, --loop-rotate, --temporal)")?;
+        // on the calling thread (the loop mode uses one thread whatever --threads says)
         let mut out = Vec::with_capacity(n);
         for (i, f) in frames.data.axis_iter(Axis(0)).enumerate() {
             let d = lm
@@ -105,7 +105,7 @@ pub fn run(args: &Args) -> Result<()> {
          {:.3} ms per frame ({}), wrote {}",
         1e3 * elapsed / n as f64,
         match loop_mode {
-            Some(r) => format!("loop mode, refresh {r}, 1 thread"),
+            Some(c) => format!("loop mode, {c}, 1 thread"),
             None => format!("{} threads", pool.current_num_threads()),
         },
         output.display()

@@ -50,10 +50,9 @@ pub struct Args {
     /// Denoiser α (with --denoise paper).
     #[arg(long)]
     alpha: Option<f64>,
-    /// The denoiser's loop mode (with --denoise paper): block matches and σ̂ refreshed every R
-    /// frames (the filter config's `loop_refresh`).
-    #[arg(long, value_name = "R")]
-    loop_mode: Option<usize>,
+    /// The denoiser's loop mode (with --denoise paper).
+    #[command(flatten)]
+    loop_opts: super::common::LoopOpts,
     /// Denoiser pupil transform (with --denoise paper): frame (default) or hadamard.
     #[arg(long)]
     pupils: Option<String>,
@@ -122,7 +121,7 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
     };
     let filter_keys = [
         ("--alpha", a.alpha.is_some()),
-        ("--loop-mode", a.loop_mode.is_some()),
+        ("--loop-mode/--loop-rotate/--temporal", a.loop_opts.any()),
         ("--pupils", a.pupils.is_some()),
         ("--basis", a.basis.is_some()),
         ("--noise", a.noise.is_some()),
@@ -159,9 +158,7 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
             if let Some(x) = a.alpha {
                 d.alpha = x;
             }
-            if let Some(r) = a.loop_mode {
-                d.loop_refresh = Some(r);
-            }
+            a.loop_opts.apply(&mut d)?;
             if let Some(p) = &a.pupils {
                 d.pupils = p.parse().map_err(|e| anyhow::anyhow!("--pupils: {e}"))?;
             }

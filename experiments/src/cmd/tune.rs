@@ -47,6 +47,13 @@ pub struct Args {
     /// Scalar gains tried on the denoised loop (Table-2 modes).
     #[arg(long, value_delimiter = ',', default_value = "0.4,0.6,0.8")]
     paper_gains: Vec<f64>,
+    /// The denoised loop's filter config (TOML; default: the paper's filter), e.g. a loop mode
+    /// or spatio-temporal groups; the candidate α replace its `alpha`.
+    #[arg(long)]
+    filter_config: Option<PathBuf>,
+    /// Loop-mode options of the denoised loop's filter (override the filter config).
+    #[command(flatten)]
+    loop_opts: super::common::LoopOpts,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -91,6 +98,21 @@ pub fn run(args: &Args) -> Result<()> {
         bail!("--noisy-gains / --paper-gains: {g} must be finite and ≥ 0");
     }
     let base = load_config(preset, None)?;
+    let mut filter = match &args.filter_config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            DenoiseConfig::from_toml_str(&text)
+                .with_context(|| format!("filter config {}", p.display()))?
+        }
+        None => DenoiseConfig::default(),
+    };
+    args.loop_opts.apply(&mut filter)?;
+    if filter.loop_config().is_some() {
+        // a loop mode out of its scope fails here, not after the noisy loop's chains
+        tetrad_denoise::LoopDenoiser::from_denoiser(tetrad_denoise::Denoiser::new(filter.clone())?)
+            .context("the denoised loop's filter (loop mode)")?;
+    }
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let chains = opts.mags.len()
         * (opts.normalisations.len()
@@ -102,9 +124,7 @@ pub fn run(args: &Args) -> Result<()> {
     let pb = progress_bar((chains + fixed) as u64, "tuning", "chains/runs");
     let t0 = Instant::now();
     let tuned = pool(threads)?.install(|| {
-        tetrad_experiments::control::tune(&base, &DenoiseConfig::default(), &opts, command, &|| {
-            pb.inc(1)
-        })
+        tetrad_experiments::control::tune(&base, &filter, &opts, command, &|| pb.inc(1))
     })?;
     pb.finish_and_clear();
     let text = format!(

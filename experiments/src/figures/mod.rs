@@ -22,6 +22,7 @@ mod fig4;
 mod fig5;
 mod fig6_8;
 mod fig9_10;
+mod loop_mode;
 mod modes;
 
 /// What a report gets.
@@ -103,6 +104,12 @@ pub const EXPERIMENTS: &[Experiment] = &[
         about: "§4.7: the number of controlled KL modes, noisy vs denoised, at a few magnitudes",
         grid: modes::GRID,
         report: modes::report,
+    },
+    Experiment {
+        name: "loop-mode",
+        about: "Issue 14: per-frame filter vs its loop modes (reused matches, one translation per frame, running σ̂) and spatio-temporal groups: paired SR, modal gain, ms per frame",
+        grid: loop_mode::GRID,
+        report: loop_mode::report,
     },
 ];
 

@@ -61,7 +61,7 @@ fn cost(p: &[Point], have: &BTreeSet<String>) -> (usize, f64) {
 
 #[test]
 fn every_grid_parses_at_both_scales_and_records_telemetry() {
-    assert_eq!(EXPERIMENTS.len(), 9);
+    assert_eq!(EXPERIMENTS.len(), 10);
     for e in EXPERIMENTS {
         for scale in ["paper", "quick"] {
             let (g, p) = points(e.name, scale);
