@@ -145,52 +145,35 @@ impl Denoiser {
         let len = transform.shape().len();
         let pre_haar = transform.leading_depth_haar() && fixed;
         let spins = if self.config.cycle_spin { 2 } else { 1 };
-        if fixed {
-            // the extended frame once for both spins (the stack of frames when temporal)
-            if !temporal {
-                extend_for_blocks(&ws.g, h, w, n, &mut ws.ext);
-            }
-            let ext = &ws.ext;
-            let m = &ws.matches;
-            let one_spin = |spin: usize, v: &mut Vec<f32>, scratch: &mut Vec<f32>| {
-                v.resize(len, 0.0);
-                if pre_haar {
-                    assemble_8x16_haar_from_ext(ext, h, w, m, v, spin);
-                } else {
-                    assemble_fixed_from_ext::<8, 16>(ext, h, w, m, v, spin);
-                }
-                // the scratch's length as `one_translation` takes it (contents never read)
-                scratch.resize(transform.scratch_len(), 0.0);
-                if pre_haar {
-                    transform.forward_after_depth_haar_unchecked(v, scratch);
-                } else {
-                    transform.forward_unchecked(v, scratch);
-                }
-                transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
-                if pre_haar {
-                    transform.inverse_before_depth_haar_unchecked(v, scratch);
-                } else {
-                    transform.inverse_unchecked(v, scratch);
-                }
-            };
-            // the spins one after the other on the calling thread: run on two threads of a
-            // pool (rayon::join) they took longer (0.25 → 0.29 ms per frame in the loop mode, 2
-            // cores), the wake-up of the second thread costing more than half a spin
-            let scratch = &mut ws.scratch;
-            for (spin, v) in ws.volumes.iter_mut().enumerate().take(spins) {
-                one_spin(spin, v, scratch);
-            }
-        } else {
-            for spin in 0..spins {
-                let v = &mut ws.volumes[spin];
-                v.resize(len, 0.0);
+        if fixed && !temporal {
+            // the extended frame, once for both spins (the stack of frames when temporal)
+            extend_for_blocks(&ws.g, h, w, n, &mut ws.ext);
+        }
+        // the spins one after the other on the calling thread (on two threads of a pool,
+        // `rayon::join`, they took longer: 0.25 → 0.29 ms per frame in the loop mode, 2 cores)
+        for spin in 0..spins {
+            let v = &mut ws.volumes[spin];
+            v.resize(len, 0.0);
+            if pre_haar {
+                assemble_8x16_haar_from_ext(&ws.ext, h, w, &ws.matches, v, spin);
+            } else if fixed {
+                assemble_fixed_from_ext::<8, 16>(&ws.ext, h, w, &ws.matches, v, spin);
+            } else {
                 let (g, m, bi) = (&ws.g, &ws.matches, &ws.index);
                 assemble_impl_in(g, h, w, n, k, m, bi, v, spin, &mut ws.assemble_index);
-                let scratch = &mut ws.scratch;
-                scratch.resize(transform.scratch_len(), 0.0);
-                transform.forward_unchecked(v, scratch);
-                transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
-                transform.inverse_unchecked(v, scratch);
+            }
+            // the scratch's length as `one_translation` takes it (contents never read)
+            ws.scratch.resize(transform.scratch_len(), 0.0);
+            if pre_haar {
+                transform.forward_after_depth_haar_unchecked(v, &mut ws.scratch);
+            } else {
+                transform.forward_unchecked(v, &mut ws.scratch);
+            }
+            transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
+            if pre_haar {
+                transform.inverse_before_depth_haar_unchecked(v, &mut ws.scratch);
+            } else {
+                transform.inverse_unchecked(v, &mut ws.scratch);
             }
         }
         let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
