@@ -325,10 +325,17 @@ impl<'a> RunFile<'a> {
 /// the machine falls on all of them alike.
 pub struct FilterTimer {
     pool: rayon::ThreadPool,
-    den: Denoiser,
-    lm: Option<tetrad_denoise::LoopDenoiser>,
+    filter: TimedFilter,
     /// ms per frame of the recorded passes.
     pub times: Vec<f64>,
+}
+
+/// What a [`FilterTimer`] runs.
+enum TimedFilter {
+    /// The per-frame filter.
+    Frame(Box<Denoiser>),
+    /// The loop mode.
+    Series(Box<tetrad_denoise::LoopDenoiser>),
 }
 
 impl FilterTimer {
@@ -337,16 +344,16 @@ impl FilterTimer {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads.max(1))
             .build()?;
-        let lm = match cfg.loop_config() {
-            Some(_) => Some(tetrad_denoise::LoopDenoiser::from_denoiser(Denoiser::new(
-                cfg.clone(),
-            )?)?),
-            None => None,
+        let den = Denoiser::new(cfg.clone())?;
+        let filter = match cfg.loop_config() {
+            Some(_) => {
+                TimedFilter::Series(Box::new(tetrad_denoise::LoopDenoiser::from_denoiser(den)?))
+            }
+            None => TimedFilter::Frame(Box::new(den)),
         };
         Ok(FilterTimer {
             pool,
-            den: Denoiser::new(cfg.clone())?,
-            lm,
+            filter,
             times: Vec::new(),
         })
     }
@@ -358,22 +365,21 @@ impl FilterTimer {
         let (_, h, w) = frames.dim();
         let FilterTimer {
             pool,
-            den,
-            lm,
+            filter,
             times,
         } = self;
         pool.install(|| -> anyhow::Result<()> {
             let mut out = ndarray::Array2::<f32>::zeros((h, w));
-            if let Some(lm) = lm.as_mut() {
+            if let TimedFilter::Series(lm) = filter {
                 lm.reset();
             }
             for f in frames.axis_iter(Axis(0)) {
                 let t0 = Instant::now();
-                match lm.as_mut() {
-                    Some(lm) => {
+                match filter {
+                    TimedFilter::Series(lm) => {
                         std::hint::black_box(lm.denoise_into(f, out.view_mut())?);
                     }
-                    None => {
+                    TimedFilter::Frame(den) => {
                         std::hint::black_box(den.denoise(f)?);
                     }
                 }

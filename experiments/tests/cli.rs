@@ -627,52 +627,20 @@ fn tune_checks_its_filter_config_before_running_any_loop() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("tuned.toml");
     let o = out.to_str().unwrap();
+    let tune_fails = |extra: &[&str], expect: &[&str]| {
+        let mut args = vec!["tune", "--mags", "15"];
+        args.extend(extra);
+        args.extend(["--out", o]);
+        fails(&args, &out, expect);
+    };
     let missing = dir.path().join("missing.toml");
-    fails(
-        &[
-            "tune",
-            "--mags",
-            "15",
-            "--filter-config",
-            missing.to_str().unwrap(),
-            "--out",
-            o,
-        ],
-        &out,
-        &["missing.toml"],
-    );
+    let missing = missing.to_str().unwrap();
+    tune_fails(&["--filter-config", missing], &["missing.toml"]);
     let bad = dir.path().join("bad.toml");
+    let b = bad.to_str().unwrap();
     std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\nbogus = 3\n").unwrap();
-    fails(
-        &[
-            "tune",
-            "--mags",
-            "15",
-            "--filter-config",
-            bad.to_str().unwrap(),
-            "--out",
-            o,
-        ],
-        &out,
-        &["bad.toml", "bogus"],
-    );
-    fails(
-        &["tune", "--mags", "15", "--temporal", "16", "--out", o],
-        &out,
-        &["'temporal'"],
-    );
+    tune_fails(&["--filter-config", b], &["bad.toml", "bogus"]);
+    tune_fails(&["--temporal", "16"], &["'temporal'"]);
     std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\n").unwrap();
-    fails(
-        &[
-            "tune",
-            "--mags",
-            "15",
-            "--filter-config",
-            bad.to_str().unwrap(),
-            "--out",
-            o,
-        ],
-        &out,
-        &["loop mode", "'noise'"],
-    );
+    tune_fails(&["--filter-config", b], &["loop mode", "'noise'"]);
 }

@@ -149,33 +149,19 @@ impl LoopDenoiser {
         if denoiser.bad_pixels().is_some() {
             return bad("bad_pixels", "the loop mode does not take a bad-pixel map");
         }
-        if config.temporal > 0 {
-            let k = c.group_size;
-            let (l, p) = (config.temporal, config.temporal_positions);
-            if c.block != 8 || k != 16 {
-                return bad(
-                    "temporal",
-                    "spatio-temporal groups need block = 8, group_size = 16",
-                );
-            }
-            if l >= k || p == 0 || p * (l + 1) > k {
-                return bad(
-                    "temporal_positions",
-                    "needs 1 ≤ P and P·(L + 1) ≤ group_size (L = temporal)",
-                );
-            }
-            // the plans' matcher finds `group_size − P·L` matches: the denoiser's config must
-            // say the same as the loop config
-            if c.loop_config()
+        // the plans' matcher finds `group_size − P·L` matches from the denoiser's config, which
+        // `Denoiser::new` has validated (block 8, group size 16, P·(L + 1) ≤ 16): the loop
+        // config must say the same
+        if config.temporal > 0
+            && c.loop_config()
                 .map(|lc| (lc.temporal, lc.temporal_positions))
-                != Some((l, p))
-            {
-                return bad(
-                    "temporal",
-                    "the LoopConfig's temporal and temporal_positions must be the denoiser \
-                     config's (set them in the DenoiseConfig)",
-                );
-            }
+                != Some((config.temporal, config.temporal_positions))
+        {
+            return bad(
+                "temporal",
+                "the LoopConfig's temporal and temporal_positions must be the denoiser \
+                 config's (set them in the DenoiseConfig)",
+            );
         }
         let n = denoiser.shifts.len();
         Ok(LoopDenoiser {
