@@ -71,11 +71,31 @@ fn strip_timing(v: &mut serde_json::Value) {
     }
 }
 
+/// The checkout's path as outputs spell it, replaced by `<repo>` in text outputs so that the
+/// digests do not depend on where the repository is cloned.
+fn repo_spellings() -> Vec<String> {
+    let mut v = vec![repo().to_string_lossy().to_string()];
+    if let Ok(c) = repo().canonicalize() {
+        v.push(c.to_string_lossy().to_string());
+    }
+    v
+}
+
 /// The bytes of an output as digested: JSON without its timing keys (keys sorted), CSV without
-/// its timing columns, anything else as written.
+/// its timing columns, anything else as written; the checkout's path replaced in text outputs.
 fn normalised(path: &Path) -> Vec<u8> {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    match path.extension().and_then(|e| e.to_str()) {
+    let mut bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let ext = path.extension().and_then(|e| e.to_str());
+    if matches!(ext, Some("json" | "csv" | "md"))
+        && let Ok(text) = String::from_utf8(bytes.clone())
+    {
+        let mut text = text;
+        for r in repo_spellings() {
+            text = text.replace(&r, "<repo>");
+        }
+        bytes = text.into_bytes();
+    }
+    match ext {
         Some("json") => {
             let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
             strip_timing(&mut v);
