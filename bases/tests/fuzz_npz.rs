@@ -1,4 +1,4 @@
-//! Fuzz test of the learned-basis file reader (`LearnedBasis::from_npz`, issue 13): at least
+//! Fuzz test of the learned-basis file reader (`LearnedBasis::from_npz`): at least
 //! 100 000 random and mutated inputs derived from valid basis files; each must give an error or
 //! a valid basis — never a panic, an abort, or an allocation larger than the input warrants.
 //!

@@ -1,4 +1,4 @@
-//! Fuzz test of the filter config reader (issue 13): at least 100 000 mutated and random TOML
+//! Fuzz test of the filter config reader: at least 100 000 mutated and random TOML
 //! texts derived from valid configs go through `DenoiseConfig::from_toml_str`, and every config
 //! that parses through `Denoiser::new`; each must give an error or a valid result (a parsed
 //! config validates; a built denoiser exists) — never a panic, an abort, or an allocation

@@ -1,5 +1,5 @@
 //! Writes `data/loop-vlt/frames_mag15_loop200.npy`, the stack of consecutive loop frames that
-//! `tetrad bench denoise --loop-mode` is timed on (issue 14): 200 consecutive noisy detector
+//! `tetrad bench denoise --loop-mode` is timed on: 200 consecutive noisy detector
 //! frames (e-, f32, 48×48) of the bundled `vlt-paper` loop at magnitude 15, 1 kHz, after 200
 //! discarded steps, on training seed 1001 (atmosphere; noise seed 1002), without a frame
 //! processor. Run once from the repository root:

@@ -1,4 +1,4 @@
-//! SLURM job-array scripts for sweeps (issue 12).
+//! SLURM job-array scripts for sweeps.
 //!
 //! `tetrad sweep slurm GRID.toml --out DIR --shards N ...` splits a sweep over a SLURM job
 //! array: the array has `N` tasks, task `i` (`$SLURM_ARRAY_TASK_ID`, 0-based) runs

@@ -1,4 +1,4 @@
-//! Fuzz test of the sweep grid reader (issue 13): at least 100 000 mutated and random TOML
+//! Fuzz test of the sweep grid reader: at least 100 000 mutated and random TOML
 //! texts derived from the grids in `experiments/grids/` go through `Grid::from_toml_str` (at
 //! the `paper` scale, the `quick` scale or an odd scale name), and grids that parse through
 //! `Grid::point_count` and, for the small ones, `Grid::expand`; each must give an error or a

@@ -1,4 +1,4 @@
-//! Fuzz test of the loop config reader (issue 13): at least 100 000 mutated and random TOML
+//! Fuzz test of the loop config reader: at least 100 000 mutated and random TOML
 //! texts derived from the `vlt-paper` preset go through `ScaoConfig::from_toml_str`, and every
 //! config that parses through `ScaoConfig::validate` and the controller's construction
 //! (`ControllerConfig::build`); each must give an error or a valid result — never a panic, an

@@ -1,4 +1,4 @@
-//! Shared machinery of the readers' fuzz tests (issue 13): a counting global allocator, a
+//! Shared machinery of the readers' fuzz tests: a counting global allocator, a
 //! harness that runs one input under `catch_unwind` and measures its allocations, and the
 //! byte-level and TOML-level mutators.
 //!

@@ -4,7 +4,9 @@
 #   2. writes the expected output of the first frames of the shipped OOPAO stack with the Rust
 #      library (capi/examples/expected.rs, Denoiser::denoise: the parallel path of the CLI),
 #   3. compiles capi/tests/c/test_denoise.c against the static library and runs it: the
-#      frames and their sigma bit for bit through the C API, plus error cases.
+#      frames and their sigma bit for bit through the C API, plus error cases,
+#   4. compiles and runs the C programs of the documentation (the first ```c block of
+#      README.md and of docs/library.md, each a complete program) against the same library.
 # Exits non-zero on any failure. Options by environment: CC (default cc, else gcc),
 # TETRAD_C_FRAMES (frames to check, default 5), CARGO_TARGET_DIR.
 set -euo pipefail
@@ -28,3 +30,17 @@ cargo run --release -q -p tetrad-capi --example expected -- \
 "$cc" -std=c11 -O2 -Wall -Wextra -Werror -I capi/include capi/tests/c/test_denoise.c \
     "$target/release/libtetrad.a" -lm -lpthread -ldl -o "$work/test_denoise"
 "$work/test_denoise" "$input" "$work/expected.npy" "$work/sigmas.npy" "$frames"
+for doc in README.md docs/library.md; do
+    name="$(basename "$doc" .md)"
+    src="$work/doc_$name.c"
+    awk '/^```c[[:space:]]*$/ && !done { on = 1; next } on && /^```/ { on = 0; done = 1 } on' \
+        "$doc" > "$src"
+    if [ ! -s "$src" ]; then
+        echo "capi/tests/c/run.sh: no \`\`\`c block in $doc" >&2
+        exit 1
+    fi
+    "$cc" -std=c11 -O2 -Wall -Wextra -Werror -I capi/include "$src" \
+        "$target/release/libtetrad.a" -lm -lpthread -ldl -o "$work/doc_$name"
+    echo "$doc: the C example"
+    "$work/doc_$name"
+done

@@ -82,7 +82,7 @@ pub struct Args {
     #[arg(long)]
     filter_config: Option<PathBuf>,
     /// Controller: integrator (control.gain), gains:FILE (gains = [...] per mode), omgi
-    /// (per-mode gains from a training run on seed 1000), close[:FILE] (CLOSE online gains).
+    /// (per-mode gains from a training run on seed 1000), `close[:FILE]` (CLOSE online gains).
     #[arg(long)]
     controller: Option<String>,
     /// Slope normalisation: frame (default), mean (running mean flux), calibrated.

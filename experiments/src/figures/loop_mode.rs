@@ -1,4 +1,4 @@
-//! Issue 14: the denoiser as a loop component. Paired closed loops of the per-frame filter
+//! The denoiser as a loop component. Paired closed loops of the per-frame filter
 //! against its loop modes (reused block matches, one translation per frame in turn, a running
 //! σ̂) and its spatio-temporal groups, with SR, modal gain and the paired ΔSR per magnitude,
 //! and each processor's ms per frame on the shipped stack of consecutive loop frames at 1 and 2

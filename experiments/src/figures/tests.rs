@@ -1,5 +1,5 @@
 //! The grids of the experiments: they parse at both scales, record what the reports need,
-//! share the runs they are meant to share, and fit the time budget of issue 12.
+//! share the runs they are meant to share, and fit their time budget.
 
 use std::collections::BTreeSet;
 
