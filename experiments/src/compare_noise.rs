@@ -48,7 +48,7 @@ pub enum CompareError {
     Reference(#[from] ReferenceError),
     /// The loop failed.
     #[error(transparent)]
-    Sim(#[from] tetrad_sim::scao::SimError),
+    Sim(#[from] tetrad_sim::SimError),
 }
 
 fn model_err(model: &str) -> impl Fn((usize, tetrad_denoise::DenoiseError)) -> CompareError + '_ {
@@ -82,7 +82,7 @@ pub type SequenceResult = Result<Vec<(Array2<f32>, f32)>, (usize, tetrad_denoise
 /// expectation recorded after `discard`; returns (noisy, noiseless, interaction matrix
 /// `[slopes, modes]`, slope geometry).
 pub fn loop_frames(
-    cfg: &tetrad_sim::scao::ScaoConfig,
+    cfg: &tetrad_sim::ScaoConfig,
     progress: impl FnMut(usize),
 ) -> Result<LoopFrames, CompareError> {
     let lf = crate::learned::record_frames(cfg, 1, progress).map_err(|e| match e {

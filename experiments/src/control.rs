@@ -20,7 +20,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig, Denoiser};
 use tetrad_sim::control::{ModalTelemetry, OmgiMode, omgi_from_telemetry};
-use tetrad_sim::scao::{
+use tetrad_sim::{
     ControllerConfig, FrameProcessor, NoProcessing, Normalisation, RunOptions, RunResult,
     ScaoConfig, System, paper_modes,
 };

@@ -23,7 +23,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig, NoiseKind, PilotKind, TableAxis};
 use tetrad_sim::control::CloseConfig;
-use tetrad_sim::scao::{ControllerConfig, ScaoConfig};
+use tetrad_sim::{ControllerConfig, ScaoConfig};
 
 use crate::control::{
     CaseOutcome, LoopCase, TunedFile, apply_profile, limiting_magnitude, loop_filter,

@@ -17,7 +17,7 @@ use tetrad_bases::learned::{
     BasisMetadata, FORMAT, LearnedBasis, LearnedKind, TileClasses, VERSION,
 };
 use tetrad_sim::SlopeGeometry;
-use tetrad_sim::scao::{NoProcessing, RunOptions, ScaoConfig, SimError, System};
+use tetrad_sim::{NoProcessing, RunOptions, ScaoConfig, SimError, System};
 
 /// Evaluation runs use seeds below this; training seeds start at or above it.
 pub const EVAL_SEED_LIMIT: u64 = 1000;
@@ -84,7 +84,7 @@ pub fn record_frames(
 pub fn record_frames_with(
     cfg: &ScaoConfig,
     stride: usize,
-    processor: &mut dyn tetrad_sim::scao::FrameProcessor,
+    processor: &mut dyn tetrad_sim::FrameProcessor,
     progress: impl FnMut(usize),
 ) -> Result<LoopFrames, RecordError> {
     let sys = System::new(cfg.clone())?;

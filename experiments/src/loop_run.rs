@@ -6,13 +6,14 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 use serde::Serialize;
 use tetrad_denoise::{DenoiseConfig, Denoiser, PilotKind};
 use tetrad_noise::DetectorNoise;
-use tetrad_sim::scao::{
-    FrameProcessor, ModalBasisConfig, ModalFrames, RunResult, ScaoConfig, SimError, preset,
+use tetrad_sim::{
+    FrameProcessor, ModalBasisConfig, ModalFrames, Processed, ProcessorError, RunResult, RunStart,
+    ScaoConfig, SimError, preset,
 };
 
 /// The paper's denoiser as a frame processor: σ̂ (or the σ map) per frame from its noise model,
 /// the α of its α scheme, and for a per-mode scheme one estimate per distinct α_k with the
-/// mode → estimate map ([`FrameProcessor::process_modal`]; α_k = 0: the noisy frame).
+/// mode → estimate map ([`Processed::Modal`]; α_k = 0: the noisy frame).
 ///
 /// Pilot of the `map` and `fit` models in the loop: `previous` is the previous step's denoised
 /// frame and `mean` the running mean of the raw frames (including the current one); the first
@@ -20,6 +21,7 @@ use tetrad_sim::scao::{
 pub struct DenoiseProcessor {
     denoiser: Denoiser,
     magnitude: Option<f64>,
+    n_modes: usize,
     previous: Option<Array2<f32>>,
     mean: Option<(usize, Array2<f64>)>,
 }
@@ -35,6 +37,7 @@ impl DenoiseProcessor {
         DenoiseProcessor {
             denoiser,
             magnitude: None,
+            n_modes: 0,
             previous: None,
             mean: None,
         }
@@ -67,20 +70,15 @@ impl FrameProcessor for DenoiseProcessor {
         }
     }
 
-    fn process(&mut self, frame: ArrayViewMut2<'_, f32>) -> Result<(), String> {
-        if self.denoiser.alpha_scheme().mode_alphas().is_some() {
-            return Err("a per-mode α scheme needs the loop's modal measurement \
-                        (FrameProcessor::process_modal)"
-                .into());
-        }
-        self.process_modal(frame, 0).map(|_| ())
+    fn begin(&mut self, run: &RunStart) -> Result<(), ProcessorError> {
+        self.magnitude = Some(run.magnitude);
+        self.n_modes = run.n_modes;
+        self.previous = None;
+        self.mean = None;
+        Ok(())
     }
 
-    fn process_modal(
-        &mut self,
-        mut frame: ArrayViewMut2<'_, f32>,
-        n_modes: usize,
-    ) -> Result<Option<ModalFrames>, String> {
+    fn process(&mut self, mut frame: ArrayViewMut2<'_, f32>) -> Result<Processed, ProcessorError> {
         let pilot = self.pilot(frame.view());
         let est = self
             .denoiser
@@ -89,7 +87,7 @@ impl FrameProcessor for DenoiseProcessor {
                 pilot.as_ref().map(|p| p.view()),
                 self.magnitude,
             )
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| ProcessorError(e.to_string()))?;
         let Some(alphas_k) = self.denoiser.alpha_scheme().mode_alphas() else {
             let out = est
                 .frames
@@ -98,13 +96,14 @@ impl FrameProcessor for DenoiseProcessor {
                 .unwrap_or_else(|| frame.to_owned());
             frame.assign(&out);
             self.previous = Some(out);
-            return Ok(None);
+            return Ok(Processed::InPlace);
         };
-        if alphas_k.len() != n_modes {
-            return Err(format!(
-                "alpha_scheme.alphas has {} values but the loop controls {n_modes} modes",
-                alphas_k.len()
-            ));
+        if alphas_k.len() != self.n_modes {
+            return Err(ProcessorError(format!(
+                "alpha_scheme.alphas has {} values but the loop controls {} modes",
+                alphas_k.len(),
+                self.n_modes
+            )));
         }
         let mode_source = alphas_k
             .iter()
@@ -112,16 +111,10 @@ impl FrameProcessor for DenoiseProcessor {
             .collect();
         // the pilot `previous` of a per-mode scheme: the estimate at the largest α
         self.previous = est.frames.last().cloned();
-        Ok(Some(ModalFrames {
+        Ok(Processed::Modal(ModalFrames {
             frames: est.frames,
             mode_source,
         }))
-    }
-
-    fn set_magnitude(&mut self, magnitude: f64) {
-        self.magnitude = Some(magnitude);
-        self.previous = None;
-        self.mean = None;
     }
 }
 
@@ -145,17 +138,23 @@ impl FrameProcessor for LoopModeProcessor {
         format!("paper(alpha={}, loop {})", c.alpha, self.lm.config())
     }
 
-    fn process(&mut self, mut frame: ArrayViewMut2<'_, f32>) -> Result<(), String> {
-        if self.lm.denoiser().alpha_scheme().mode_alphas().is_some() {
-            return Err("the loop mode does not take a per-mode α scheme".into());
-        }
-        let out = self.lm.denoise(frame.view()).map_err(|e| e.to_string())?;
-        frame.assign(&out.frame);
+    fn begin(&mut self, _run: &RunStart) -> Result<(), ProcessorError> {
+        self.lm.reset();
         Ok(())
     }
 
-    fn set_magnitude(&mut self, _magnitude: f64) {
-        self.lm.reset();
+    fn process(&mut self, mut frame: ArrayViewMut2<'_, f32>) -> Result<Processed, ProcessorError> {
+        if self.lm.denoiser().alpha_scheme().mode_alphas().is_some() {
+            return Err(ProcessorError(
+                "the loop mode does not take a per-mode α scheme".into(),
+            ));
+        }
+        let out = self
+            .lm
+            .denoise(frame.view())
+            .map_err(|e| ProcessorError(e.to_string()))?;
+        frame.assign(&out.frame);
+        Ok(Processed::InPlace)
     }
 }
 
@@ -163,7 +162,7 @@ impl FrameProcessor for LoopModeProcessor {
 /// noise the loop's (its rounding to whole electrons included), EMCCD: excess factor 2 and the
 /// read noise divided by the EM gain, the loop's dark and background. The loop's ADC step is
 /// the quantisation step.
-pub fn filter_detector(loop_detector: &tetrad_sim::scao::DetectorConfig) -> DetectorNoise {
+pub fn filter_detector(loop_detector: &tetrad_sim::DetectorConfig) -> DetectorNoise {
     let d = loop_detector;
     let ron_var = if d.round_read_noise {
         tetrad_noise::map::rounded_normal_variance(d.ron)

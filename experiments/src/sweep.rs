@@ -35,7 +35,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use serde::{Deserialize, Serialize};
 use tetrad_denoise::DenoiseConfig;
-use tetrad_sim::scao::ScaoConfig;
+use tetrad_sim::ScaoConfig;
 
 use crate::control::{LoopCase, loop_filter, run_case_full};
 use crate::loop_run::{RunFile, load_config};

@@ -8,7 +8,7 @@ use std::process::Command;
 use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig, TableAxis};
 use tetrad_experiments::control::{LoopCase, run_case};
 use tetrad_experiments::loop_run::load_config;
-use tetrad_sim::scao::{ControllerConfig, Normalisation, ScaoConfig};
+use tetrad_sim::{ControllerConfig, Normalisation, ScaoConfig};
 
 fn vlt(mag: f64, steps: usize, seed: u64) -> ScaoConfig {
     let mut c = load_config("vlt-paper", None).unwrap();
@@ -20,7 +20,7 @@ fn vlt(mag: f64, steps: usize, seed: u64) -> ScaoConfig {
     c
 }
 
-fn run(cfg: &ScaoConfig, denoise: Option<DenoiseConfig>) -> tetrad_sim::scao::RunResult {
+fn run(cfg: &ScaoConfig, denoise: Option<DenoiseConfig>) -> tetrad_sim::RunResult {
     run_case(&LoopCase {
         label: "test".into(),
         config: cfg.clone(),
@@ -33,20 +33,20 @@ fn run(cfg: &ScaoConfig, denoise: Option<DenoiseConfig>) -> tetrad_sim::scao::Ru
 }
 
 /// The whole result, per-step residuals included.
-fn run_full(cfg: &ScaoConfig, denoise: Option<DenoiseConfig>) -> tetrad_sim::scao::RunResult {
-    let sys = tetrad_sim::scao::System::new(cfg.clone()).unwrap();
-    let mut p: Box<dyn tetrad_sim::scao::FrameProcessor> = match denoise {
+fn run_full(cfg: &ScaoConfig, denoise: Option<DenoiseConfig>) -> tetrad_sim::RunResult {
+    let sys = tetrad_sim::System::new(cfg.clone()).unwrap();
+    let mut p: Box<dyn tetrad_sim::FrameProcessor> = match denoise {
         Some(d) => Box::new(tetrad_experiments::loop_run::DenoiseProcessor::new(d).unwrap()),
-        None => Box::new(tetrad_sim::scao::NoProcessing),
+        None => Box::new(tetrad_sim::NoProcessing),
     };
     sys.run(p.as_mut(), |_| {}).unwrap()
 }
 
 fn per_step(cfg: &ScaoConfig, denoise: Option<DenoiseConfig>) -> Vec<f64> {
-    let sys = tetrad_sim::scao::System::new(cfg.clone()).unwrap();
-    let mut p: Box<dyn tetrad_sim::scao::FrameProcessor> = match denoise {
+    let sys = tetrad_sim::System::new(cfg.clone()).unwrap();
+    let mut p: Box<dyn tetrad_sim::FrameProcessor> = match denoise {
         Some(d) => Box::new(tetrad_experiments::loop_run::DenoiseProcessor::new(d).unwrap()),
-        None => Box::new(tetrad_sim::scao::NoProcessing),
+        None => Box::new(tetrad_sim::NoProcessing),
     };
     sys.run(p.as_mut(), |_| {})
         .unwrap()
@@ -95,7 +95,7 @@ fn defaults_reproduce_the_previous_loop_bit_for_bit() {
 #[test]
 fn per_mode_and_table_schemes_reduce_to_the_plain_loops() {
     let cfg = vlt(15.0, 14, 5);
-    let n = tetrad_sim::scao::paper_modes(15.0, 1000.0);
+    let n = tetrad_sim::paper_modes(15.0, 1000.0);
     let scheme = |alphas: Vec<f64>| DenoiseConfig {
         alpha_scheme: AlphaSchemeConfig::PerMode { alphas },
         ..DenoiseConfig::default()
@@ -135,7 +135,7 @@ fn per_mode_and_table_schemes_reduce_to_the_plain_loops() {
 #[test]
 fn per_mode_gains_and_normalisations() {
     let cfg = vlt(14.0, 30, 7);
-    let n = tetrad_sim::scao::paper_modes(14.0, 1000.0);
+    let n = tetrad_sim::paper_modes(14.0, 1000.0);
     let a = run(&cfg, None);
     let mut g = cfg.clone();
     g.control.controller = ControllerConfig::Gains {

@@ -1,6 +1,6 @@
 //! Modal controllers for the closed loop, and modal gain optimisation.
 //!
-//! Loop model (as in [`crate::scao`]): at step t the WFS sees the residual e(t) = φ(t) − DM(t);
+//! Loop model (as in [`crate::closed_loop`]): at step t the WFS sees the residual e(t) = φ(t) − DM(t);
 //! the modal measurement is m_k(t) = γ_k·e_k(t) + n_k(t) (γ_k a sensitivity, e.g. PyWFS
 //! optical gain × a denoiser's modal gain; n white noise); a [`Controller`] turns m(t) into the
 //! command u(t), and the DM shows DM(t) = u(t − d) after a delay of d frames. An integrator

@@ -25,7 +25,53 @@ use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Gamma, Normal, Poisson};
 use rand_pcg::Pcg64Mcg;
 
-use crate::scao::DetectorConfig;
+use serde::{Deserialize, Serialize};
+
+/// Detector parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Gaussian read-out noise (e- RMS).
+    pub ron: f64,
+    /// Round the read noise to whole electrons, as OOPAO does (variance 1.083 e-² at 1 e-).
+    pub round_read_noise: bool,
+    /// Poisson photon noise.
+    pub photon_noise: bool,
+    /// EMCCD multiplication gain G (1 = no EM register; see [`crate::detector`]).
+    #[serde(default = "one")]
+    pub em_gain: f64,
+    /// Dark current (e- per pixel per frame); its mean is subtracted, its shot noise stays.
+    #[serde(default)]
+    pub dark_current: f64,
+    /// Sky background (e- per pixel per frame); subtracted like the dark.
+    #[serde(default)]
+    pub background: f64,
+    /// Number of hot pixels (positions drawn from the noise seed).
+    #[serde(default)]
+    pub hot_pixels: usize,
+    /// Extra dark current of a hot pixel (e- per frame, not subtracted).
+    #[serde(default = "default_hot_rate")]
+    pub hot_pixel_rate: f64,
+    /// Number of dead pixels (read 0).
+    #[serde(default)]
+    pub dead_pixels: usize,
+    /// ADC step in e- per ADU at the amplifier (0 = no quantisation).
+    #[serde(default)]
+    pub adc_step: f64,
+    /// ADC bits (signed range).
+    #[serde(default = "default_adc_bits")]
+    pub adc_bits: u32,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn default_hot_rate() -> f64 {
+    200.0
+}
+fn default_adc_bits() -> u32 {
+    16
+}
 
 /// Kind of a defective pixel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,24 +1,30 @@
 //! # tetrad-sim
 //!
-//! The single-conjugate AO closed loop of tetrad, for scoring frame processors (denoisers):
+//! The single-conjugate AO closed loop of tetrad, for scoring frame processors (denoisers).
+//! Laid out by job:
 //!
-//! - [`atmosphere`]: von Kármán phase screens, frozen-flow layers, the theoretical structure
-//!   function;
-//! - [`pyramid`]: telescope pupil, photometry and the modulated pyramid WFS (FFT optics);
-//! - [`dm`]: Gaussian-influence DM on a Fried grid; [`kl`]: its Karhunen–Loève modes;
-//! - [`detector`]: EMCCD gain and excess noise, dark, background, hot and dead pixels, ADC
-//!   (all off by default);
-//! - [`slopes`]: OOPAO's quad-cell slope convention with the zero-flux guard;
-//! - [`scao`]: calibration (valid pixels, reference slopes, push-pull interaction matrix,
-//!   reconstructor), the loop with its [`scao::FrameProcessor`] hook, slope normalisations,
-//!   science metrics, the divergence flag, presets;
+//! - [`config`]: the loop's TOML configuration, its validation ([`ScaoConfig::check`] →
+//!   [`CheckedConfig`]); [`presets`]: the built-in presets and the paper's table of modes;
+//!   [`error`]: [`SimError`];
+//! - [`optics`]: telescope and photometry, atmosphere, the modulated pyramid WFS, the DM and its
+//!   KL modes;
+//! - [`detector`]: photon and read noise, EMCCD gain and excess noise, dark, background, hot and
+//!   dead pixels, ADC (all but photon and read noise off by default);
+//! - [`calibration`]: modal basis, valid pixels and reference slopes, interaction matrix,
+//!   reconstructor, each a function; [`System`] is a calibrated system;
+//! - [`slopes`]: OOPAO's quad-cell slope convention with the zero-flux guard, and the slope
+//!   normalisations;
+//! - [`processor`]: the [`FrameProcessor`] hook (what a denoiser implements);
 //! - [`control`]: the [`control::Controller`] plug point (integrator, per-mode gains, CLOSE) and
-//!   OMGI (optimal modal gains from training telemetry).
+//!   OMGI (optimal modal gains from training telemetry);
+//! - [`closed_loop`]: the loop state, its one step (the stages in order), the [`Observer`]s
+//!   that watch it (telemetry, PSF, frames, KL coefficients, progress; the science metrics are
+//!   the built-in one) and the run results.
 //!
 //! `tetrad-sim` knows nothing of the denoiser: `tetrad-experiments` adapts one into the hook.
 //!
 //! ```no_run
-//! use tetrad_sim::scao::{NoProcessing, ScaoConfig, System, preset};
+//! use tetrad_sim::{NoProcessing, ScaoConfig, System, preset};
 //! let mut cfg = ScaoConfig::from_toml_str(preset("vlt-paper").unwrap()).unwrap();
 //! cfg.run.magnitude = 14.0;
 //! cfg.run.iterations = 100;
@@ -29,15 +35,29 @@
 //! ```
 #![warn(missing_docs)]
 
-pub mod atmosphere;
+pub mod calibration;
+pub mod closed_loop;
+pub mod config;
 pub mod control;
 pub mod detector;
-pub mod dm;
-mod fft;
-pub mod kl;
+pub mod error;
 pub mod linalg;
-pub mod pyramid;
-pub mod scao;
+pub mod optics;
+pub mod presets;
+pub mod processor;
 pub mod slopes;
+mod system;
 
+pub use closed_loop::{Observer, RecordedFrames, Recordings, RunOptions, RunResult, StepView};
+pub use config::{
+    CheckedConfig, ControlConfig, ControllerConfig, ModalBasisConfig, Normalisation, RunConfig,
+    ScaoConfig, ScienceConfig,
+};
+pub use detector::DetectorConfig;
+pub use error::SimError;
+pub use presets::{paper_modes, preset};
+pub use processor::{
+    FrameProcessor, ModalFrames, NoProcessing, Processed, ProcessorError, RunStart,
+};
 pub use slopes::{SlopeError, SlopeGeometry};
+pub use system::System;

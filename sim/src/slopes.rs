@@ -13,6 +13,7 @@
 //! never NaN. [`SlopeGeometry::slopes_checked`] reports the case instead.
 
 use ndarray::{Array2, ArrayView2};
+use serde::{Deserialize, Serialize};
 
 /// Errors of slope computation.
 #[derive(Debug, thiserror::Error)]
@@ -194,6 +195,62 @@ impl SlopeGeometry {
             s[nv + i] = (i1 - i4 + i2 - i3) / norm - self.reference[nv + i];
         }
         Ok(s)
+    }
+}
+
+/// How slopes are normalised (`control.normalisation`, [`crate::ControlConfig::normalisation`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Normalisation {
+    /// The mean valid-pixel intensity of each frame (OOPAO; noisy at low flux).
+    #[default]
+    Frame,
+    /// A running mean of the measured mean valid intensity: the plain mean over the first
+    /// 100 frames, then an exponential mean with weight 1/100 (time constant 0.1 s at 1 kHz).
+    Mean,
+    /// The expected mean valid intensity: the calibration frame's (flat wavefront) scaled to the
+    /// star's photon count. No noise, but it does not follow the seeing or the residual.
+    Calibrated,
+}
+
+/// The slope divisor of the loop's [`Normalisation`].
+#[derive(Clone, Debug)]
+pub(crate) struct SlopeNorm {
+    kind: Normalisation,
+    calibrated: f64,
+    count: usize,
+    mean: f64,
+}
+
+impl SlopeNorm {
+    const WARMUP: usize = 100;
+
+    pub(crate) fn new(kind: Normalisation, calibrated: f64) -> Self {
+        SlopeNorm {
+            kind,
+            calibrated,
+            count: 0,
+            mean: 0.0,
+        }
+    }
+
+    /// The divisor for this frame (None: the frame's own, the default path).
+    pub(crate) fn update(
+        &mut self,
+        geometry: &SlopeGeometry,
+        frame: ndarray::ArrayView2<'_, f32>,
+    ) -> Option<f64> {
+        match self.kind {
+            Normalisation::Frame => None,
+            Normalisation::Calibrated => Some(self.calibrated),
+            Normalisation::Mean => {
+                let measured = geometry.valid_flux(frame) / geometry.n_valid() as f64;
+                self.count += 1;
+                let w = 1.0 / self.count.min(Self::WARMUP) as f64;
+                self.mean += w * (measured - self.mean);
+                Some(self.mean)
+            }
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! The phase screens against theory: the von Kármán structure function.
 
-use tetrad_sim::atmosphere::{PhaseScreen, R0_WAVELENGTH, von_karman_structure_function};
+use tetrad_sim::optics::atmosphere::{PhaseScreen, R0_WAVELENGTH, von_karman_structure_function};
 
 #[test]
 fn structure_function_matches_von_karman_from_0_2_to_4_m() {

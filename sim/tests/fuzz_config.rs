@@ -32,7 +32,7 @@ use fuzz_support::{Counting, Report, measure, text, toml_case};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use tetrad_sim::control::CloseConfig;
-use tetrad_sim::scao::{ControllerConfig, ModalBasisConfig, Normalisation, ScaoConfig, preset};
+use tetrad_sim::{ControllerConfig, ModalBasisConfig, Normalisation, ScaoConfig, preset};
 
 #[global_allocator]
 static ALLOC: Counting = Counting;

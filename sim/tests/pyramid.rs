@@ -2,7 +2,8 @@
 
 use std::path::Path;
 
-use tetrad_sim::pyramid::{Photometry, Pyramid, PyramidConfig, TelescopeConfig};
+use tetrad_sim::optics::pyramid::{Pyramid, PyramidConfig};
+use tetrad_sim::optics::telescope::{Photometry, TelescopeConfig};
 
 fn read_f32(path: &Path) -> Vec<f32> {
     let bytes = std::fs::read(path).unwrap();

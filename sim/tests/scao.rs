@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use tetrad_sim::scao::{ModalBasisConfig, NoProcessing, ScaoConfig, System, preset};
+use tetrad_sim::{ModalBasisConfig, NoProcessing, ScaoConfig, System, preset};
 
 fn vlt(mag: f64) -> ScaoConfig {
     let mut cfg = ScaoConfig::from_toml_str(preset("vlt-paper").unwrap()).unwrap();
@@ -202,7 +202,7 @@ fn our_kl_basis_is_orthonormal_and_close_to_oopao() {
 
 #[test]
 fn recordings_psf_and_modal_coefficients() {
-    use tetrad_sim::scao::RunOptions;
+    use tetrad_sim::RunOptions;
     let mut cfg = vlt(12.0);
     cfg.control.modes = Some(30);
     cfg.run.iterations = 10;
@@ -272,6 +272,6 @@ fn bad_configurations_are_errors_naming_the_key() {
         let err = System::new(cfg).err().expect("an error");
         assert!(err.to_string().contains(key), "{err}");
     }
-    let bad = tetrad_sim::scao::ScaoConfig::from_toml_str("[telescope]\ndiamter = 8.0\n");
+    let bad = tetrad_sim::ScaoConfig::from_toml_str("[telescope]\ndiamter = 8.0\n");
     assert!(bad.is_err());
 }

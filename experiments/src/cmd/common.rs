@@ -8,7 +8,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{Array3, Axis};
 use tetrad_denoise::{BasisSpec, DenoiseConfig, EstimatorKind};
-use tetrad_sim::scao::{Recordings, RunOptions, ScaoConfig, System};
+use tetrad_sim::{Recordings, RunOptions, ScaoConfig, System};
 
 /// The filter options of `denoise`, `bench denoise` and `evaluate`.
 #[derive(Args, Clone, Debug)]
@@ -200,7 +200,7 @@ pub(crate) fn run_loop_with(
     denoise: Option<&DenoiseConfig>,
     label: &str,
     options: &RunOptions,
-) -> Result<(tetrad_sim::scao::RunResult, (f64, f64), Recordings)> {
+) -> Result<(tetrad_sim::RunResult, (f64, f64), Recordings)> {
     let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
     let mut processor = tetrad_experiments::control::loop_processor(&sys, denoise)?;
     let pb = progress_bar(cfg.run.iterations as u64, label, "steps");
@@ -214,17 +214,17 @@ pub(crate) fn run_loop(
     cfg: &ScaoConfig,
     denoise: Option<&DenoiseConfig>,
     label: &str,
-) -> Result<(tetrad_sim::scao::RunResult, (f64, f64))> {
+) -> Result<(tetrad_sim::RunResult, (f64, f64))> {
     let (r, c, _) = run_loop_with(cfg, denoise, label, &RunOptions::default())?;
     Ok((r, c))
 }
 
 /// A slope normalisation by name: frame, mean, calibrated.
-pub(crate) fn parse_normalisation(n: &str) -> Result<tetrad_sim::scao::Normalisation> {
+pub(crate) fn parse_normalisation(n: &str) -> Result<tetrad_sim::Normalisation> {
     Ok(match n {
-        "frame" => tetrad_sim::scao::Normalisation::Frame,
-        "mean" => tetrad_sim::scao::Normalisation::Mean,
-        "calibrated" => tetrad_sim::scao::Normalisation::Calibrated,
+        "frame" => tetrad_sim::Normalisation::Frame,
+        "mean" => tetrad_sim::Normalisation::Mean,
+        "calibrated" => tetrad_sim::Normalisation::Calibrated,
         other => bail!("--normalisation: unknown '{other}' (frame, mean, calibrated)"),
     })
 }

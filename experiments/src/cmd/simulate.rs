@@ -7,7 +7,7 @@ use tetrad_denoise::{BasisSpec, DenoiseConfig, EstimatorKind};
 use tetrad_experiments::loop_run::{RunFile, load_config};
 use tetrad_experiments::npy::write_bytes_atomic;
 use tetrad_io::write_f32_atomic;
-use tetrad_sim::scao::{RunOptions, ScaoConfig};
+use tetrad_sim::{RunOptions, ScaoConfig};
 
 use super::common::{parse_normalisation, pool, run_loop_with};
 
@@ -213,9 +213,9 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
     if let Some(c) = &a.controller {
         match parse_controller(c)? {
             ControllerChoice::Config(cc) => {
-                if let tetrad_sim::scao::ControllerConfig::Gains { gains } = &cc {
+                if let tetrad_sim::ControllerConfig::Gains { gains } = &cc {
                     let modes = cfg.control.modes.unwrap_or_else(|| {
-                        tetrad_sim::scao::paper_modes(cfg.run.magnitude, cfg.telescope.frequency)
+                        tetrad_sim::paper_modes(cfg.run.magnitude, cfg.telescope.frequency)
                     });
                     if gains.len() != modes {
                         bail!(
@@ -294,7 +294,7 @@ pub fn run(a: &Args) -> Result<()> {
         let gains = pool
             .install(|| tetrad_experiments::control::omgi_gains(&cfg, denoise.as_ref()))
             .context("--controller omgi: training run on seed 1000")?;
-        cfg.control.controller = tetrad_sim::scao::ControllerConfig::Gains { gains };
+        cfg.control.controller = tetrad_sim::ControllerConfig::Gains { gains };
     }
     let options = RunOptions {
         psf_padding: a.psf.as_ref().map(|_| 4),

@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 use serde_json::json;
-use tetrad_sim::scao::paper_modes;
+use tetrad_sim::paper_modes;
 
 use super::ReportInput;
 use super::common::{

@@ -3,7 +3,7 @@
 
 use std::collections::BTreeSet;
 
-use tetrad_sim::scao::paper_modes;
+use tetrad_sim::paper_modes;
 
 use super::{EXPERIMENTS, find};
 use crate::sweep::{Grid, Point};

@@ -14,9 +14,9 @@ use faer::{Mat, Par};
 use rustfft::FftPlanner;
 use rustfft::num_complex::Complex;
 
-use crate::atmosphere::{bessel_k, gamma};
-use crate::dm::Dm;
-use crate::pyramid::TelescopeConfig;
+use super::atmosphere::{bessel_k, gamma};
+use super::dm::Dm;
+use super::telescope::TelescopeConfig;
 
 /// Eigen-decomposition of a symmetric `n × n` matrix (row-major): eigenvalues ascending and the
 /// eigenvectors as the columns of a row-major matrix.
@@ -98,7 +98,7 @@ pub fn kl_modes(dm: &Dm, tel: &TelescopeConfig, l0: f64) -> Result<(Vec<f64>, us
     let fwd = planner.plan_fft_forward(m);
     let inv = planner.plan_fft_inverse(m);
     let fft2 = |buf: &mut [Complex<f64>], fft: &std::sync::Arc<dyn rustfft::Fft<f64>>| {
-        crate::fft::fft2(fft.as_ref(), buf, m, 0..m)
+        super::fft::fft2(fft.as_ref(), buf, m, 0..m)
     };
     let mut kernel: Vec<Complex<f64>> = table.iter().map(|&v| Complex::new(v, 0.0)).collect();
     fft2(&mut kernel, &fwd);

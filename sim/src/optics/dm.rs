@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::pyramid::TelescopeConfig;
+use super::telescope::TelescopeConfig;
 
 /// DM parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -67,6 +67,11 @@ impl Dm {
     /// Controlled actuators.
     pub fn n_actuators(&self) -> usize {
         self.valid.len()
+    }
+
+    /// Length of an OPD on the pupil grid (`resolution²`), the `out` of [`Dm::opd_into`].
+    pub fn opd_len(&self) -> usize {
+        self.res * self.res
     }
 
     /// Pupil pixels.

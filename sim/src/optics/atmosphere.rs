@@ -134,7 +134,7 @@ impl PhaseScreen {
 
 fn fft2_inverse_unnormalised(buf: &mut [Complex<f64>], n: usize) {
     let fft = FftPlanner::<f64>::new().plan_fft_inverse(n);
-    crate::fft::fft2(fft.as_ref(), buf, n, 0..n);
+    super::fft::fft2(fft.as_ref(), buf, n, 0..n);
 }
 
 /// One frozen-flow layer.

@@ -1,0 +1,120 @@
+//! A calibrated system: the optics, the DM and the calibration of a configuration, everything a
+//! run needs but the run's own state (see [`crate::closed_loop`]).
+
+use crate::calibration::{self, ModalBasis};
+use crate::config::ScaoConfig;
+use crate::error::SimError;
+use crate::linalg::LeastSquares;
+use crate::optics::dm::Dm;
+use crate::optics::pyramid::Pyramid;
+use crate::slopes::SlopeGeometry;
+
+/// A calibrated system (everything but the run).
+pub struct System {
+    /// The configuration.
+    pub config: ScaoConfig,
+    /// Pyramid WFS.
+    pub pyramid: Pyramid,
+    /// DM.
+    pub dm: Dm,
+    /// Modes-to-commands `[actuators][modes]` row-major.
+    pub m2c: Vec<f64>,
+    /// Modes available.
+    pub n_modes_available: usize,
+    /// Controlled modes.
+    pub n_modes: usize,
+    /// Slope geometry (valid pixels and reference slopes).
+    pub geometry: SlopeGeometry,
+    /// Interaction matrix `[slopes][modes]` row-major (controlled modes).
+    pub interaction: Vec<f64>,
+    /// Reconstructor.
+    pub reconstructor: LeastSquares,
+    /// Seconds spent calibrating (modal basis, valid pixels, reference, interaction matrix,
+    /// reconstructor).
+    pub calibration_s: f64,
+    /// Seconds of that spent on the push-pull interaction matrix alone.
+    pub interaction_matrix_s: f64,
+    /// Mean valid-pixel intensity of the flat-wavefront calibration frame per photon (the
+    /// `calibrated` slope normalisation).
+    pub flat_norm_per_photon: f64,
+}
+
+impl System {
+    /// Validate, build the optics and calibrate ([`crate::calibration`]: modal basis, valid
+    /// pixels and reference slopes, interaction matrix, reconstructor).
+    pub fn new(config: ScaoConfig) -> Result<Self, SimError> {
+        let t0 = std::time::Instant::now();
+        let config = config.check()?;
+        let tel = &config.telescope;
+        let pyramid = Pyramid::new(&config.pyramid, tel, config.photometry.wavelength);
+        let dm = Dm::new(&config.dm, tel);
+        let basis = calibration::modal_basis(&config, &dm)?;
+        let n_modes = calibration::controlled_modes(&config, basis.n_available)?;
+        let (geometry, flat_norm_per_photon) = calibration::valid_pixels(&config, &pyramid)?;
+        let t_im = std::time::Instant::now();
+        let interaction = calibration::interaction_matrix(
+            &pyramid,
+            &dm,
+            &geometry,
+            &basis,
+            n_modes,
+            config.control.push_pull,
+        )?;
+        let interaction_matrix_s = t_im.elapsed().as_secs_f64();
+        let reconstructor =
+            calibration::reconstructor(&interaction, geometry.reference.len(), n_modes)?;
+        let ModalBasis { m2c, n_available } = basis;
+        Ok(System {
+            config: config.into_inner(),
+            pyramid,
+            dm,
+            m2c,
+            n_modes_available: n_available,
+            n_modes,
+            geometry,
+            interaction,
+            reconstructor,
+            calibration_s: t0.elapsed().as_secs_f64(),
+            interaction_matrix_s,
+            flat_norm_per_photon,
+        })
+    }
+
+    /// The detector's bad pixels (hot or dead) of a run with this system's seeds, `[d, d]`
+    /// (`true` = bad), e.g. for the denoiser's bad-pixel map.
+    pub fn bad_pixel_map(&self) -> ndarray::Array2<bool> {
+        let d = self.pyramid.detector_size();
+        let map = crate::detector::defect_map(&self.config.detector, d, self.config.run.noise_seed);
+        ndarray::Array2::from_shape_fn((d, d), |(r, c)| {
+            map[r * d + c] != crate::detector::Defect::Good
+        })
+    }
+
+    /// Photons per frame at the configured magnitude.
+    pub fn photons_per_frame(&self) -> f64 {
+        self.config
+            .photometry
+            .photons_per_frame(self.config.run.magnitude, &self.config.telescope)
+    }
+
+    /// The slope divisor (mean valid intensity) of a flat wavefront at `photons` per frame.
+    pub fn calibrated_norm(&self, photons: f64) -> f64 {
+        self.flat_norm_per_photon * photons
+    }
+
+    /// The OPD (m, on the pupil grid) of each of the first `n` modes of the basis, for
+    /// projecting a phase on the modes ([`crate::closed_loop::project`]).
+    pub fn mode_opds(&self, n: usize) -> Vec<Vec<f64>> {
+        let na = self.dm.n_actuators();
+        (0..n)
+            .map(|k| {
+                let cmd: Vec<f64> = (0..na)
+                    .map(|i| self.m2c[i * self.n_modes_available + k])
+                    .collect();
+                let mut o = vec![0.0; self.dm.opd_len()];
+                self.dm.opd_into(&cmd, &mut o);
+                o
+            })
+            .collect()
+    }
+}
