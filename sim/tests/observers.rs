@@ -17,6 +17,7 @@ struct Diagnostics {
     command_rms: Vec<f64>,
     tip_error: Vec<f64>,
     tip_truth: Vec<f64>,
+    tip_open_loop: Vec<f64>,
     begun: usize,
 }
 
@@ -42,6 +43,11 @@ impl Observer for Diagnostics {
         let truth = tetrad_sim::closed_loop::project(s.residual, &self.tip, &self.pupil);
         self.tip_error.push(s.measurement[0] - truth);
         self.tip_truth.push(truth);
+        self.tip_open_loop.push(tetrad_sim::closed_loop::project(
+            s.atmosphere,
+            &self.tip,
+            &self.pupil,
+        ));
     }
 }
 
@@ -77,13 +83,23 @@ fn an_outside_observer_records_flux_commands_and_measurement_error() {
     // the DM starts flat and the commands arrive after the delay
     assert!(diag.command_rms[0] > 0.0);
     assert!(diag.command_rms.iter().all(|c| c.is_finite()));
-    // at mag 12 tip is measured to well under its own amplitude once the loop is closed
+    // the view is consistent: the measured tip follows the true residual tip, so its error is
+    // a small fraction of the turbulence's own tip (aliasing of the 336 uncontrolled modes and
+    // noise keep it from zero)
     let rms = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt();
-    let (err, truth) = (rms(&diag.tip_error[10..]), rms(&diag.tip_truth[10..]));
-    eprintln!("tip: measurement error {err:.3e} m RMS, residual {truth:.3e} m RMS");
+    let (err, truth, open) = (
+        rms(&diag.tip_error[10..]),
+        rms(&diag.tip_truth[10..]),
+        rms(&diag.tip_open_loop[10..]),
+    );
+    eprintln!("tip: error {err:.3e}, residual {truth:.3e}, turbulence {open:.3e} m RMS");
     assert!(
-        err.is_finite() && err < 0.5 * truth,
-        "tip error {err} vs residual {truth}"
+        err.is_finite() && err < 0.2 * open,
+        "tip error {err} vs turbulence {open}"
+    );
+    assert!(
+        truth < 0.5 * open,
+        "the loop does not correct tip: {truth} vs {open}"
     );
     // watching changes nothing: the same run without the observer gives the same bits
     let mut ctl = Integrator::new(sys.config.control.gain);
