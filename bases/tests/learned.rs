@@ -428,3 +428,96 @@ fn quarter_classes_split_the_frame_into_its_four_quarters() {
     assert_eq!("quarter".parse::<TileClasses>(), Ok(TileClasses::Quarter));
     assert_eq!(q.name(), "quarter");
 }
+
+#[test]
+fn checked_trainer_params_fit_what_the_kernels_fit() {
+    use tetrad_bases::learned::fit::{PcaParams, TrainerParams, UnitaryParams};
+    use tetrad_bases::learned::train::TrainingTiles;
+    let tiles = synthetic_tiles(1500, 3);
+    // the kernels
+    let (pca, pca_energy) = fit_pca(&tiles, 64, 4).unwrap();
+    let otl = learn_unitary(&tiles, 64, &pca, 4, 3).unwrap();
+    // the checked parameters, one step at a time and as the composite trainer
+    let p = PcaParams { components: 4 }
+        .check(64)
+        .unwrap()
+        .fit(&tiles)
+        .unwrap();
+    assert_eq!((&p.atoms, &p.energy), (&pca, &pca_energy));
+    let u = UnitaryParams {
+        sparsity: 4,
+        iterations: 3,
+    }
+    .check(64)
+    .unwrap()
+    .fit(&tiles, &p.atoms)
+    .unwrap();
+    assert_eq!(u.atoms, otl);
+    let params = TrainerParams::Tile {
+        classes: TileClasses::Shared,
+        components: 4,
+        unitary_iterations: 3,
+        sparsity: 4,
+    };
+    let t = TrainingTiles {
+        block: 8,
+        keys: vec![(0, 0); tiles.len() / 64],
+        tiles: tiles.clone(),
+    };
+    let fitted = params.check(8).unwrap().fit(&t, |_, _| {}).unwrap();
+    assert_eq!(fitted.kind, LearnedKind::Otl);
+    assert_eq!(fitted.atoms, vec![otl]);
+    assert_eq!(fitted.energy[0], u.energy);
+    // the parameters are what a basis file's metadata holds, in the form older files have
+    let json = serde_json::to_string(&params).unwrap();
+    assert_eq!(
+        json,
+        r#"{"Tile":{"classes":"shared","components":4,"unitary_iterations":3,"sparsity":4}}"#
+    );
+    assert_eq!(
+        serde_json::from_str::<TrainerParams>(&json).unwrap(),
+        params
+    );
+}
+
+#[test]
+fn trainer_params_are_checked_before_fitting() {
+    use tetrad_bases::learned::fit::{KsvdParams, TrainerParams, UnitaryParams};
+    let tile = TrainerParams::Tile {
+        classes: TileClasses::Shared,
+        components: 4,
+        unitary_iterations: 2,
+        sparsity: 0,
+    };
+    for block in [0, 65] {
+        let e = tile.check(block).unwrap_err().to_string();
+        assert!(e.contains("block must be in 1..=64"), "{e}");
+    }
+    let e = tile.check(8).unwrap_err().to_string();
+    assert!(e.contains("sparsity must be in 1..=64"), "{e}");
+    assert!(
+        UnitaryParams {
+            sparsity: 65,
+            iterations: 1
+        }
+        .check(64)
+        .is_err()
+    );
+    let dict = TrainerParams::Dict {
+        atoms: 32,
+        sparsity: 4,
+        iterations: 2,
+        max_tiles: 100,
+    };
+    let e = dict.check(8).unwrap_err().to_string();
+    assert!(e.contains("atoms ≥ N² = 64"), "{e}");
+    assert!(
+        KsvdParams {
+            atoms: 64,
+            sparsity: 0,
+            iterations: 1
+        }
+        .check(8)
+        .is_err()
+    );
+}

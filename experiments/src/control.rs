@@ -11,7 +11,7 @@
 //! and the measurement. The measurement's sensitivity γ_k (PyWFS optical gain × the denoiser's
 //! modal gain) is the least-squares slope of the measurement on the true residual, the noise
 //! is what is left, and the gain minimises the modelled residual of the integrator with the
-//! loop's delay ([`tetrad_sim::control::omgi_from_telemetry`]). A real system has no true
+//! loop's delay ([`tetrad_sim::control::OmgiParams`]). A real system has no true
 //! residual: it would take γ_k from a calibration through the denoiser or from CLOSE.
 
 use std::path::Path;
@@ -19,7 +19,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig, Denoiser};
-use tetrad_sim::control::{ModalTelemetry, OmgiMode, omgi_from_telemetry};
+use tetrad_sim::control::{ModalTelemetry, OmgiMode, OmgiParams};
 use tetrad_sim::{
     ControllerConfig, FrameProcessor, NoProcessing, Normalisation, RunOptions, RunResult,
     ScaoConfig, System, paper_modes,
@@ -436,7 +436,13 @@ fn omgi(case: &CaseOutcome, delay: usize) -> Result<Vec<OmgiMode>> {
         .telemetry
         .as_ref()
         .with_context(|| format!("{}: no telemetry", case.label))?;
-    omgi_from_telemetry(t, delay, 256).with_context(|| format!("{}: OMGI", case.label))
+    OmgiParams {
+        delay,
+        segment: 256,
+    }
+    .check()
+    .and_then(|omgi| omgi.fit(t))
+    .with_context(|| format!("{}: OMGI", case.label))
 }
 
 /// The number of modes of the loop's modal basis.

@@ -10,12 +10,8 @@
 
 use anyhow::{Context, Result, bail};
 use ndarray::{Array2, Array3};
-use tetrad_bases::learned::train::{
-    KsvdParams, TrainingTiles, extract_tiles, fit_pca, ksvd, learn_unitary,
-};
-use tetrad_bases::learned::{
-    BasisMetadata, FORMAT, LearnedBasis, LearnedKind, TileClasses, VERSION,
-};
+use tetrad_bases::learned::train::extract_tiles;
+use tetrad_bases::learned::{LearnedBasis, TileClasses};
 use tetrad_sim::SlopeGeometry;
 use tetrad_sim::{NoProcessing, RunOptions, ScaoConfig, SimError, System};
 
@@ -186,35 +182,12 @@ pub fn training_frames(
     Ok((all, dims))
 }
 
-/// What to train.
-#[derive(Clone, Debug, serde::Serialize)]
-pub enum Trainer {
-    /// PCA with `components` leading atoms from linfa, then `unitary_iterations` rounds of
-    /// unitary transform learning at `sparsity` (0 rounds: plain PCA).
-    Tile {
-        /// Tile classes.
-        classes: TileClasses,
-        /// Leading PCA components from linfa.
-        components: usize,
-        /// Unitary-learning rounds.
-        unitary_iterations: usize,
-        /// Kept coefficients per tile in unitary learning.
-        sparsity: usize,
-    },
-    /// K-SVD.
-    Dict {
-        /// Atoms.
-        atoms: usize,
-        /// Training sparsity.
-        sparsity: usize,
-        /// Iterations.
-        iterations: usize,
-        /// At most this many tiles (an evenly spaced subset).
-        max_tiles: usize,
-    },
-}
+/// What to train: the checked trainer parameters of the bases crate
+/// ([`tetrad_bases::learned::fit::TrainerParams`]).
+pub use tetrad_bases::learned::fit::TrainerParams as Trainer;
 
-/// Train a basis on `frames` (`[frames][rows·cols]`). `training` is stored in the metadata.
+/// Train a basis on `frames` (`[frames][rows·cols]`): cut the tiles at `shifts` and fit the
+/// checked `trainer` on them. `training` is stored in the metadata.
 pub fn train_basis(
     frames: &[f32],
     dims: (usize, usize),
@@ -222,128 +195,15 @@ pub fn train_basis(
     shifts: &[usize],
     trainer: &Trainer,
     training: serde_json::Value,
-    mut progress: impl FnMut(usize, usize),
+    progress: impl FnMut(usize, usize),
 ) -> Result<LearnedBasis> {
-    let classes = match trainer {
-        Trainer::Tile { classes, .. } => *classes,
-        Trainer::Dict { .. } => TileClasses::Shared,
-    };
-    let tiles = extract_tiles(frames, dims, block, shifts, classes, true)?;
+    let checked = trainer.check(block)?;
+    let tiles = extract_tiles(frames, dims, block, shifts, trainer.classes(), true)?;
     if tiles.is_empty() {
         bail!("no training tile (all frames empty?)");
     }
-    let dim = block * block;
-    let mut keys = Vec::new();
-    let mut atoms = Vec::new();
-    let mut energy = Vec::new();
-    let kind = match trainer {
-        Trainer::Tile {
-            components,
-            unitary_iterations,
-            sparsity,
-            ..
-        } => {
-            let class_keys = tiles.class_keys();
-            for (ci, &k) in class_keys.iter().enumerate() {
-                let t = tiles.class(k);
-                if t.len() / dim < 2 * dim {
-                    bail!(
-                        "class {k:?} has only {} training tiles for {dim} dimensions; use more frames \
-                         or fewer classes",
-                        t.len() / dim
-                    );
-                }
-                let (mut a, mut e) = fit_pca(&t, dim, *components)?;
-                if *unitary_iterations > 0 {
-                    a = learn_unitary(&t, dim, &a, *sparsity, *unitary_iterations)?;
-                    e = mean_square_coefficients(&t, &a, dim);
-                }
-                keys.push(k);
-                atoms.push(a);
-                energy.push(e);
-                progress(ci + 1, class_keys.len());
-            }
-            if *unitary_iterations > 0 {
-                LearnedKind::Otl
-            } else {
-                LearnedKind::Pca
-            }
-        }
-        Trainer::Dict {
-            atoms: na,
-            sparsity,
-            iterations,
-            max_tiles,
-        } => {
-            let sub = subsample(&tiles, *max_tiles);
-            let (a, e) = ksvd(
-                &sub.tiles,
-                block,
-                &KsvdParams {
-                    atoms: *na,
-                    sparsity: *sparsity,
-                    iterations: *iterations,
-                },
-                |it| progress(it, *iterations),
-            )?;
-            keys.push((0, 0));
-            atoms.push(a);
-            energy.push(e);
-            LearnedKind::Dict
-        }
-    };
-    Ok(LearnedBasis {
-        metadata: BasisMetadata {
-            format: FORMAT.into(),
-            version: VERSION,
-            kind,
-            block,
-            frame_rows: dims.0,
-            frame_cols: dims.1,
-            classes,
-            training,
-            keep: None,
-            pupils: None,
-        },
-        keys,
-        atoms,
-        energy,
-    })
-}
-
-/// An evenly spaced subset of at most `max` tiles.
-fn subsample(t: &TrainingTiles, max: usize) -> TrainingTiles {
-    let n = t.len();
-    if n <= max || max == 0 {
-        return t.clone();
-    }
-    let d = t.dim();
-    let mut out = TrainingTiles {
-        block: t.block,
-        ..Default::default()
-    };
-    for j in 0..max {
-        let i = j * n / max;
-        out.tiles.extend_from_slice(&t.tiles[i * d..(i + 1) * d]);
-        out.keys.push(t.keys[i]);
-    }
-    out
-}
-
-fn mean_square_coefficients(tiles: &[f32], atoms: &[f32], dim: usize) -> Vec<f32> {
-    let count = (tiles.len() / dim).max(1);
-    let mut e = vec![0f64; atoms.len() / dim];
-    for x in tiles.chunks_exact(dim) {
-        for (u, eu) in e.iter_mut().enumerate() {
-            let c: f64 = atoms[u * dim..(u + 1) * dim]
-                .iter()
-                .zip(x)
-                .map(|(a, b)| f64::from(*a) * f64::from(*b))
-                .sum();
-            *eu += c * c;
-        }
-    }
-    e.iter().map(|v| (v / count as f64) as f32).collect()
+    let fitted = checked.fit(&tiles, progress)?;
+    Ok(fitted.into_basis(block, dims, training))
 }
 
 /// Mirror-pad every frame of `data` (`[N, H, W]`) at the bottom and right to a multiple of

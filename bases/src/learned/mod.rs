@@ -1,5 +1,6 @@
 //! Learned bases: orthonormal tile bases (PCA of noiseless simulated frames, learned unitary
-//! transforms) and overcomplete dictionaries (K-SVD), their training ([`train`]) and their files.
+//! transforms) and overcomplete dictionaries (K-SVD), their training ([`fit`]: checked parameters → fit → model, on the kernels of [`train`]) and
+//! their files.
 //!
 //! ## Basis files
 //! A basis is saved as a stored (uncompressed) `.npz` archive that numpy's `np.load` reads:
@@ -24,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::{Basis, BasisError, BasisKind};
 
 pub mod dict;
+pub mod fit;
 pub mod npz;
 pub mod tile;
 pub mod train;

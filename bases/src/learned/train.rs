@@ -18,7 +18,8 @@
 //!   exact sparse coding `Z = H_s(W X)` and the Procrustes update `W = V Uᵀ` from the SVD of
 //!   `X Zᵀ`, started from the PCA basis.
 //!
-//! All of it is deterministic for a seed and independent of the thread count.
+//! All of it is deterministic for a seed and independent of the thread count. These are the
+//! kernels; the entry points are the checked parameters of [`super::fit`].
 
 use faer::linalg::evd::{self, ComputeEigenvectors};
 use faer::{Mat, Par};
@@ -28,6 +29,7 @@ use linfa_reduction::Pca;
 use ndarray::Array2;
 
 use crate::BasisError;
+pub use crate::learned::fit::KsvdParams;
 use crate::learned::tile::TileClasses;
 
 /// Tiles for training, `[count][N²]`, with their class keys.
@@ -405,17 +407,6 @@ pub fn pca_faer(
         energy.push((sv * sv / count as f64) as f32);
     }
     Ok((atoms, energy))
-}
-
-/// K-SVD parameters.
-#[derive(Clone, Debug, PartialEq)]
-pub struct KsvdParams {
-    /// Atoms.
-    pub atoms: usize,
-    /// Atoms per tile in the training sparse coding.
-    pub sparsity: usize,
-    /// K-SVD iterations.
-    pub iterations: usize,
 }
 
 /// The overcomplete separable DCT dictionary (`atoms ≥ N²`, rounded to a square): Elad & Aharon's
