@@ -189,7 +189,7 @@ pub fn run_cases(cases: &[LoopCase], tick: &(dyn Fn() + Sync)) -> Vec<Result<Cas
 
 /// [`run_cases`] with a run cache: with `runs`, each case's outcome is kept in
 /// `RUNS/case-<hash>.json` (hash of its config, denoiser and recording options; see
-/// [`crate::sweep::cached`]) and taken from there when present, so a killed experiment resumes
+/// [`crate::cache::cached`]) and taken from there when present, so a killed experiment resumes
 /// where it stopped. Cached outcomes carry no telemetry (the modal gain is kept).
 pub fn run_cases_cached(
     cases: &[LoopCase],
@@ -213,7 +213,7 @@ pub fn run_cases_cached(
                 telemetry: c.telemetry,
                 kl_modes: c.kl_modes,
             };
-            let r = crate::sweep::cached(runs, "case", &key, || {
+            let r = crate::cache::cached(runs, "case", &key, || {
                 let mut o = run_case(c)?;
                 o.telemetry = None;
                 Ok(o)

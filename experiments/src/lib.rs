@@ -5,6 +5,7 @@
 //! OOPAO reference frames and the modal scores of a denoiser ([`reference`](mod@reference)).
 #![warn(missing_docs)]
 
+pub mod cache;
 pub mod compare_noise;
 pub mod control;
 pub mod control_experiment;
@@ -14,5 +15,4 @@ pub mod loop_run;
 pub use tetrad_io::npy;
 pub mod plot;
 pub mod reference;
-pub mod slurm;
 pub mod sweep;

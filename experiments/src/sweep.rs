@@ -16,7 +16,7 @@
 //! points); starting another grid on the same folder is an error.
 //!
 //! **Shards.** `--shard i/n` runs the unique runs (sorted by hash) whose index is `i` modulo
-//! `n`: disjoint slices for a SLURM job array ([`crate::slurm`]). Shards may share `RUNS`.
+//! `n`: disjoint slices for a SLURM job array ([`tetrad_lab::slurm`]). Shards may share `RUNS`.
 //!
 //! **Merge.** [`merge`] gathers the results of every point into rows ([`Merged`]) and
 //! [`write_merged`] writes `merged.csv`, `merged.json`, `summary.md` (deterministic numbers
@@ -30,8 +30,6 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use serde::{Deserialize, Serialize};
 use tetrad_denoise::DenoiseConfig;
@@ -40,6 +38,8 @@ use tetrad_sim::ScaoConfig;
 use crate::control::{LoopCase, loop_filter, run_case_full};
 use crate::loop_run::{RunFile, load_config};
 use crate::npy::{write_bytes_atomic, write_f32_atomic};
+use tetrad_lab::fnv1a;
+use tetrad_lab::runs::{error_path, finished, run_path};
 
 /// Errors of grids, sweeps and merges; every message names the key, file or point.
 #[derive(Debug, thiserror::Error)]
@@ -96,6 +96,17 @@ pub enum SweepError {
     },
 }
 
+impl From<tetrad_lab::LabError> for SweepError {
+    fn from(e: tetrad_lab::LabError) -> Self {
+        use tetrad_lab::LabError as L;
+        match e {
+            L::Io { path, source } => SweepError::Io { path, source },
+            L::Invalid { path, message } => SweepError::Invalid { path, message },
+            L::Shard { index, count } => SweepError::Shard { index, count },
+        }
+    }
+}
+
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SweepError + '_ {
     move |source| SweepError::Io {
         path: path.to_path_buf(),
@@ -134,16 +145,6 @@ impl RunSpec {
         let text = serde_json::to_string(self).unwrap_or_default();
         format!("{:016x}", fnv1a(text.as_bytes()))
     }
-}
-
-/// FNV-1a, 64 bit.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
 }
 
 /// A named set of overrides (a frame processor or a controller).
@@ -865,36 +866,6 @@ pub fn execute(spec: &RunSpec) -> anyhow::Result<(serde_json::Value, Option<PsfI
     Ok((doc, full.psf))
 }
 
-/// A cached unit of work: with a run folder, the value of `compute` is kept in
-/// `RUNS/<kind>-<hash>.json` (FNV-1a of `kind` and the key's JSON), written atomically, and read
-/// back instead of computed when present; without one, `compute` runs. Experiments that are not
-/// grids (the control experiment's loop cases, compare-noise's and compare-bases' model runs)
-/// resume through this.
-pub fn cached<K: Serialize, T: Serialize + serde::de::DeserializeOwned>(
-    runs: Option<&Path>,
-    kind: &str,
-    key: &K,
-    compute: impl FnOnce() -> anyhow::Result<T>,
-) -> anyhow::Result<T> {
-    let Some(runs) = runs else { return compute() };
-    let text = format!("{kind}:{}", serde_json::to_string(key)?);
-    let hash = format!("{:016x}", fnv1a(text.as_bytes()));
-    let path = runs.join(format!("{kind}-{hash}.json"));
-    if let Ok(bytes) = std::fs::read(&path)
-        && let Ok(doc) = serde_json::from_slice::<serde_json::Value>(&bytes)
-        && doc.get("sweep_hash").and_then(|h| h.as_str()) == Some(hash.as_str())
-        && let Some(v) = doc.get("value")
-        && let Ok(v) = serde_json::from_value::<T>(v.clone())
-    {
-        return Ok(v);
-    }
-    let v = compute()?;
-    std::fs::create_dir_all(runs).map_err(io(runs))?;
-    let doc = serde_json::json!({ "sweep_hash": hash, "kind": kind, "value": &v });
-    write_bytes_atomic(&path, serde_json::to_string(&doc)?.as_bytes()).map_err(io(&path))?;
-    Ok(v)
-}
-
 /// Options of [`run_sweep`].
 #[derive(Clone, Debug)]
 pub struct SweepOptions {
@@ -949,26 +920,9 @@ pub struct GridRecord {
     pub points: Vec<Point>,
 }
 
-/// The result file of a run.
-pub fn run_path(runs: &Path, hash: &str) -> PathBuf {
-    runs.join(format!("{hash}.json"))
-}
-
-fn error_path(runs: &Path, hash: &str) -> PathBuf {
-    runs.join(format!("{hash}.error.json"))
-}
-
 /// The PSF image of a run (record.psf).
 pub fn psf_path(runs: &Path, hash: &str) -> PathBuf {
     runs.join(format!("{hash}.psf.npy"))
-}
-
-/// Whether a finished result of `hash` is there (a JSON that carries its hash).
-pub fn finished(runs: &Path, hash: &str) -> bool {
-    std::fs::read(run_path(runs, hash))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .is_some_and(|v| v.get("sweep_hash").and_then(|h| h.as_str()) == Some(hash))
 }
 
 /// Check or write `OUT/grid.json` for `grid` and its points.
@@ -1021,20 +975,7 @@ pub fn shard_runs(
     points: &[Point],
     shard: Option<(usize, usize)>,
 ) -> Result<Vec<&Point>, SweepError> {
-    let mut unique: BTreeMap<&str, &Point> = BTreeMap::new();
-    for p in points {
-        unique.entry(p.hash.as_str()).or_insert(p);
-    }
-    let (i, n) = shard.unwrap_or((0, 1));
-    if n == 0 || i >= n {
-        return Err(SweepError::Shard { index: i, count: n });
-    }
-    Ok(unique
-        .into_values()
-        .enumerate()
-        .filter(|(k, _)| k % n == i)
-        .map(|(_, p)| p)
-        .collect())
+    Ok(tetrad_lab::runs::shard(points, |p| p.hash.as_str(), shard)?)
 }
 
 /// Run a grid's points (or a shard of them) into the run folder, skipping finished runs.
@@ -1061,55 +1002,29 @@ pub fn run_sweep(
         .copied()
         .filter(|p| !finished(&runs, &p.hash))
         .collect();
-    let summary = Mutex::new(SweepSummary {
-        planned: mine.len(),
-        skipped: mine.len() - todo.len(),
-        ..SweepSummary::default()
-    });
+    let skipped = mine.len() - todo.len();
     on_plan(mine.len(), todo.len());
-    let next = AtomicUsize::new(0);
-    let jobs = opts.jobs.max(1).min(todo.len().max(1));
-    let first_err: Mutex<Option<SweepError>> = Mutex::new(None);
-    std::thread::scope(|s| {
-        for _ in 0..jobs {
-            s.spawn(|| {
-                let pool = match rayon::ThreadPoolBuilder::new()
-                    .num_threads(opts.inner_threads.max(1))
-                    .build()
-                {
-                    Ok(p) => p,
-                    Err(e) => {
-                        *first_err.lock().unwrap() = Some(SweepError::Invalid {
-                            path: runs.clone(),
-                            message: format!("thread pool: {e}"),
-                        });
-                        return;
-                    }
-                };
-                loop {
-                    let k = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(p) = todo.get(k) else { break };
-                    let ok = pool.install(|| run_point(p, &runs));
-                    let mut s = summary.lock().unwrap();
-                    match ok {
-                        Ok(()) => s.ran += 1,
-                        Err(e) => {
-                            s.failed += 1;
-                            if matches!(e, SweepError::Io { .. }) {
-                                first_err.lock().unwrap().get_or_insert(e);
-                            }
-                        }
-                    }
-                    drop(s);
-                    tick(&p.name, finished(&runs, &p.hash));
-                }
-            });
-        }
-    });
-    if let Some(e) = first_err.into_inner().unwrap() {
-        return Err(e);
-    }
-    Ok(summary.into_inner().unwrap())
+    let ran = tetrad_lab::runs::run_parallel(
+        &todo,
+        opts.jobs,
+        opts.inner_threads,
+        &|p: &Point| run_point(p, &runs),
+        &|e: &SweepError| matches!(e, SweepError::Io { .. }),
+        &|p: &Point| tick(&p.name, finished(&runs, &p.hash)),
+    )
+    .map_err(|e| match e {
+        tetrad_lab::runs::PoolOrFatal::Fatal(e) => e,
+        tetrad_lab::runs::PoolOrFatal::Pool(message) => SweepError::Invalid {
+            path: runs.clone(),
+            message: format!("thread pool: {message}"),
+        },
+    })?;
+    Ok(SweepSummary {
+        planned: mine.len(),
+        skipped,
+        ran: ran.ok,
+        failed: ran.failed,
+    })
 }
 
 /// Run one point: its JSON (and PSF) written atomically, or its error file.
@@ -1119,7 +1034,7 @@ fn run_point(p: &Point, runs: &Path) -> Result<(), SweepError> {
         message: format!("point {} has no run spec", p.name),
     })?;
     match execute(spec) {
-        Ok((mut doc, psf)) => {
+        Ok((doc, psf)) => {
             if let Some((side, img)) = psf {
                 let path = psf_path(runs, &p.hash);
                 write_f32_atomic(
@@ -1132,23 +1047,9 @@ fn run_point(p: &Point, runs: &Path) -> Result<(), SweepError> {
                     message: e.to_string(),
                 })?;
             }
-            doc["sweep_hash"] = serde_json::json!(p.hash);
-            let path = run_path(runs, &p.hash);
-            let text = serde_json::to_string_pretty(&doc).map_err(|e| SweepError::Invalid {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
-            write_bytes_atomic(&path, text.as_bytes()).map_err(io(&path))?;
-            let _ = std::fs::remove_file(error_path(runs, &p.hash));
-            Ok(())
+            Ok(tetrad_lab::runs::finish_run(runs, &p.hash, doc)?)
         }
-        Err(e) => {
-            let path = error_path(runs, &p.hash);
-            let msg = format!("{e:#}");
-            let text = serde_json::json!({ "point": p.name, "error": msg }).to_string();
-            write_bytes_atomic(&path, text.as_bytes()).map_err(io(&path))?;
-            Err(SweepError::Invalid { path, message: msg })
-        }
+        Err(e) => Err(tetrad_lab::runs::fail_run(runs, &p.hash, &p.name, format!("{e:#}")).into()),
     }
 }
 

@@ -629,7 +629,7 @@ pub(crate) mod testing {
         ));
         Row {
             name: name.join(","),
-            hash: format!("{:016x}", crate::sweep::fnv1a(name.join(",").as_bytes())),
+            hash: format!("{:016x}", tetrad_lab::fnv1a(name.join(",").as_bytes())),
             seed,
             processor: processor.into(),
             controller: "integrator".into(),

@@ -10,7 +10,7 @@ use super::common::{
     table,
 };
 use crate::plot::{Axes, RangePoint};
-use crate::sweep::run_path;
+use tetrad_lab::runs::run_path;
 
 /// The grid.
 pub(crate) const GRID: &str = include_str!("../../grids/fig3.toml");

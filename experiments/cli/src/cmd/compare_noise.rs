@@ -51,7 +51,7 @@ fn compare_noise(
     n_frames: usize,
     alpha: f64,
 ) -> Result<()> {
-    use tetrad_experiments::sweep::cached;
+    use tetrad_experiments::cache::cached;
     let runs = Some(runs);
     use tetrad_experiments::compare_noise::{
         Truth, hot_pixel_check, loop_frames, markdown, models, oopao_detector, run_case,

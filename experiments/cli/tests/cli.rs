@@ -435,7 +435,7 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
 fn loop_mode_refreshing_every_frame_is_the_per_frame_filter() {
     let dir = tempfile::tempdir().unwrap();
     let src =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/oopao-vlt/sample_mag14_noisy.npy");
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/oopao-vlt/sample_mag14_noisy.npy");
     let src = src.to_str().unwrap();
     let out = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
     succeeds(&["denoise", src, &out("frame.npy"), "--threads", "1"]);
@@ -514,7 +514,7 @@ fn simulate_loop_mode_refreshing_every_frame_is_the_per_frame_loop() {
 fn denoise_temporal_groups_and_rotation_are_the_library_series_at_any_thread_count() {
     let dir = tempfile::tempdir().unwrap();
     let src =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/loop-vlt/frames_mag15_loop200.npy");
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/loop-vlt/frames_mag15_loop200.npy");
     let frames = read_frames(&src).unwrap().data;
     // the first 12 frames of the shipped loop stack
     let stack = dir.path().join("stack.npy");

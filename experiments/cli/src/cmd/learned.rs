@@ -18,7 +18,7 @@ use tetrad_experiments::reference::{
 };
 use tetrad_io::read_frames;
 
-use tetrad_experiments::sweep::cached;
+use tetrad_experiments::cache::cached;
 
 use super::common::{check_frames, pool, progress_bar};
 
@@ -490,7 +490,7 @@ pub fn compare_bases(a: &CompareBasesArgs) -> Result<()> {
         };
         let file_hash = match spec {
             BasisSpec::Tile(p) | BasisSpec::Dict(p) => std::fs::read(p)
-                .map(|b| format!("{:016x}", tetrad_experiments::sweep::fnv1a(&b)))
+                .map(|b| format!("{:016x}", tetrad_lab::fnv1a(&b)))
                 .unwrap_or_default(),
             _ => String::new(),
         };

@@ -26,11 +26,11 @@ const TIMING_KEYS: &[&str] = &[
 ];
 
 fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 fn golden_file() -> PathBuf {
-    repo().join("experiments/tests/golden/golden.txt")
+    repo().join("experiments/cli/tests/golden/golden.txt")
 }
 
 fn tetrad(args: &[&str]) {
@@ -76,8 +76,13 @@ fn strip_timing(v: &mut serde_json::Value) {
 fn repo_spellings() -> Vec<String> {
     let mut v = vec![repo().to_string_lossy().to_string()];
     if let Ok(c) = repo().canonicalize() {
+        // the library crates name the data folder from their own manifest directory
+        for sub in ["experiments", "sim", "denoise", "bases"] {
+            v.push(c.join(sub).join("..").to_string_lossy().to_string());
+        }
         v.push(c.to_string_lossy().to_string());
     }
+    v.sort_by_key(|s| std::cmp::Reverse(s.len()));
     v
 }
 

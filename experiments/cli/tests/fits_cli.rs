@@ -13,7 +13,7 @@ fn tetrad() -> Command {
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../io/tests/fixtures")
+        .join("../../io/tests/fixtures")
         .join(name)
 }
 

@@ -4,9 +4,9 @@
 //! (private munge key and socket, free ports, its own `slurm.conf`), then
 //!
 //! 1. submits `sbatch --wrap hostname` (the cluster works);
-//! 2. writes the library's scripts ([`tetrad_experiments::slurm::write_scripts`]) for a fake
+//! 2. writes the library's scripts ([`tetrad_lab::slurm::write_scripts`]) for a fake
 //!    `tetrad` that records its arguments, in folders whose names hold spaces, quotes, `#` and
-//!    `%`, submits them with [`tetrad_experiments::slurm::submit`] and checks the arguments of
+//!    `%`, submits them with [`tetrad_lab::slurm::submit`] and checks the arguments of
 //!    every task, the log names and that the merge ran after the array;
 //! 3. runs `tetrad sweep slurm GRID --shards 2 --submit` on a tiny grid, waits for the merge
 //!    job and checks that its `merged.csv` is byte for byte the one of the local runner
@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use tetrad_experiments::slurm::{SlurmOptions, shell_quote, submit, write_scripts};
+use tetrad_lab::slurm::{SlurmOptions, shell_quote, submit, write_scripts};
 
 const TETRAD: &str = env!("CARGO_BIN_EXE_tetrad");
 

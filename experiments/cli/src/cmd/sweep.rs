@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use tetrad_experiments::slurm::{SlurmOptions, submit, write_scripts};
 use tetrad_experiments::sweep::{Grid, SweepOptions, SweepSummary, merge, run_sweep, write_merged};
+use tetrad_lab::slurm::{SlurmOptions, submit, write_scripts};
 
 use super::common::progress_bar;
 

@@ -468,7 +468,7 @@ pub fn write_scripts(options: &SlurmOptions) -> Result<(PathBuf, PathBuf), Slurm
         (&array, array_script(options)),
         (&merge, merge_script(options)),
     ] {
-        crate::npy::write_bytes_atomic(path, script.as_bytes()).map_err(|source| {
+        tetrad_io::write_bytes_atomic(path, script.as_bytes()).map_err(|source| {
             SlurmError::Write {
                 path: path.clone(),
                 source,
