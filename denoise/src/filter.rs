@@ -1,44 +1,61 @@
 //! The public face of the collaborative filter of §2.1 (G-BM3D): [`Denoiser`] (build once, call
 //! per frame: `denoise*`, `denoise_into*`, `match_blocks`), its results [`Denoised`] and
-//! [`SchemeEstimates`], the per-frame-size plan and the reused buffers of
-//! [`Denoiser::denoise_into`], and the steps around the filter proper: frame validation, bad
-//! pixels, noise estimation (global σ̂, per-pixel maps, GAT) and the α scheme.
+//! [`SchemeEstimates`], and the steps around the filter proper: frame validation, bad pixels,
+//! noise estimation (global σ̂, per-pixel maps, GAT), the Hadamard channels and the α scheme.
+//! Every entry point, the loop mode's included, is a thin wrapper over one filter path
+//! (`translations`) that takes a request, a scratch and the parallelism.
 //!
-//! The stages of the filter live in the submodules, in the order a frame goes through them:
+//! The filter lives in the submodules:
 //!
-//! - `translations`: the orchestration of one frame: the translations 0, N/4, N/2 of the padded
-//!   frame, each through block matching, assembly, transform, threshold, inverse and aggregation,
-//!   and the sum of their numerator and weight images (stage 6);
+//! - `plan`: what is decided once per padded frame size: the translations' transforms and the
+//!   kernels of their volumes, the block matchers (with their path and CPU kernels);
+//! - `request`: what one call asks for: α values, σ or a σ map, clip, which translations,
+//!   where the block matches come from (fresh, keep, reuse), the temporal history, and whether
+//!   it runs on the calling thread or the rayon pool;
+//! - `scratch`: the buffers of one call (scratch only), sized for the request;
+//! - `translations`: the one filter path: the translations 0, N/4, N/2 of the padded frame, each
+//!   through block matching, assembly, transform, threshold, inverse and aggregation, and the
+//!   sum of their numerator and weight images (stage 6);
 //! - `assembly`: padding, translation (circular roll) and the frame-sized group volume of the
 //!   matched blocks (stage 2, with the cycle-spin shift of stage 4);
 //! - `shrinkage`: the filter side of the hard threshold and of cycle spinning (the threshold itself
 //!   is `VolumeTransform::shrink` of `tetrad-bases`), the un-shifted average of the two spins
 //!   (stages 3–4);
-//! - `aggregation`: inverse-TV weighted aggregation of the filtered groups (stage 5).
+//! - `aggregation`: inverse-TV weighted aggregation of the filtered groups (stage 5);
+//! - `loop_mode`: [`LoopDenoiser`], the filter over a time series, which owns the series
+//!   state (kept matches and their age, the kept σ̂, the rotation, the history of frames).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
-use tetrad_bases::{Basis, VolumeShape, VolumeTransform};
-use tetrad_noise::{Gat, GatInverse, NoiseModel, NoiseScratch};
+use tetrad_bases::Basis;
+use tetrad_noise::{Gat, GatInverse, NoiseModel};
 
 use crate::DenoiseError;
 use crate::alpha::{AlphaScheme, AlphaSchemeConfig, FrameContext, TableAxis};
 use crate::config::{DenoiseConfig, NoiseKind, PupilTransform};
-use crate::matching::{MatchScratch, Matcher, Matches};
+use crate::matching::Matches;
 use crate::noise::{FrameNoise, check_pilot, inpaint};
+use crate::pupils;
 
 mod aggregation;
 mod assembly;
 mod loop_mode;
+mod plan;
+mod request;
+mod scratch;
 mod shrinkage;
 mod translations;
 
 pub use loop_mode::{LoopConfig, LoopDenoiser};
 
-use aggregation::AggBuffers;
-use assembly::{BlockIndex, pad_reflect};
+use assembly::pad_reflect;
+use plan::FramePlan;
+use request::{
+    FilterRequest, MatchSource, NoiseLevel, Parallelism, Temporal, Translations, check_levels,
+};
+use scratch::Scratch;
 
 /// A denoised frame and the σ̂ it was filtered with.
 #[derive(Clone, Debug, PartialEq)]
@@ -48,31 +65,6 @@ pub struct Denoised {
     /// Noise σ̂ used (e-), before multiplication by α: the global σ̂, or for a per-pixel
     /// model the RMS σ̂ over the frame (√ of the mean variance); 1 for `gat` (stabilised).
     pub sigma: f32,
-}
-
-/// Everything that depends only on the (padded) frame size.
-#[derive(Debug)]
-struct FramePlan {
-    rows: usize,
-    cols: usize,
-    /// One transform per translation (in the order of `translation_pixels`), planned with the
-    /// frame position of the translated tile grid.
-    transforms: Vec<(usize, Arc<dyn VolumeTransform>)>,
-    matcher: Matcher,
-    /// With spatio-temporal groups (`temporal`): the matcher of the `group_size − P·L` spatial
-    /// matches of the current frame.
-    temporal_matcher: Option<Matcher>,
-}
-
-impl FramePlan {
-    fn transform(&self, t: usize) -> &Arc<dyn VolumeTransform> {
-        let i = self
-            .transforms
-            .iter()
-            .position(|(s, _)| *s == t)
-            .unwrap_or(0);
-        &self.transforms[i].1
-    }
 }
 
 /// The paper's full-frame denoiser. Build once, call per frame; `&self` methods, safe to share
@@ -86,8 +78,6 @@ pub struct Denoiser {
     noise: Arc<dyn NoiseModel>,
     window: Vec<f32>,
     plans: Mutex<HashMap<(usize, usize), Arc<FramePlan>>>,
-    /// Reused volume-sized buffers (their contents are always overwritten before use).
-    buffers: Mutex<Vec<Vec<f32>>>,
     /// Bad pixels (true = not trusted), checked against every frame's shape.
     bad_pixels: Option<Array2<bool>>,
     /// The planned GAT of the `gat` noise model.
@@ -99,66 +89,40 @@ pub struct Denoiser {
     /// The config's fixed `sigma` when the noise model is the [`tetrad_noise::FixedSigma`]
     /// that [`Denoiser::new`] builds for it (the σ̂ it would return, without its σ map).
     fixed_sigma: Option<f32>,
-    /// Reused buffers of [`Denoiser::denoise_into`], one set per concurrent caller.
-    workspaces: Mutex<Vec<Workspace>>,
+    /// The filter path's reused buffers, one set per concurrent caller.
+    scratches: Mutex<Vec<Scratch>>,
 }
 
-/// Every buffer of one [`Denoiser::denoise_into`] call, kept between calls (they grow on the
-/// first frame of a size, then are reused: contents are always overwritten or zeroed first).
-#[derive(Debug, Default)]
-struct Workspace {
-    /// The GAT-stabilised frame (`gat` model), frame shape.
-    stabilised: Vec<f32>,
-    /// The σ̂ estimator's buffers ([`NoiseModel::global_sigma_with`]).
-    noise: NoiseScratch,
-    /// The padded frame and its block norms.
-    padded: Vec<f32>,
-    norms: Vec<f32>,
-    /// The translated frame and norms of one translation.
-    g: Vec<f32>,
-    g_norms: Vec<f32>,
-    matches: Matches,
-    match_scratch: MatchScratch,
-    /// Block pixel indices (used only by geometries other than 8×8 blocks with K = 16).
-    index: BlockIndex,
-    assemble_index: (Vec<usize>, Vec<usize>),
-    ext: Vec<f32>,
-    /// The volume of each cycle spin, and the transforms' scratch.
-    volumes: [Vec<f32>; 2],
-    scratch: Vec<f32>,
-    agg: AggBuffers,
-    /// One translation's numerator or weight image rolled back to padded coordinates.
-    rolled: Vec<f32>,
-    /// Numerator and weight summed over translations.
-    num: Vec<f32>,
-    wgt: Vec<f32>,
-    /// Loop mode: whether this frame matches afresh, keeps its matches, or reuses the kept ones.
-    reuse: MatchReuse,
-    /// Loop mode: the matches of each translation from the last refresh.
-    kept: Vec<Matches>,
-    /// Loop mode with `loop_rotate`: the one translation (index) filtered on this frame.
-    only_translation: Option<usize>,
-    /// Spatio-temporal groups on this frame: (L, P) when active (the history is full).
-    temporal: Option<(usize, usize)>,
-    /// The padded earlier frames of the series, most recent first (spatio-temporal groups).
-    history: std::collections::VecDeque<Vec<f32>>,
-    /// One history frame translated, and the spatial matches before their expansion.
-    history_g: Vec<Vec<f32>>,
-    spatial: Matches,
-    /// Set by the single-thread path when it ran (not the general path's fallback).
-    single_path: bool,
+/// What the loop mode asks of one frame beyond the per-frame filter (all translations, fresh
+/// matches, spatial groups, σ̂ estimated: [`SeriesFrame::per_frame`]).
+#[derive(Debug)]
+struct SeriesFrame<'a> {
+    translations: Translations,
+    matches: MatchSource<'a>,
+    temporal: Option<Temporal<'a>>,
+    /// The kept σ̂ (None: estimated on this frame).
+    sigma: Option<f32>,
 }
 
-/// How the single-thread path treats block matches (the loop mode's reuse).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-enum MatchReuse {
-    /// Match every translation (the per-frame filter).
-    #[default]
-    Off,
-    /// Match, and keep the matches of every translation.
-    Refresh,
-    /// Use the kept matches instead of matching.
-    Reuse,
+impl SeriesFrame<'_> {
+    fn per_frame() -> Self {
+        SeriesFrame {
+            translations: Translations::All,
+            matches: MatchSource::Fresh,
+            temporal: None,
+            sigma: None,
+        }
+    }
+}
+
+/// Which path [`Denoiser::denoise_into_with`] took.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Ran {
+    /// The request as asked, on the calling thread.
+    AsAsked,
+    /// The per-frame filter on the pool (a plugged-in per-pixel model): nothing of the series'
+    /// request was used.
+    PerFrame,
 }
 
 /// The estimates of one frame under the config's α scheme ([`Denoiser::denoise_scheme`]).
@@ -239,13 +203,12 @@ impl Denoiser {
         Ok(Denoiser {
             shifts,
             fixed_sigma: None,
-            workspaces: Mutex::new(Vec::new()),
+            scratches: Mutex::new(Vec::new()),
             config,
             basis,
             noise,
             window,
             plans: Mutex::new(HashMap::new()),
-            buffers: Mutex::new(Vec::new()),
             bad_pixels: None,
             gat,
             scheme,
@@ -266,35 +229,20 @@ impl Denoiser {
         self.bad_pixels.as_ref()
     }
 
-    /// A buffer of `len` values with arbitrary contents, from the pool.
-    fn take(&self, len: usize) -> Vec<f32> {
-        let mut pool = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
-        // the most recently returned buffer of exactly this length (the same sizes recur every
-        // frame: nothing to fill), else one large enough (no reallocation), else any
-        let pick = pool
-            .iter()
-            .rposition(|b| b.len() == len)
-            .or_else(|| pool.iter().rposition(|b| b.capacity() >= len));
-        let mut b = match pick {
-            Some(i) => pool.swap_remove(i),
-            None => pool.pop().unwrap_or_default(),
-        };
-        drop(pool);
-        b.resize(len, 0.0);
-        b
-    }
-
-    /// Return a buffer to the pool.
-    fn give(&self, b: Vec<f32>) {
-        if b.capacity() == 0 {
-            // (a buffer moved out with `mem::take`): nothing to keep, and it must not crowd
-            // the real buffers out of the pool
-            return;
-        }
-        let mut pool = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
-        if pool.len() < 64 {
-            pool.push(b);
-        }
+    /// Run `f` with a scratch from the pool (one per concurrent caller, kept warm).
+    fn with_scratch<R>(&self, f: impl FnOnce(&mut Scratch) -> R) -> R {
+        let mut scratch = self
+            .scratches
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default();
+        let r = f(&mut scratch);
+        self.scratches
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(scratch);
+        r
     }
 
     /// The configuration.
@@ -484,47 +432,61 @@ impl Denoiser {
             return Ok(d.sigma);
         }
         let alpha = self.frame_alpha(frame)?;
-        let mut ws = self
-            .workspaces
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .pop()
-            .unwrap_or_default();
-        let result = self.denoise_into_with(frame, alpha, None, &mut ws, out);
-        self.workspaces
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push(ws);
-        result
+        self.with_scratch(|scratch| {
+            let series = SeriesFrame::per_frame();
+            let (sigma, _) = self.denoise_into_with(frame, alpha, series, scratch, out)?;
+            Ok(sigma)
+        })
     }
 
     /// [`Denoiser::denoise_into`] for the `global` and `gat` models, no bad pixels, the frame
-    /// pupils (checked by the caller), with the buffers of `ws`.
+    /// pupils (checked by the caller), as `series` asks, on the calling thread with the buffers
+    /// of `scratch`. Returns σ̂ and the path taken.
     fn denoise_into_with(
         &self,
         frame: ArrayView2<'_, f32>,
         alpha: f64,
-        given_sigma: Option<f32>,
-        ws: &mut Workspace,
+        series: SeriesFrame<'_>,
+        scratch: &mut Scratch,
         mut out: ArrayViewMut2<'_, f32>,
-    ) -> Result<f32, DenoiseError> {
+    ) -> Result<(f32, Ran), DenoiseError> {
         let (h0, w0) = frame.dim();
-        let clip = self.config.clip_negative;
+        let SeriesFrame {
+            translations,
+            matches,
+            temporal,
+            sigma: given_sigma,
+        } = series;
+        let alphas = [alpha];
+        let request = |noise| FilterRequest {
+            alphas: &alphas,
+            noise,
+            clip: self.config.clip_negative,
+            translations,
+            matches,
+            temporal,
+            parallelism: Parallelism::Calling,
+        };
         if let Some(gat) = &self.gat {
             // as `denoise_at_alphas`: the stabilised frame at σ = 1, then the exact inverse
-            let mut z = std::mem::take(&mut ws.stabilised);
+            let mut z = std::mem::take(&mut scratch.stabilised);
             z.clear();
             z.extend(frame.iter().map(|&x| gat.forward(f64::from(x)) as f32));
             let zv = ArrayView2::from_shape((h0, w0), &z[..]).expect("frame-sized buffer");
-            let r = self.filter_into(zv, 1.0, alpha, clip, ws, out.view_mut());
-            ws.stabilised = z;
+            let r = self.filter(
+                zv,
+                request(NoiseLevel::Uniform(1.0)),
+                scratch,
+                &mut [out.view_mut()],
+            );
+            scratch.stabilised = z;
             r?;
             out.mapv_inplace(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32);
-            return Ok(1.0);
+            return Ok((1.0, Ran::AsAsked));
         }
         let sigma = match given_sigma.or(self.fixed_sigma) {
             Some(s) => s,
-            None => match self.noise.global_sigma_with(frame, &mut ws.noise) {
+            None => match self.noise.global_sigma_with(frame, &mut scratch.noise) {
                 // the σ̂ of `frame_noise` (the constant of the model's σ map), with reused
                 // buffers; a NaN σ̂ takes the general path as `FrameNoise::estimate` would
                 Some(Ok(s)) if !(s as f32).is_nan() => s as f32,
@@ -533,15 +495,77 @@ impl Denoiser {
                     FrameNoise::Uniform(s) => s,
                     // a plugged-in per-pixel model: the general path
                     noise @ FrameNoise::Map { .. } => {
-                        let outs = self.filter_checked(frame, (h0, w0), &noise, &[alpha])?;
+                        let outs = self.filter_frames(frame, &noise, &alphas)?;
                         out.assign(&outs[0]);
-                        return Ok(noise.sigma());
+                        return Ok((noise.sigma(), Ran::PerFrame));
                     }
                 },
             },
         };
-        self.filter_into(frame, sigma, alpha, clip, ws, out)?;
-        Ok(sigma)
+        self.filter(
+            frame,
+            request(NoiseLevel::Uniform(sigma)),
+            scratch,
+            &mut [out],
+        )?;
+        Ok((sigma, Ran::AsAsked))
+    }
+
+    /// The per-frame filter of a frame validated by [`check_frame`] (bad pixels replaced) on
+    /// the rayon pool, at each of `alphas`, with the pupils' channels of the config: the
+    /// entry of [`Denoiser::denoise_alphas`] and [`Denoiser::denoise_at_alphas`].
+    fn filter_frames(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        noise: &FrameNoise,
+        alphas: &[f64],
+    ) -> Result<Vec<Array2<f32>>, DenoiseError> {
+        let (h0, w0) = frame.dim();
+        check_levels(noise.sigma(), alphas)?;
+        let hadamard = self.config.pupils == PupilTransform::Hadamard;
+        let channels = if hadamard {
+            pupils::check_even((h0, w0))?;
+            Some(pupils::forward(frame))
+        } else {
+            None
+        };
+        let frame = match &channels {
+            Some(c) => c.view(),
+            None => frame.reborrow(),
+        };
+        // the variance of the Hadamard channels (a map of the frame's shape; another shape is
+        // the filter's error)
+        let channel_variance = match noise {
+            FrameNoise::Map { variance, .. } if hadamard && variance.dim() == (h0, w0) => {
+                Some(pupils::variance(variance.view()))
+            }
+            _ => None,
+        };
+        let level = match noise {
+            FrameNoise::Uniform(s) => NoiseLevel::Uniform(*s),
+            FrameNoise::Map { variance, sigma } => NoiseLevel::Map {
+                variance: channel_variance.as_ref().unwrap_or(variance).view(),
+                sigma: *sigma,
+            },
+        };
+        // inside the aggregation the clip applies to the filtered image: off for the signed
+        // Hadamard channels, whose pixel frame is clipped after the inverse below
+        let clip = self.config.clip_negative && !hadamard;
+        let request = FilterRequest::per_frame(alphas, level, clip, Parallelism::Pool);
+        let mut outs: Vec<Array2<f32>> = alphas.iter().map(|_| Array2::zeros((h0, w0))).collect();
+        let mut views: Vec<ArrayViewMut2<'_, f32>> =
+            outs.iter_mut().map(|o| o.view_mut()).collect();
+        self.with_scratch(|scratch| self.filter(frame, request, scratch, &mut views))?;
+        if hadamard {
+            for out in &mut outs {
+                let mut pixels = pupils::inverse(out.view());
+                if self.config.clip_negative {
+                    pixels.mapv_inplace(|v| v.max(0.0));
+                }
+                *out = pixels;
+            }
+        }
+        Ok(outs)
     }
 
     /// Denoise one frame at several α values with the configured noise model (global σ̂, map,
@@ -567,7 +591,7 @@ impl Denoiser {
         if let Some(gat) = &self.gat {
             let z = frame.mapv(|x| gat.forward(f64::from(x)) as f32);
             let noise = FrameNoise::Uniform(1.0);
-            let out = self.filter_checked(z.view(), (h0, w0), &noise, alphas)?;
+            let out = self.filter_frames(z.view(), &noise, alphas)?;
             let back = out
                 .into_iter()
                 .map(|d| d.mapv(|v| gat.inverse(f64::from(v), GatInverse::Exact) as f32))
@@ -575,7 +599,7 @@ impl Denoiser {
             return Ok((back, 1.0));
         }
         let noise = self.frame_noise(frame, pilot)?;
-        let out = self.filter_checked(frame, (h0, w0), &noise, alphas)?;
+        let out = self.filter_frames(frame, &noise, alphas)?;
         Ok((out, noise.sigma()))
     }
 
@@ -598,15 +622,15 @@ impl Denoiser {
         sigma: f32,
         alphas: &[f64],
     ) -> Result<Vec<Array2<f32>>, DenoiseError> {
-        let dims = check_frame(frame, self.config.block)?;
-        self.filter_checked(frame, dims, &FrameNoise::Uniform(sigma), alphas)
+        check_frame(frame, self.config.block)?;
+        self.filter_frames(frame, &FrameNoise::Uniform(sigma), alphas)
     }
 
     /// Block matching of a frame as the filter does it (padded, no translation).
     pub fn match_blocks(&self, frame: ArrayView2<'_, f32>) -> Result<Matches, DenoiseError> {
         let (h0, w0) = check_frame(frame, self.config.block)?;
         let plan = self.plan_for(h0, w0)?;
-        let padded = pad_reflect(frame, plan.rows, plan.cols);
+        let padded = pad_reflect(frame, plan.grid.h, plan.grid.w);
         Ok(plan.matcher.match_frame(&padded))
     }
 
@@ -617,46 +641,7 @@ impl Denoiser {
         if let Some(p) = plans.get(&(h, w)) {
             return Ok(p.clone());
         }
-        let shape = VolumeShape {
-            depth: self.config.group_size,
-            rows: h,
-            cols: w,
-        };
-        let transforms = self
-            .config
-            .translation_pixels()
-            .into_iter()
-            .map(|t| Ok((t, self.basis.plan_at(shape, (t % h, t % w))?)))
-            .collect::<Result<Vec<_>, DenoiseError>>()?;
-        let matcher = Matcher::new(
-            h,
-            w,
-            self.config.block,
-            self.config.group_size,
-            self.config.search_window,
-            self.config.matching,
-        );
-        let temporal_matcher = self
-            .config
-            .loop_config()
-            .filter(|c| c.temporal > 0)
-            .map(|c| {
-                Matcher::new(
-                    h,
-                    w,
-                    self.config.block,
-                    c.spatial_matches(self.config.group_size),
-                    self.config.search_window,
-                    self.config.matching,
-                )
-            });
-        let p = Arc::new(FramePlan {
-            rows: h,
-            cols: w,
-            transforms,
-            matcher,
-            temporal_matcher,
-        });
+        let p = Arc::new(FramePlan::new(&self.config, self.basis.as_ref(), (h, w))?);
         plans.insert((h, w), p.clone());
         Ok(p)
     }

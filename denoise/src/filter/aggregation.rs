@@ -1,13 +1,30 @@
 //! Stage 5 of the filter of §2.1 (G-BM3D), aggregation: every filtered group (averaged with its
 //! cycle-spin pass and clipped as it is read) is added back at its matched positions with weight
 //! 1/(TV₃D(group) + ε) times the separable window, into numerator and weight images
-//! ([`tv3d`], [`aggregate`]). The default geometry (8×8 blocks, K = 16) has fixed-size paths with
-//! the same arithmetic in the same order ([`aggregate_fixed`], and [`aggregate_8x16_haar`], which
-//! also undoes the transform's last Haar step along depth as it reads).
+//! ([`tv3d`], [`aggregate_generic`]). The default geometry (8×8 blocks, K = 16) has fixed-size
+//! paths with the same arithmetic in the same order ([`aggregate_fixed`], and
+//! [`aggregate_8x16_haar`], which also undoes the transform's last Haar step along depth as it
+//! reads); the frame plan picks one per translation.
 
-use super::assembly::{BlockIndex, LazyIndex, transpose8x8, wrap_once};
+use super::assembly::{BlockIndex, Grid, transpose8x8, wrap_once};
 use super::shrinkage::unshift_average_pixel;
 use crate::matching::Matches;
+
+/// A filtered volume as aggregation reads it: the estimate, the volume of the cycle-spinning
+/// pass (shifted by (1, 1, 1)) when there is one, and whether to clip to ≥ 0.
+#[derive(Clone, Copy)]
+pub(crate) struct Filtered<'a> {
+    pub(crate) est: &'a [f32],
+    pub(crate) spun: Option<&'a [f32]>,
+    pub(crate) clip: bool,
+}
+
+/// The weights of aggregation: the separable window (`n × n`) and the ε of 1/(TV₃D + ε).
+#[derive(Clone, Copy)]
+pub(crate) struct AggWeights<'a> {
+    pub(crate) window: &'a [f32],
+    pub(crate) eps: f32,
+}
 
 /// 3D total variation of a filtered group stored `[a][b][z]` (row, col within the block, depth):
 /// ¼Σ|Δ³ along cols| + ¼Σ|Δ³ along rows| + Σ|Δ along depth|.
@@ -38,63 +55,21 @@ fn tv3d(group: &[f32], n: usize, k: usize, acc: &mut [f32]) -> f32 {
     0.25 * acc_xy.iter().sum::<f32>() + acc_z.iter().sum::<f32>()
 }
 
-/// Inverse-TV weighted aggregation of every group at its matched positions. The group is read
-/// from `est`, averaged with the un-shifted `spun` volume (the cycle-spinning pass) when given,
-/// and clipped to ≥ 0 when `clip`.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn aggregate(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
-    n: usize,
-    k: usize,
+/// Inverse-TV weighted aggregation of every group at its matched positions, for `N × N` blocks
+/// and `K` per group (`N ≤ h, w`), into `bufs` (numerator and weight images in `bufs.tiles`).
+/// The group is read from `f.est`, averaged with the un-shifted `f.spun` volume (the
+/// cycle-spinning pass) when given, and clipped to ≥ 0 when `f.clip`: each pixel's depth run is
+/// averaged with the un-shifted spun run as one fixed-length vector operation, and block rows
+/// and cols are wrapped from the matched positions directly. The arithmetic and its order are
+/// those of [`aggregate_generic`].
+pub(crate) fn aggregate_fixed<const N: usize, const K: usize>(
+    f: &Filtered<'_>,
+    (h, w): (usize, usize),
     m: &Matches,
-    bi: &LazyIndex<'_>,
-    window: &[f32],
-    eps: f32,
-) -> (Vec<f32>, Vec<f32>) {
-    if n == 8 && k == 16 && h >= n && w >= n {
-        aggregate_fixed::<8, 16>(est, spun, clip, h, w, m, window, eps)
-    } else {
-        aggregate_impl(est, spun, clip, h, w, n, k, m, bi.get(), window, eps)
-    }
-}
-
-/// [`aggregate_impl`] for `N × N` blocks and `K` per group (`N ≤ h, w`), with the same
-/// arithmetic in the same order: each pixel's depth run is averaged with the un-shifted spun
-/// run as one fixed-length vector operation, and block rows and cols are wrapped from the
-/// matched positions directly.
-#[allow(clippy::too_many_arguments)]
-fn aggregate_fixed<const N: usize, const K: usize>(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
-    m: &Matches,
-    window: &[f32],
-    eps: f32,
-) -> (Vec<f32>, Vec<f32>) {
-    let mut b = AggBuffers::default();
-    aggregate_fixed_in::<N, K>(est, spun, clip, h, w, m, window, eps, &mut b);
-    (b.tiles.num, b.tiles.wgt)
-}
-
-/// [`aggregate_fixed`] into `bufs` (numerator and weight images in `bufs.tiles`).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn aggregate_fixed_in<const N: usize, const K: usize>(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
-    m: &Matches,
-    window: &[f32],
-    eps: f32,
+    wts: &AggWeights<'_>,
     bufs: &mut AggBuffers,
 ) {
+    let Filtered { est, spun, clip } = *f;
     let AggBuffers { tiles, acc } = bufs;
     // (`tv3d` zeroes the 2K values it uses)
     acc.resize(2 * K, 0.0);
@@ -145,11 +120,10 @@ pub(crate) fn aggregate_fixed_in<const N: usize, const K: usize>(
             }
         }
     };
-    aggregate_tiles_in::<N, K>(
+    aggregate_tiles::<N, K>(
         (h, w),
         m,
-        window,
-        eps,
+        wts,
         fill,
         |group| tv3d(group, N, K, acc),
         // [a][b][z] → [z][a][b], so each block row is contiguous
@@ -182,12 +156,10 @@ pub(crate) struct TileBuffers {
 /// `window / (TV + ε)` and added in at its matched positions. The images and scratch are
 /// `bufs` (the images zeroed first; the scratch is overwritten for every group).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn aggregate_tiles_in<const N: usize, const K: usize>(
+fn aggregate_tiles<const N: usize, const K: usize>(
     (h, w): (usize, usize),
     m: &Matches,
-    window: &[f32],
-    eps: f32,
+    &AggWeights { window, eps }: &AggWeights<'_>,
     mut fill: impl FnMut(usize, usize, &mut [[f32; K]]),
     mut tv: impl FnMut(&[f32]) -> f32,
     mut order: impl FnMut(&[[f32; K]], &mut [f32]),
@@ -271,37 +243,17 @@ fn scatter_group<const N: usize>(
 /// depths (`h·(s − d)`), which the group keeps apart (`[even | odd]`): the cycle-spin average of
 /// depth z with the spun depth z + 1 is then a vertical operation, and the TV and the
 /// transposition read that order. Same results as the synthesis followed by [`aggregate_fixed`].
+/// Into `bufs`.
 ///
 /// [`VolumeTransform::leading_depth_haar`]: tetrad_bases::VolumeTransform::leading_depth_haar
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn aggregate_8x16_haar(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
+    f: &Filtered<'_>,
+    (h, w): (usize, usize),
     m: &Matches,
-    window: &[f32],
-    eps: f32,
-) -> (Vec<f32>, Vec<f32>) {
-    let mut b = TileBuffers::default();
-    aggregate_8x16_haar_in(est, spun, clip, h, w, m, window, eps, &mut b);
-    (b.num, b.wgt)
-}
-
-/// [`aggregate_8x16_haar`] into `bufs`.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn aggregate_8x16_haar_in(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
-    m: &Matches,
-    window: &[f32],
-    eps: f32,
+    wts: &AggWeights<'_>,
     bufs: &mut TileBuffers,
 ) {
+    let Filtered { est, spun, clip } = *f;
     const N: usize = 8;
     const K: usize = 16;
     const H: usize = K / 2;
@@ -377,11 +329,10 @@ pub(crate) fn aggregate_8x16_haar_in(
             }
         }
     };
-    aggregate_tiles_in::<N, K>(
+    aggregate_tiles::<N, K>(
         (h, w),
         m,
-        window,
-        eps,
+        wts,
         fill,
         |group| tv3d_split(group, N),
         order,
@@ -477,42 +428,21 @@ fn transpose_runs<const K: usize>(runs: &[[f32; K]], out: &mut [f32]) {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn aggregate_impl(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
-    n: usize,
-    k: usize,
-    m: &Matches,
-    bi: &BlockIndex,
-    window: &[f32],
-    eps: f32,
-) -> (Vec<f32>, Vec<f32>) {
-    let mut b = AggBuffers::default();
-    aggregate_impl_in(est, spun, clip, h, w, n, k, m, bi, window, eps, &mut b);
-    (b.tiles.num, b.tiles.wgt)
-}
-
-/// [`aggregate_impl`] into `bufs` (the images zeroed first, the scratch overwritten per group).
-#[allow(clippy::too_many_arguments)]
+/// Inverse-TV weighted aggregation of every group at its matched positions, for any geometry
+/// (the block pixels' wrapped indices in `bi`), into `bufs` (the images zeroed first, the
+/// scratch overwritten per group). The group is read from `f.est`, averaged with the
+/// un-shifted `f.spun` volume (the cycle-spinning pass) when given, and clipped to ≥ 0 when
+/// `f.clip`.
 #[inline(always)]
-pub(crate) fn aggregate_impl_in(
-    est: &[f32],
-    spun: Option<&[f32]>,
-    clip: bool,
-    h: usize,
-    w: usize,
-    n: usize,
-    k: usize,
+pub(crate) fn aggregate_generic(
+    f: &Filtered<'_>,
+    Grid { h, w, n, k }: Grid,
     m: &Matches,
     bi: &BlockIndex,
-    window: &[f32],
-    eps: f32,
+    &AggWeights { window, eps }: &AggWeights<'_>,
     bufs: &mut AggBuffers,
 ) {
+    let Filtered { est, spun, clip } = *f;
     let AggBuffers {
         tiles:
             TileBuffers {
@@ -641,10 +571,34 @@ mod tests {
         assert!((s - (n * n) as f32).abs() < 1e-4);
     }
 
+    /// The three kernels into fresh buffers: (numerator, weight).
+    fn generic(f: &Filtered<'_>, grid: Grid, m: &Matches, wts: &AggWeights<'_>) -> NumWgt {
+        let mut bi = BlockIndex::default();
+        bi.fill(m, grid.n, grid.h, grid.w);
+        let mut b = AggBuffers::default();
+        aggregate_generic(f, grid, m, &bi, wts, &mut b);
+        (b.tiles.num, b.tiles.wgt)
+    }
+
+    fn fixed(f: &Filtered<'_>, grid: Grid, m: &Matches, wts: &AggWeights<'_>) -> NumWgt {
+        let mut b = AggBuffers::default();
+        aggregate_fixed::<8, 16>(f, (grid.h, grid.w), m, wts, &mut b);
+        (b.tiles.num, b.tiles.wgt)
+    }
+
+    fn haar(f: &Filtered<'_>, grid: Grid, m: &Matches, wts: &AggWeights<'_>) -> NumWgt {
+        let mut b = TileBuffers::default();
+        aggregate_8x16_haar(f, (grid.h, grid.w), m, wts, &mut b);
+        (b.num, b.wgt)
+    }
+
+    type NumWgt = (Vec<f32>, Vec<f32>);
+
     #[test]
     fn fixed_size_aggregation_equals_the_generic_one() {
         // blocks wrapping at the bottom and right edges, negative values (clip), both spins
         let (h, w, n, k) = (16, 24, 8, 16);
+        let grid = Grid { h, w, n, k };
         let positions = (0..(h / n) * (w / n) * k)
             .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
             .collect();
@@ -660,17 +614,29 @@ mod tests {
         };
         let (est, spun) = (vol(1), vol(5));
         let window: Vec<f32> = (0..n * n).map(|i| 0.2 + (i % 5) as f32 * 0.1).collect();
-        let bi = LazyIndex::new(&m, n, h, w);
+        let wts = AggWeights {
+            window: &window,
+            eps: 0.3,
+        };
         for s in [None, Some(&spun[..])] {
             for clip in [false, true] {
-                let fast = aggregate(&est, s, clip, h, w, n, k, &m, &bi, &window, 0.3);
-                let generic = aggregate_impl(&est, s, clip, h, w, n, k, &m, bi.get(), &window, 0.3);
-                assert_eq!(fast, generic, "spun {} clip {clip}", s.is_some());
+                let f = Filtered {
+                    est: &est,
+                    spun: s,
+                    clip,
+                };
+                let fast = fixed(&f, grid, &m, &wts);
+                assert_eq!(
+                    fast,
+                    generic(&f, grid, &m, &wts),
+                    "spun {} clip {clip}",
+                    s.is_some()
+                );
             }
         }
         // volumes that still carry the depth Haar step, synthesised as they are read
         let hs = std::f32::consts::FRAC_1_SQRT_2;
-        let haar = |v: &[f32]| -> Vec<f32> {
+        let haar_step = |v: &[f32]| -> Vec<f32> {
             let mut out = v.to_vec();
             for (run, src) in out.chunks_exact_mut(k).zip(v.chunks_exact(k)) {
                 for o in 0..k / 2 {
@@ -691,13 +657,27 @@ mod tests {
             }
             out
         };
-        let (ce, cs) = (haar(&est), haar(&spun));
+        let (ce, cs) = (haar_step(&est), haar_step(&spun));
         let (se, ss) = (synth(&ce), synth(&cs));
         for s in [None, Some((&cs[..], &ss[..]))] {
             for clip in [false, true] {
-                let fused = aggregate_8x16_haar(&ce, s.map(|p| p.0), clip, h, w, &m, &window, 0.3);
-                let plain = aggregate(&se, s.map(|p| p.1), clip, h, w, n, k, &m, &bi, &window, 0.3);
-                assert_eq!(fused, plain, "spun {} clip {clip}", s.is_some());
+                let carried = Filtered {
+                    est: &ce,
+                    spun: s.map(|p| p.0),
+                    clip,
+                };
+                let plain = Filtered {
+                    est: &se,
+                    spun: s.map(|p| p.1),
+                    clip,
+                };
+                let fused = haar(&carried, grid, &m, &wts);
+                assert_eq!(
+                    fused,
+                    fixed(&plain, grid, &m, &wts),
+                    "spun {} clip {clip}",
+                    s.is_some()
+                );
             }
         }
     }

@@ -1,15 +1,33 @@
 //! Stage 2 of the filter of §2.1 (G-BM3D), the group volume, and the frame geometry around it:
 //! padding of the frame by mirror reflection to the plan's size, the circular roll of a
-//! translation, the wrapped pixel indices of the matched blocks ([`BlockIndex`], [`LazyIndex`]),
-//! and the assembly of the frame-sized volume of depth K (slice k holds the k-th match of every
-//! tile at that tile's position), written directly with the (1, 1, 1) shift of the cycle-spinning
-//! pass when asked. The default geometry (8×8 blocks, K = 16) has fixed-size paths
-//! ([`assemble_fixed`], and [`assemble_8x16_haar`], which also does the transform's leading Haar
-//! step along depth).
+//! translation, the wrapped pixel indices of the matched blocks ([`BlockIndex`]), and the
+//! assembly of the frame-sized volume of depth K (slice k holds the k-th match of every tile at
+//! that tile's position), written directly with the (1, 1, 1) shift of the cycle-spinning pass
+//! when asked ([`assemble_generic`]). The default geometry (8×8 blocks, K = 16) has fixed-size
+//! paths from the frame extended by [`extend_for_blocks`] ([`assemble_fixed_from_ext`], and
+//! [`assemble_8x16_haar_from_ext`], which also does the transform's leading Haar step along
+//! depth); the frame plan picks one per translation.
 
 use ndarray::ArrayView2;
 
 use crate::matching::Matches;
+
+/// The geometry of one group volume: the padded frame's rows `h` and cols `w`, the block size
+/// `n` and the blocks per group `k`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Grid {
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) n: usize,
+    pub(crate) k: usize,
+}
+
+impl Grid {
+    /// Whether the fixed-size paths apply: 8×8 blocks, 16 per group, a frame of at least a block.
+    pub(crate) fn fixed(&self) -> bool {
+        self.n == 8 && self.k == 16 && self.h >= self.n && self.w >= self.n
+    }
+}
 
 /// Half-sample symmetric index into `0..n`.
 fn reflect(i: usize, n: usize) -> usize {
@@ -36,35 +54,9 @@ pub(crate) fn pad_reflect_into(frame: ArrayView2<'_, f32>, h: usize, w: usize, o
     }
 }
 
-/// The [`BlockIndex`] of one translation's matches, built on first use (only the paths for
-/// other geometries than the fixed-size ones need it).
-pub(crate) struct LazyIndex<'a> {
-    m: &'a Matches,
-    n: usize,
-    h: usize,
-    w: usize,
-    index: std::sync::OnceLock<BlockIndex>,
-}
-
-impl<'a> LazyIndex<'a> {
-    pub(crate) fn new(m: &'a Matches, n: usize, h: usize, w: usize) -> Self {
-        LazyIndex {
-            m,
-            n,
-            h,
-            w,
-            index: std::sync::OnceLock::new(),
-        }
-    }
-
-    pub(crate) fn get(&self) -> &BlockIndex {
-        self.index
-            .get_or_init(|| BlockIndex::new(self.m, self.n, self.h, self.w))
-    }
-}
-
 /// Wrapped row and column indices of the `n` pixels of every matched block (tile-major, then
-/// block, then pixel), computed once per translation and shared by assembly and aggregation.
+/// block, then pixel), computed once per translation and shared by assembly and aggregation
+/// (only the generic paths use it).
 #[derive(Debug, Default)]
 pub(crate) struct BlockIndex {
     ys: Vec<usize>,
@@ -72,15 +64,6 @@ pub(crate) struct BlockIndex {
 }
 
 impl BlockIndex {
-    fn new(m: &Matches, n: usize, h: usize, w: usize) -> Self {
-        let mut index = BlockIndex {
-            ys: Vec::with_capacity(m.positions.len() * n),
-            xs: Vec::with_capacity(m.positions.len() * n),
-        };
-        index.fill(m, n, h, w);
-        index
-    }
-
     /// Recompute for `m`, reusing the buffers.
     pub(crate) fn fill(&mut self, m: &Matches, n: usize, h: usize, w: usize) {
         let BlockIndex { ys, xs } = self;
@@ -103,14 +86,8 @@ impl BlockIndex {
     }
 }
 
-/// `out[y][x] = v[(y + dy) mod h][(x + dx) mod w]` (a circular shift of an image).
-pub(crate) fn roll2(v: &[f32], h: usize, w: usize, dy: usize, dx: usize) -> Vec<f32> {
-    let mut out = Vec::new();
-    roll2_into(v, h, w, dy, dx, &mut out);
-    out
-}
-
-/// [`roll2`] into `out` (resized; every value overwritten).
+/// `out[y][x] = v[(y + dy) mod h][(x + dx) mod w]` (a circular shift of an image), into `out`
+/// (resized; every value overwritten).
 pub(crate) fn roll2_into(v: &[f32], h: usize, w: usize, dy: usize, dx: usize, out: &mut Vec<f32>) {
     out.resize(h * w, 0.0);
     let dx = dx % w;
@@ -119,28 +96,6 @@ pub(crate) fn roll2_into(v: &[f32], h: usize, w: usize, dy: usize, dx: usize, ou
         let dst = &mut out[y * w..(y + 1) * w];
         dst[..w - dx].copy_from_slice(&src[dx..]);
         dst[w - dx..].copy_from_slice(&src[..dx]);
-    }
-}
-
-/// The frame-sized volume (stored `[row][col][depth]`): slice z holds, at each tile's position,
-/// the z-th block matched to it. With `shift` = 1 the volume is written circularly shifted by
-/// (1, 1, 1) (the cycle-spinning pass), without a separate copy.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn assemble(
-    g: &[f32],
-    h: usize,
-    w: usize,
-    n: usize,
-    m: &Matches,
-    bi: &LazyIndex<'_>,
-    vol: &mut [f32],
-    shift: usize,
-) {
-    // the default geometry gets constant loop bounds (unrolled, vectorised)
-    if n == 8 && m.k == 16 && h >= n && w >= n {
-        assemble_fixed::<8, 16>(g, h, w, m, vol, shift, &mut Vec::new())
-    } else {
-        assemble_impl(g, h, w, n, m.k, m, bi.get(), vol, shift)
     }
 }
 
@@ -179,39 +134,14 @@ pub(crate) fn extend_stack_for_blocks(
     }
 }
 
-/// [`assemble_fixed`] for 8×8 blocks and 16 per group, followed at every pixel by the Haar
+/// [`assemble_fixed_from_ext`] for 8×8 blocks and 16 per group, followed at every pixel by the Haar
 /// step of [`VolumeTransform::leading_depth_haar`] (depths 2o, 2o+1 → `h·(a + b)` at o,
 /// `h·(a − b)` at 8 + o), done on whole block rows before they are transposed into depth runs
-/// (vertical vector operations instead of shuffles within each run).
+/// (vertical vector operations instead of shuffles within each run). From the extended frame
+/// `ext` (see [`extend_stack_for_blocks`]: match rows past the first frame's address the
+/// stacked ones).
 ///
 /// [`VolumeTransform::leading_depth_haar`]: tetrad_bases::VolumeTransform::leading_depth_haar
-pub(crate) fn assemble_8x16_haar(
-    g: &[f32],
-    h: usize,
-    w: usize,
-    m: &Matches,
-    vol: &mut [f32],
-    shift: usize,
-) {
-    assemble_8x16_haar_in(g, h, w, m, vol, shift, &mut Vec::new());
-}
-
-/// [`assemble_8x16_haar`] with the extended frame's buffer `ext` given.
-pub(crate) fn assemble_8x16_haar_in(
-    g: &[f32],
-    h: usize,
-    w: usize,
-    m: &Matches,
-    vol: &mut [f32],
-    shift: usize,
-    ext: &mut Vec<f32>,
-) {
-    extend_for_blocks(g, h, w, 8, ext);
-    assemble_8x16_haar_from_ext(ext, h, w, m, vol, shift);
-}
-
-/// [`assemble_8x16_haar_in`] from an extended frame already in `ext` (see
-/// [`extend_stack_for_blocks`]: match rows past the first frame's address the stacked ones).
 pub(crate) fn assemble_8x16_haar_from_ext(
     ext: &[f32],
     h: usize,
@@ -309,25 +239,11 @@ pub(crate) fn transpose8x8(rows: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
     }
 }
 
-/// [`assemble_impl`] for `N × N` blocks and `K` per group: the frame is first extended
-/// periodically by `N − 1` rows and cols, so that every row of every block is one plain slice of
-/// `N` values, read once per tile row and transposed into the `N` pixels' depth runs.
+/// [`assemble_generic`] for `N × N` blocks and `K` per group, from the frame extended
+/// periodically by `N − 1` rows and cols in `ext` ([`extend_for_blocks`], or the stack of
+/// [`extend_stack_for_blocks`]), so that every row of every block is one plain slice of `N`
+/// values, read once per tile row and transposed into the `N` pixels' depth runs.
 // a transposition: both indices address arrays
-#[allow(clippy::needless_range_loop)]
-pub(crate) fn assemble_fixed<const N: usize, const K: usize>(
-    g: &[f32],
-    h: usize,
-    w: usize,
-    m: &Matches,
-    vol: &mut [f32],
-    shift: usize,
-    ext: &mut Vec<f32>,
-) {
-    extend_for_blocks(g, h, w, N, ext);
-    assemble_fixed_from_ext::<N, K>(ext, h, w, m, vol, shift);
-}
-
-/// [`assemble_fixed`] from an extended frame already in `ext` (see [`extend_stack_for_blocks`]).
 #[allow(clippy::needless_range_loop)]
 pub(crate) fn assemble_fixed_from_ext<const N: usize, const K: usize>(
     ext: &[f32],
@@ -371,31 +287,14 @@ pub(crate) fn assemble_fixed_from_ext<const N: usize, const K: usize>(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn assemble_impl(
-    g: &[f32],
-    h: usize,
-    w: usize,
-    n: usize,
-    k: usize,
-    m: &Matches,
-    bi: &BlockIndex,
-    vol: &mut [f32],
-    shift: usize,
-) {
-    let mut idx = (Vec::new(), Vec::new());
-    assemble_impl_in(g, h, w, n, k, m, bi, vol, shift, &mut idx);
-}
-
-/// [`assemble_impl`] with its per-tile index buffers given.
-#[allow(clippy::too_many_arguments)]
+/// The frame-sized volume (stored `[row][col][depth]`) for any geometry: slice z holds, at each
+/// tile's position, the z-th block matched to it (pixels of frame `g` at the wrapped indices
+/// `bi`). With `shift` = 1 the volume is written circularly shifted by (1, 1, 1) (the
+/// cycle-spinning pass), without a separate copy. `idx` are per-tile index buffers.
 #[inline(always)]
-pub(crate) fn assemble_impl_in(
+pub(crate) fn assemble_generic(
     g: &[f32],
-    h: usize,
-    w: usize,
-    n: usize,
-    k: usize,
+    Grid { h, w, n, k }: Grid,
     m: &Matches,
     bi: &BlockIndex,
     vol: &mut [f32],
@@ -447,9 +346,16 @@ pub(crate) fn wrap_once(i: usize, len: usize) -> usize {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use tetrad_bases::VolumeShape;
+
+    /// The block index of `m`.
+    pub(crate) fn index(m: &Matches, grid: Grid) -> BlockIndex {
+        let mut bi = BlockIndex::default();
+        bi.fill(m, grid.n, grid.h, grid.w);
+        bi
+    }
 
     #[test]
     fn fixed_size_assembly_equals_the_generic_one() {
@@ -464,12 +370,24 @@ mod tests {
             tiles: (h / n, w / n),
             positions,
         };
-        let bi = LazyIndex::new(&m, n, h, w);
+        let grid = Grid { h, w, n, k };
+        assert!(grid.fixed());
+        let bi = index(&m, grid);
+        let mut ext = Vec::new();
+        extend_for_blocks(&g, h, w, n, &mut ext);
         for shift in [0, 1] {
             let mut fast = vec![0f32; h * w * k];
             let mut generic = vec![1f32; h * w * k];
-            assemble(&g, h, w, n, &m, &bi, &mut fast, shift);
-            assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut generic, shift);
+            assemble_fixed_from_ext::<8, 16>(&ext, h, w, &m, &mut fast, shift);
+            assemble_generic(
+                &g,
+                grid,
+                &m,
+                &bi,
+                &mut generic,
+                shift,
+                &mut Default::default(),
+            );
             assert_eq!(fast, generic, "shift {shift}");
         }
     }
@@ -488,13 +406,24 @@ mod tests {
             tiles: (h / n, w / n),
             positions,
         };
-        let bi = LazyIndex::new(&m, n, h, w);
+        let grid = Grid { h, w, n, k };
+        let bi = index(&m, grid);
+        let mut ext = Vec::new();
+        extend_for_blocks(&g, h, w, n, &mut ext);
         let hs = std::f32::consts::FRAC_1_SQRT_2;
         for shift in [0, 1] {
             let mut fused = vec![0f32; h * w * k];
             let mut plain = vec![1f32; h * w * k];
-            assemble_8x16_haar(&g, h, w, &m, &mut fused, shift);
-            assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut plain, shift);
+            assemble_8x16_haar_from_ext(&ext, h, w, &m, &mut fused, shift);
+            assemble_generic(
+                &g,
+                grid,
+                &m,
+                &bi,
+                &mut plain,
+                shift,
+                &mut Default::default(),
+            );
             for run in plain.chunks_exact_mut(k) {
                 let x = run.to_vec();
                 for o in 0..k / 2 {
@@ -516,9 +445,9 @@ mod tests {
             .unwrap();
         assert!(plan.leading_depth_haar());
         let mut raw = vec![0f32; shape.len()];
-        assemble_impl(&g, h, w, n, k, &m, bi.get(), &mut raw, 0);
+        assemble_generic(&g, grid, &m, &bi, &mut raw, 0, &mut Default::default());
         let mut pre = vec![0f32; shape.len()];
-        assemble_8x16_haar(&g, h, w, &m, &mut pre, 0);
+        assemble_8x16_haar_from_ext(&ext, h, w, &m, &mut pre, 0);
         let mut scratch = Vec::new();
         plan.forward_unchecked(&mut raw, &mut scratch);
         plan.forward_after_depth_haar_unchecked(&mut pre, &mut scratch);

@@ -1,4 +1,4 @@
-//! The loop mode (issue 14): the denoiser as a stateful loop component.
+//! The loop mode: the denoiser as a stateful loop component.
 //!
 //! In a closed loop the pupils do not move and the residual changes little from one frame to
 //! the next, so the block matches and the noise level of a frame serve the next ones too. A
@@ -28,12 +28,22 @@
 //! loop mode runs on the calling thread (running the two cycle spins on two threads was
 //! measured slower), so its output does not depend on any thread pool. Whether a variant keeps
 //! the closed loop's Strehl ratio is for the loop to decide (`tetrad experiment loop-mode`).
+//!
+//! The series state (the kept matches and their age, the kept σ̂, the frame count that sets
+//! the rotation, the history of frames) is the loop denoiser's own ([`Series`]); each frame
+//! turns it into a request of the one filter path (which translation, matches fresh and kept
+//! or reused, the history), whose scratch holds only scratch.
+
+use std::collections::VecDeque;
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 
-use super::{Denoised, Denoiser, MatchReuse, Workspace, check_frame};
+use super::request::{MatchSource, Temporal, Translations};
+use super::scratch::Scratch;
+use super::{Denoised, Denoiser, Ran, SeriesFrame, check_frame};
 use crate::DenoiseError;
 use crate::config::{NoiseKind, PupilTransform};
+use crate::matching::Matches;
 
 /// Parameters of the loop mode (the filter config's `loop_*` and `temporal*` keys, see
 /// [`crate::DenoiseConfig::loop_config`]).
@@ -109,15 +119,39 @@ impl Default for LoopConfig {
 pub struct LoopDenoiser {
     denoiser: Denoiser,
     config: LoopConfig,
-    ws: Workspace,
-    /// Frames filtered since construction or the last reset.
+    /// The filter path's buffers (nothing in them carries over from one frame to the next).
+    scratch: Scratch,
+    series: Series,
+}
+
+/// The state of a series of frames.
+#[derive(Debug, Default)]
+struct Series {
+    /// Frames filtered since construction or the last reset (frame n filters translation
+    /// n mod T with rotation).
     count: u64,
     /// Frame size of the series (the kept state belongs to it).
     dims: Option<(usize, usize)>,
     /// Per translation: the frame at which its kept matches were found (None: none kept).
     matched_at: Vec<Option<u64>>,
+    /// Per translation: the matches found at that frame.
+    kept: Vec<Matches>,
     /// The kept σ̂ and the frame it was estimated on.
     sigma_at: Option<(u64, f32)>,
+    /// The padded earlier frames of the series, most recent first (spatio-temporal groups).
+    history: VecDeque<Vec<f32>>,
+    /// Whether the last frame had spatio-temporal groups (a change refreshes the matches).
+    temporal: bool,
+}
+
+impl Series {
+    /// Forget the kept matches, σ̂ and the history (not the count).
+    fn forget(&mut self) {
+        self.dims = None;
+        self.matched_at.iter_mut().for_each(|m| *m = None);
+        self.sigma_at = None;
+        self.history.clear();
+    }
 }
 
 impl LoopDenoiser {
@@ -167,11 +201,11 @@ impl LoopDenoiser {
         Ok(LoopDenoiser {
             denoiser,
             config,
-            ws: Workspace::default(),
-            count: 0,
-            dims: None,
-            matched_at: vec![None; n],
-            sigma_at: None,
+            scratch: Scratch::default(),
+            series: Series {
+                matched_at: vec![None; n],
+                ..Series::default()
+            },
         })
     }
 
@@ -194,21 +228,14 @@ impl LoopDenoiser {
 
     /// Frames filtered since construction or the last [`LoopDenoiser::reset`].
     pub fn frames(&self) -> u64 {
-        self.count
+        self.series.count
     }
 
     /// Forget the kept matches, σ̂ and the history: the next frame starts a new series (e.g.
     /// after a loop reset).
     pub fn reset(&mut self) {
-        self.count = 0;
-        self.forget();
-    }
-
-    fn forget(&mut self) {
-        self.dims = None;
-        self.matched_at.iter_mut().for_each(|m| *m = None);
-        self.sigma_at = None;
-        self.ws.history.clear();
+        self.series.count = 0;
+        self.series.forget();
     }
 
     /// Denoise the next frame of the series into `out` (the frame's shape); returns the σ̂
@@ -227,11 +254,12 @@ impl LoopDenoiser {
             });
         }
         let alpha = self.denoiser.frame_alpha(frame)?;
-        if self.dims != Some(dims) {
-            self.forget();
+        let series = &mut self.series;
+        if series.dims != Some(dims) {
+            series.forget();
         }
         let c = self.config;
-        let n = self.count;
+        let n = series.count;
         let nt = self.denoiser.shifts.len();
         let tis = if c.rotate {
             (n % nt as u64) as usize..(n % nt as u64) as usize + 1
@@ -239,63 +267,73 @@ impl LoopDenoiser {
             0..nt
         };
         // spatio-temporal groups once L earlier frames are there; the first such frame matches
-        let temporal = (c.temporal > 0 && self.ws.history.len() == c.temporal)
-            .then_some((c.temporal, c.temporal_positions));
-        if temporal.is_some() != self.ws.temporal.is_some() {
-            self.matched_at.iter_mut().for_each(|m| *m = None);
+        let temporal = c.temporal > 0 && series.history.len() == c.temporal;
+        if temporal != series.temporal {
+            series.matched_at.iter_mut().for_each(|m| *m = None);
         }
+        series.temporal = temporal;
         let fresh = |at: Option<u64>, every: usize| at.is_some_and(|a| n - a < every as u64);
-        let reuse = tis.clone().all(|ti| fresh(self.matched_at[ti], c.refresh));
-        let sigma = self
+        let reuse = tis
+            .clone()
+            .all(|ti| fresh(series.matched_at[ti], c.refresh));
+        let sigma = series
             .sigma_at
             .filter(|&(a, _)| fresh(Some(a), c.sigma_refresh))
             .map(|(_, s)| s);
-        let ws = &mut self.ws;
-        ws.temporal = temporal;
-        ws.only_translation = c.rotate.then_some(tis.start);
-        ws.single_path = false;
-        ws.reuse = if reuse {
-            MatchReuse::Reuse
-        } else {
-            MatchReuse::Refresh
+        let request = SeriesFrame {
+            translations: if c.rotate {
+                Translations::Only(tis.start)
+            } else {
+                Translations::All
+            },
+            matches: if reuse {
+                MatchSource::Reuse(&series.kept)
+            } else {
+                MatchSource::Keep(&mut series.kept)
+            },
+            temporal: temporal.then_some(Temporal {
+                history: &series.history,
+                positions: c.temporal_positions,
+            }),
+            sigma,
         };
-        let d = &self.denoiser;
-        let result = d.denoise_into_with(frame, alpha, sigma, ws, out);
-        ws.reuse = MatchReuse::Off;
-        ws.only_translation = None;
+        let scratch = &mut self.scratch;
+        let result = self
+            .denoiser
+            .denoise_into_with(frame, alpha, request, scratch, out);
         match result {
-            Ok(s) if ws.single_path => {
+            Ok((s, Ran::AsAsked)) => {
                 if !reuse {
                     for ti in tis {
-                        self.matched_at[ti] = Some(n);
+                        series.matched_at[ti] = Some(n);
                     }
                 }
                 if sigma.is_none() {
-                    self.sigma_at = Some((n, s));
+                    series.sigma_at = Some((n, s));
                 }
-                self.dims = Some(dims);
+                series.dims = Some(dims);
                 if c.temporal > 0 {
                     // this frame (padded) becomes the most recent one of the history
-                    let mut buf = if ws.history.len() == c.temporal {
-                        ws.history.pop_back().unwrap_or_default()
+                    let mut buf = if series.history.len() == c.temporal {
+                        series.history.pop_back().unwrap_or_default()
                     } else {
                         Vec::new()
                     };
                     buf.clear();
-                    buf.extend_from_slice(&ws.padded);
-                    ws.history.push_front(buf);
+                    buf.extend_from_slice(scratch.padded());
+                    series.history.push_front(buf);
                 }
-                self.count += 1;
+                series.count += 1;
                 Ok(s)
             }
-            Ok(s) => {
-                // the general path ran (nothing kept): the next frame starts afresh
-                self.forget();
-                self.count += 1;
+            Ok((s, Ran::PerFrame)) => {
+                // the per-frame filter ran (nothing kept): the next frame starts afresh
+                series.forget();
+                series.count += 1;
                 Ok(s)
             }
             Err(e) => {
-                self.forget();
+                series.forget();
                 Err(e)
             }
         }

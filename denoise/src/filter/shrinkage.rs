@@ -47,7 +47,7 @@ pub(crate) fn unshift_average_pixel(e: &[f32], s: &[f32], clip: bool, out: &mut 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::assembly::{LazyIndex, assemble, roll2};
+    use crate::filter::assembly::{Grid, assemble_generic, roll2_into, tests::index};
     use crate::matching::Matches;
 
     #[test]
@@ -67,17 +67,21 @@ mod tests {
         };
         let mut v0 = vec![0f32; shape.len()];
         let mut v1 = vec![0f32; shape.len()];
-        let bi = LazyIndex::new(&m, n, h, w);
-        assemble(&g, h, w, n, &m, &bi, &mut v0, 0);
-        assemble(&g, h, w, n, &m, &bi, &mut v1, 1);
+        let grid = Grid { h, w, n, k };
+        let bi = index(&m, grid);
+        let mut idx = Default::default();
+        assemble_generic(&g, grid, &m, &bi, &mut v0, 0, &mut idx);
+        assemble_generic(&g, grid, &m, &bi, &mut v1, 1, &mut idx);
         assert_ne!(v0, v1);
         // voxel (z, y, x) of the plain volume sits at (z+1, y+1, x+1) in the shifted one
         assert_eq!(v1[(w + 1) * k + 1], v0[0]);
         let mut e = v0.clone();
         average_unshifted(&mut e, &v1, shape);
         assert_eq!(e, v0);
-        let r = roll2(&g, h, w, 3, 5);
-        assert_eq!(roll2(&r, h, w, h - 3, w - 5), g);
+        let (mut r, mut back) = (Vec::new(), Vec::new());
+        roll2_into(&g, h, w, 3, 5, &mut r);
+        roll2_into(&r, h, w, h - 3, w - 5, &mut back);
+        assert_eq!(back, g);
         assert_eq!(r[0], g[3 * w + 5]);
     }
 }

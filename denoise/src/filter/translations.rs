@@ -1,435 +1,451 @@
-//! The orchestration of one frame (§2.1, G-BM3D, stage 6 with stages 1–5 inside): the padded
-//! frame is translated by each of the config's translations (0, N/4, N/2); each translation is
-//! block-matched ([`crate::matching`]), assembled into the group volume (and its cycle-spin
-//! shift), transformed, hard-thresholded and inverted, and aggregated; the numerator and weight
-//! images of the translations are rolled back and summed in translation order, then divided.
-//! [`Denoiser::filter_checked`] runs the translations in parallel (and several α at once);
-//! [`Denoiser::filter_into`] is the same arithmetic on the calling thread with reused buffers.
+//! The one filter path (§2.1, G-BM3D, stage 6 with stages 1–5 inside): the padded frame is
+//! translated by each requested translation (0, N/4, N/2); each translation is block-matched
+//! ([`crate::matching`]) or takes its kept matches, assembled into the group volume (and its
+//! cycle-spin shift), transformed, hard-thresholded at every α and inverted, and aggregated;
+//! the numerator and weight images of the translations are rolled back and summed in
+//! translation order, then divided. [`Denoiser::filter`] runs it for a [`FilterRequest`] with
+//! the buffers of a [`Scratch`], on the calling thread or the rayon pool (the same bits), with
+//! the kernels the [`FramePlan`] chose.
 
-use ndarray::{Array2, ArrayView2, ArrayViewMut2};
-use tetrad_bases::CoefficientNoise;
+use std::sync::Mutex;
 
+use ndarray::{ArrayView2, ArrayViewMut2};
+use tetrad_bases::{CoefficientNoise, VolumeTransform};
+
+use super::Denoiser;
 use super::aggregation::{
-    AggBuffers, aggregate, aggregate_8x16_haar, aggregate_8x16_haar_in, aggregate_fixed_in,
-    aggregate_impl_in,
+    AggWeights, Filtered, aggregate_8x16_haar, aggregate_fixed, aggregate_generic,
 };
 use super::assembly::{
-    LazyIndex, assemble, assemble_8x16_haar, assemble_8x16_haar_from_ext, assemble_fixed_from_ext,
-    assemble_impl_in, extend_for_blocks, extend_stack_for_blocks, pad_reflect, pad_reflect_into,
-    roll2, roll2_into,
+    assemble_8x16_haar_from_ext, assemble_fixed_from_ext, assemble_generic, extend_for_blocks,
+    extend_stack_for_blocks, pad_reflect_into, roll2_into,
 };
-use super::{Denoiser, FramePlan, MatchReuse, Workspace};
+use super::plan::{FramePlan, TranslationPlan, VolumePath};
+use super::request::{
+    FilterRequest, MatchSlot, MatchSource, NoiseLevel, Parallelism, Temporal, check_levels,
+};
+use super::scratch::{Scratch, ScratchNeeds, SpinScratch, TranslationScratch, give, take};
 use crate::DenoiseError;
-use crate::config::PupilTransform;
 use crate::matching::Matches;
-use crate::noise::FrameNoise;
-use crate::pupils;
 
-/// Numerator and weight images of one translation, for one α.
-type NumWeight = (Vec<f32>, Vec<f32>);
+/// The per-frame inputs every translation reads.
+struct FrameInputs<'a> {
+    plan: &'a FramePlan,
+    padded: &'a [f32],
+    norms: &'a [f32],
+    /// The padded variance (a variance map).
+    variance: Option<&'a [f32]>,
+    alphas: &'a [f64],
+    sigma: f32,
+    clip: bool,
+    temporal: Option<Temporal<'a>>,
+    parallelism: Parallelism,
+    /// The pool of the transforms' scratch.
+    transforms: &'a Mutex<Vec<Vec<f32>>>,
+}
+
+/// What both cycle spins of one translation read.
+struct SpinInputs<'a> {
+    tp: &'a TranslationPlan,
+    g: &'a [f32],
+    ext: &'a [f32],
+    g_var: &'a [f32],
+    var_ext: &'a [f32],
+    matches: &'a Matches,
+    index: &'a super::assembly::BlockIndex,
+}
 
 impl Denoiser {
-    /// [`Denoiser::filter_checked`] for one α, white noise of σ `sigma` and the frame pupils,
-    /// on the calling thread with the buffers of `ws`, into `out`: the same arithmetic in the
-    /// same order (translations summed in order).
-    pub(super) fn filter_into(
+    /// The filter path: `frame` (checked, bad pixels replaced, in the filter's channels) filtered
+    /// as `request` asks, with the buffers of `scratch`, into `outs` (one per α, frame shape).
+    pub(super) fn filter(
         &self,
         frame: ArrayView2<'_, f32>,
-        sigma: f32,
-        alpha: f64,
-        clip: bool,
-        ws: &mut Workspace,
-        mut out: ArrayViewMut2<'_, f32>,
+        request: FilterRequest<'_>,
+        scratch: &mut Scratch,
+        outs: &mut [ArrayViewMut2<'_, f32>],
     ) -> Result<(), DenoiseError> {
-        if !sigma.is_finite() || sigma < 0.0 {
-            return Err(DenoiseError::Parameter {
-                key: "sigma".into(),
-                reason: format!("must be finite and ≥ 0, got {sigma}"),
-            });
-        }
-        if !alpha.is_finite() || alpha < 0.0 {
-            return Err(DenoiseError::Parameter {
-                key: "alpha".into(),
-                reason: format!("must be finite and ≥ 0, got {alpha}"),
-            });
-        }
+        let sigma = request.noise.sigma();
+        check_levels(sigma, request.alphas)?;
         let (h0, w0) = frame.dim();
         let plan = self.plan_for(h0, w0)?;
-        let (h, w) = (plan.rows, plan.cols);
-        ws.single_path = true;
-        pad_reflect_into(frame, h, w, &mut ws.padded);
-        if ws.reuse != MatchReuse::Reuse {
-            plan.matcher
-                .norm_map_into(&ws.padded, &mut ws.match_scratch, &mut ws.norms);
-        }
-        if ws.reuse != MatchReuse::Off {
-            ws.kept.resize_with(self.shifts.len(), Default::default);
-        }
-        for acc in [&mut ws.num, &mut ws.wgt] {
-            acc.clear();
-            acc.resize(h * w, 0.0);
-        }
-        for (ti, &t) in self.shifts.iter().enumerate() {
-            if ws.only_translation.is_some_and(|o| o != ti) {
-                continue;
-            }
-            self.one_translation_into(&plan, ti, t, sigma, clip, alpha, ws)?;
-            // back to padded coordinates, added in translation order as `filter_checked` does
-            let AggBuffers { tiles, .. } = &ws.agg;
-            for (img, acc) in [(&tiles.num, &mut ws.num), (&tiles.wgt, &mut ws.wgt)] {
-                roll2_into(img, h, w, h - t % h, w - t % w, &mut ws.rolled);
-                for (a, v) in acc.iter_mut().zip(&ws.rolled) {
-                    *a += v;
-                }
-            }
-        }
-        for ((y, x), o) in out.indexed_iter_mut() {
-            *o = ws.num[y * w + x] / ws.wgt[y * w + x];
-        }
-        Ok(())
-    }
-
-    /// [`Denoiser::one_translation`] for one α and white noise, on the calling thread with the
-    /// buffers of `ws`: the numerator and weight images (translated coordinates) are left in
-    /// `ws.agg.tiles`.
-    #[allow(clippy::too_many_arguments)]
-    fn one_translation_into(
-        &self,
-        plan: &FramePlan,
-        ti: usize,
-        t: usize,
-        sigma: f32,
-        clip: bool,
-        alpha: f64,
-        ws: &mut Workspace,
-    ) -> Result<(), DenoiseError> {
-        let (h, w) = (plan.rows, plan.cols);
-        let n = self.config.block;
-        let k = self.config.group_size;
-        roll2_into(&ws.padded, h, w, t, t, &mut ws.g);
-        match ws.reuse {
-            // the matches kept from the last refresh (swapped in, swapped back below)
-            MatchReuse::Reuse => std::mem::swap(&mut ws.matches, &mut ws.kept[ti]),
-            MatchReuse::Off | MatchReuse::Refresh => {
-                roll2_into(&ws.norms, h, w, t, t, &mut ws.g_norms);
-                match (ws.temporal, &plan.temporal_matcher) {
-                    (Some((l, p)), Some(tm)) => {
-                        let (g, gn, sc) = (&ws.g, &ws.g_norms, &mut ws.match_scratch);
-                        tm.match_frame_into(g, gn, sc, &mut ws.spatial);
-                        expand_temporal(&ws.spatial, l, p, k, h + n - 1, &mut ws.matches);
-                    }
-                    _ => plan.matcher.match_frame_into(
-                        &ws.g,
-                        &ws.g_norms,
-                        &mut ws.match_scratch,
-                        &mut ws.matches,
-                    ),
-                }
-            }
-        }
-        let fixed = n == 8 && k == 16 && h >= n && w >= n;
-        // spatio-temporal groups: the earlier frames, translated like this one, stacked below it
-        let temporal = ws.temporal.is_some() && fixed;
-        if temporal {
-            let l = ws.history.len();
-            ws.history_g.resize_with(l, Vec::new);
-            for (src, dst) in ws.history.iter().zip(ws.history_g.iter_mut()) {
-                roll2_into(src, h, w, t, t, dst);
-            }
-            extend_stack_for_blocks(&ws.g, &ws.history_g, h, w, n, &mut ws.ext);
-        }
-        if !fixed {
-            ws.index.fill(&ws.matches, n, h, w);
-        }
-        let transform = plan.transform(t);
-        let len = transform.shape().len();
-        let pre_haar = transform.leading_depth_haar() && fixed;
-        let spins = if self.config.cycle_spin { 2 } else { 1 };
-        if fixed && !temporal {
-            // the extended frame, once for both spins (the stack of frames when temporal)
-            extend_for_blocks(&ws.g, h, w, n, &mut ws.ext);
-        }
-        // the spins one after the other on the calling thread (on two threads of a pool,
-        // `rayon::join`, they took longer: 0.25 → 0.29 ms per frame in the loop mode, 2 cores)
-        for spin in 0..spins {
-            let v = &mut ws.volumes[spin];
-            v.resize(len, 0.0);
-            if pre_haar {
-                assemble_8x16_haar_from_ext(&ws.ext, h, w, &ws.matches, v, spin);
-            } else if fixed {
-                assemble_fixed_from_ext::<8, 16>(&ws.ext, h, w, &ws.matches, v, spin);
-            } else {
-                let (g, m, bi) = (&ws.g, &ws.matches, &ws.index);
-                assemble_impl_in(g, h, w, n, k, m, bi, v, spin, &mut ws.assemble_index);
-            }
-            // the scratch's length as `one_translation` takes it (contents never read)
-            ws.scratch.resize(transform.scratch_len(), 0.0);
-            if pre_haar {
-                transform.forward_after_depth_haar_unchecked(v, &mut ws.scratch);
-            } else {
-                transform.forward_unchecked(v, &mut ws.scratch);
-            }
-            transform.shrink(v, CoefficientNoise::Uniform(sigma), alpha as f32);
-            if pre_haar {
-                transform.inverse_before_depth_haar_unchecked(v, &mut ws.scratch);
-            } else {
-                transform.inverse_unchecked(v, &mut ws.scratch);
-            }
-        }
-        let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
-        let [est, spun] = &ws.volumes;
-        let spun = self.config.cycle_spin.then_some(&spun[..]);
-        let m = &ws.matches;
-        if pre_haar {
-            let tiles = &mut ws.agg.tiles;
-            aggregate_8x16_haar_in(est, spun, clip, h, w, m, &self.window, eps, tiles);
-        } else if fixed {
-            aggregate_fixed_in::<8, 16>(est, spun, clip, h, w, m, &self.window, eps, &mut ws.agg);
-        } else {
-            let (bi, win) = (&ws.index, &self.window);
-            aggregate_impl_in(est, spun, clip, h, w, n, k, m, bi, win, eps, &mut ws.agg);
-        }
-        if ws.reuse != MatchReuse::Off {
-            // keep this translation's matches (a refresh) or give them back (a reuse)
-            std::mem::swap(&mut ws.matches, &mut ws.kept[ti]);
-        }
-        Ok(())
-    }
-
-    /// [`Denoiser::denoise_alphas`] on a frame already validated by [`check_frame`].
-    ///
-    /// [`check_frame`]: super::check_frame
-    pub(super) fn filter_checked(
-        &self,
-        frame: ArrayView2<'_, f32>,
-        (h0, w0): (usize, usize),
-        noise: &FrameNoise,
-        alphas: &[f64],
-    ) -> Result<Vec<Array2<f32>>, DenoiseError> {
-        let sigma = noise.sigma();
-        if !sigma.is_finite() || sigma < 0.0 {
+        let grid = plan.grid;
+        let (h, w) = (grid.h, grid.w);
+        if let NoiseLevel::Map { variance, .. } = request.noise
+            && variance.dim() != (h0, w0)
+        {
             return Err(DenoiseError::Parameter {
-                key: "sigma".into(),
-                reason: format!("must be finite and ≥ 0, got {sigma}"),
+                key: "noise".into(),
+                reason: format!("variance map is {:?} for a {h0}x{w0} frame", variance.dim()),
             });
         }
-        if let Some(a) = alphas.iter().find(|a| !a.is_finite() || **a < 0.0) {
+        let count = plan.translations.len();
+        if let MatchSource::Reuse(kept) = &request.matches
+            && kept.len() < count
+        {
             return Err(DenoiseError::Parameter {
-                key: "alpha".into(),
-                reason: format!("must be finite and ≥ 0, got {a}"),
+                key: "loop_refresh".into(),
+                reason: "no kept block matches to reuse".into(),
             });
         }
-        let hadamard = self.config.pupils == PupilTransform::Hadamard;
-        let channels = if hadamard {
-            pupils::check_even((h0, w0))?;
-            Some(pupils::forward(frame))
-        } else {
-            None
-        };
-        let frame = match &channels {
-            Some(c) => c.view(),
-            None => frame.reborrow(),
-        };
-        // inside the aggregation the clip applies to the filtered image: off for the signed
-        // Hadamard channels, whose pixel frame is clipped after the inverse below
-        let clip = self.config.clip_negative && !hadamard;
-        let plan = self.plan_for(h0, w0)?;
-        let (h, w) = (plan.rows, plan.cols);
-        let padded = pad_reflect(frame, h, w);
-        let shifts = self.config.translation_pixels();
-        // per-pixel variance, padded like the frame
-        let variance = match noise {
-            FrameNoise::Uniform(_) => None,
-            FrameNoise::Map { variance, .. } => {
-                if variance.dim() != (h0, w0) {
-                    return Err(DenoiseError::Parameter {
-                        key: "noise".into(),
-                        reason: format!(
-                            "variance map is {:?} for a {h0}x{w0} frame",
-                            variance.dim()
-                        ),
-                    });
-                }
-                if hadamard {
-                    Some(pad_reflect(pupils::variance(variance.view()).view(), h, w))
-                } else {
-                    Some(pad_reflect(variance.view(), h, w))
-                }
-            }
-        };
-
+        scratch.reserve(ScratchNeeds::of(&plan, &request));
+        let Scratch {
+            padded,
+            norms,
+            variance,
+            norm_scratch,
+            rolled,
+            sums,
+            parts,
+            translations,
+            transforms,
+            ..
+        } = scratch;
+        pad_reflect_into(frame, h, w, padded);
         // the block norms of the padded frame, shared by the translations (rolled with it)
-        let norms = plan.matcher.norm_map(&padded);
-        let per_shift: Vec<Vec<(Vec<f32>, Vec<f32>)>> = {
-            use rayon::prelude::*;
-            shifts
-                .par_iter()
-                .map(|&t| {
-                    let v = variance.as_deref();
-                    self.one_translation(&plan, &padded, &norms, v, t, (sigma, clip), alphas)
-                })
-                .collect::<Result<_, _>>()?
-        };
-
-        let mut outs = Vec::with_capacity(alphas.len());
-        for ai in 0..alphas.len() {
-            let mut num = vec![0f32; h * w];
-            let mut wgt = vec![0f32; h * w];
-            for res in &per_shift {
-                let (n, g) = &res[ai];
-                for i in 0..h * w {
-                    num[i] += n[i];
-                    wgt[i] += g[i];
-                }
+        if request.matches.matches_frame() {
+            plan.matcher.norm_map_into(padded, norm_scratch, norms);
+        }
+        let padded_variance = match request.noise {
+            NoiseLevel::Uniform(_) => None,
+            NoiseLevel::Map { variance: v, .. } => {
+                pad_reflect_into(v, h, w, variance);
+                Some(&variance[..])
             }
-            let out = Array2::from_shape_fn((h0, w0), |(y, x)| num[y * w + x] / wgt[y * w + x]);
-            if hadamard {
-                let mut pixels = pupils::inverse(out.view());
-                if self.config.clip_negative {
-                    pixels.mapv_inplace(|v| v.max(0.0));
-                }
-                outs.push(pixels);
-            } else {
-                outs.push(out);
+        };
+        let alphas = request.alphas;
+        for (num, wgt) in &mut sums[..alphas.len()] {
+            for acc in [num, wgt] {
+                acc.clear();
+                acc.resize(h * w, 0.0);
             }
         }
-        Ok(outs)
+        let inputs = FrameInputs {
+            plan: &plan,
+            padded,
+            norms,
+            variance: padded_variance,
+            alphas,
+            sigma,
+            clip: request.clip,
+            temporal: request.temporal,
+            parallelism: request.parallelism,
+            transforms,
+        };
+        let selected = request.translations.range(count);
+        let mut source = request.matches;
+        if let MatchSource::Keep(kept) = &mut source {
+            kept.resize_with(count, Default::default);
+        }
+        let sums = &mut sums[..alphas.len()];
+        match request.parallelism {
+            Parallelism::Calling => {
+                // one set of buffers, the translations one after the other, summed as they end
+                let pool = translations.get_mut().unwrap_or_else(|e| e.into_inner());
+                if pool.is_empty() {
+                    pool.push(TranslationScratch::default());
+                }
+                let slot = &mut pool[0];
+                for ti in selected {
+                    let tp = &plan.translations[ti];
+                    let m = match &mut source {
+                        MatchSource::Fresh => MatchSlot::Fresh,
+                        MatchSource::Keep(kept) => MatchSlot::Keep(&mut kept[ti]),
+                        MatchSource::Reuse(kept) => MatchSlot::Reuse(&kept[ti]),
+                    };
+                    self.translation(&inputs, tp, m, slot)?;
+                    for (bufs, (num, wgt)) in slot.agg.iter().zip(sums.iter_mut()) {
+                        for (img, acc) in [(&bufs.tiles.num, num), (&bufs.tiles.wgt, wgt)] {
+                            roll_back(img, tp.shift, (h, w), rolled);
+                            for (a, v) in acc.iter_mut().zip(rolled.iter()) {
+                                *a += v;
+                            }
+                        }
+                    }
+                }
+            }
+            Parallelism::Pool => {
+                use rayon::prelude::*;
+                let jobs: Vec<(&TranslationPlan, MatchSlot<'_>)> = match &mut source {
+                    MatchSource::Fresh => plan.translations[selected.clone()]
+                        .iter()
+                        .map(|tp| (tp, MatchSlot::Fresh))
+                        .collect(),
+                    MatchSource::Keep(kept) => plan.translations[selected.clone()]
+                        .iter()
+                        .zip(kept[selected.clone()].iter_mut())
+                        .map(|(tp, m)| (tp, MatchSlot::Keep(m)))
+                        .collect(),
+                    MatchSource::Reuse(kept) => plan.translations[selected.clone()]
+                        .iter()
+                        .zip(&kept[selected.clone()])
+                        .map(|(tp, m)| (tp, MatchSlot::Reuse(m)))
+                        .collect(),
+                };
+                let parts = &mut parts[..selected.len()];
+                let pool = &*translations;
+                jobs.into_par_iter()
+                    .zip(parts.par_iter_mut())
+                    .map(|((tp, m), part)| {
+                        // the buffers of a translation that ended (warm), or new ones
+                        let mut slot = take(pool);
+                        let r = self.translation(&inputs, tp, m, &mut slot);
+                        if r.is_ok() {
+                            for (bufs, (num, wgt)) in slot.agg.iter().zip(part.iter_mut()) {
+                                roll_back(&bufs.tiles.num, tp.shift, (h, w), num);
+                                roll_back(&bufs.tiles.wgt, tp.shift, (h, w), wgt);
+                            }
+                        }
+                        give(pool, slot);
+                        r
+                    })
+                    .collect::<Result<Vec<()>, _>>()?;
+                // summed in translation order, as on the calling thread
+                for part in parts.iter() {
+                    for ((num, wgt), (pn, pw)) in sums.iter_mut().zip(part) {
+                        for (acc, img) in [(num, pn), (wgt, pw)] {
+                            for (a, v) in acc.iter_mut().zip(img) {
+                                *a += v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for (out, (num, wgt)) in outs.iter_mut().zip(sums.iter()) {
+            for ((y, x), o) in out.indexed_iter_mut() {
+                *o = num[y * w + x] / wgt[y * w + x];
+            }
+        }
+        Ok(())
     }
 
-    /// One translation: returns (numerator, weight) images in padded-frame coordinates, per α.
-    /// With a per-pixel `variance` (padded frame), each coefficient is thresholded at α times
-    /// its own σ (the variance volume assembled like the data, propagated exactly); `sigma`
-    /// (then the RMS σ̂) only sets the aggregation ε.
-    #[allow(clippy::too_many_arguments)]
-    fn one_translation(
+    /// One translation: its numerator and weight images per α (translated coordinates) are
+    /// left in `slot.agg`. With a variance map each coefficient is thresholded at α times its
+    /// own σ (the variance volume assembled like the data, propagated exactly); `sigma` (then
+    /// the RMS σ̂) only sets the aggregation ε.
+    fn translation(
         &self,
-        plan: &FramePlan,
-        padded: &[f32],
-        norms: &[f32],
-        variance: Option<&[f32]>,
-        t: usize,
-        (sigma, clip): (f32, bool),
-        alphas: &[f64],
-    ) -> Result<Vec<NumWeight>, DenoiseError> {
-        let (h, w) = (plan.rows, plan.cols);
-        let n = self.config.block;
-        let k = self.config.group_size;
+        inputs: &FrameInputs<'_>,
+        tp: &TranslationPlan,
+        source: MatchSlot<'_>,
+        slot: &mut TranslationScratch,
+    ) -> Result<(), DenoiseError> {
+        slot.reserve(inputs.alphas.len());
+        let grid = inputs.plan.grid;
+        let (h, w, n) = (grid.h, grid.w, grid.n);
+        let t = tp.shift;
+        let TranslationScratch {
+            g,
+            g_norms,
+            g_var,
+            matches: fresh,
+            spatial,
+            match_scratch,
+            index,
+            ext,
+            var_ext,
+            history_g,
+            spins,
+            agg,
+        } = slot;
         // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
-        let g = roll2(padded, h, w, t, t);
-        let gv = variance.map(|v| roll2(v, h, w, t, t));
-        let matches = plan
-            .matcher
-            .match_frame_with_norms(&g, &roll2(norms, h, w, t, t));
-        let bi = LazyIndex::new(&matches, n, h, w);
-        let transform = plan.transform(t);
-        let shape = transform.shape();
-        let len = shape.len();
+        roll2_into(inputs.padded, h, w, t, t, g);
+        let mut find = |out: &mut Matches| {
+            roll2_into(inputs.norms, h, w, t, t, g_norms);
+            match (inputs.temporal, &inputs.plan.temporal_matcher) {
+                (Some(tm), Some(matcher)) => {
+                    matcher.match_frame_into(g, g_norms, match_scratch, spatial);
+                    let l = tm.history.len();
+                    let stride = h + n - 1;
+                    expand_temporal(spatial, l, tm.positions, grid.k, stride, out);
+                }
+                _ => match inputs.parallelism {
+                    Parallelism::Calling => {
+                        inputs
+                            .plan
+                            .matcher
+                            .match_frame_into(g, g_norms, match_scratch, out)
+                    }
+                    Parallelism::Pool => {
+                        *out = inputs.plan.matcher.match_frame_with_norms(g, g_norms)
+                    }
+                },
+            }
+        };
+        let matches: &Matches = match source {
+            MatchSlot::Reuse(m) => m,
+            MatchSlot::Fresh => {
+                find(fresh);
+                fresh
+            }
+            MatchSlot::Keep(m) => {
+                find(m);
+                m
+            }
+        };
+        let fixed = tp.path.fixed();
+        // spatio-temporal groups: the earlier frames, translated like this one, stacked below it
+        match inputs.temporal {
+            Some(tm) if fixed => {
+                history_g.resize_with(tm.history.len(), Vec::new);
+                for (src, dst) in tm.history.iter().zip(history_g.iter_mut()) {
+                    roll2_into(src, h, w, t, t, dst);
+                }
+                extend_stack_for_blocks(g, history_g, h, w, n, ext);
+            }
+            // the extended frame, once for both spins
+            _ if fixed => extend_for_blocks(g, h, w, n, ext),
+            _ => index.fill(matches, n, h, w),
+        }
+        if let Some(v) = inputs.variance {
+            roll2_into(v, h, w, t, t, g_var);
+            if fixed {
+                extend_for_blocks(g_var, h, w, n, var_ext);
+            }
+        }
+        let src = SpinInputs {
+            tp,
+            g,
+            ext,
+            g_var,
+            var_ext,
+            matches,
+            index,
+        };
         // cycle spinning: the second volume is the first circularly shifted by (1, 1, 1)
-        let spins: &[usize] = if self.config.cycle_spin {
-            &[0, 1]
+        let [s0, s1] = spins;
+        if self.config.cycle_spin {
+            match inputs.parallelism {
+                // the spins one after the other on the calling thread (on two threads of a
+                // pool, `rayon::join`, they took longer in the loop mode: 0.25 → 0.29 ms per
+                // frame, 2 cores)
+                Parallelism::Calling => {
+                    self.spin(inputs, &src, 0, s0)?;
+                    self.spin(inputs, &src, 1, s1)?;
+                }
+                Parallelism::Pool => {
+                    let (a, b) = rayon::join(
+                        || self.spin(inputs, &src, 0, s0),
+                        || self.spin(inputs, &src, 1, s1),
+                    );
+                    a?;
+                    b?;
+                }
+            }
         } else {
-            &[0]
+            self.spin(inputs, &src, 0, s0)?;
+        }
+        let wts = AggWeights {
+            window: &self.window,
+            eps: (self.config.tv_epsilon as f32 * inputs.sigma).max(1e-6),
         };
-        // the default geometry with a transform that starts by a Haar step along depth: that
-        // step is done while assembling, and its inverse while aggregating
-        let pre_haar = transform.leading_depth_haar() && n == 8 && k == 16 && h >= n && w >= n;
-        let mut filtered: Vec<Vec<Vec<f32>>> = {
-            use rayon::prelude::*;
-            spins
-                .par_iter()
-                .map(|&spin| -> Result<Vec<Vec<f32>>, DenoiseError> {
-                    let mut v = self.take(len);
-                    if pre_haar {
-                        assemble_8x16_haar(&g, h, w, &matches, &mut v, spin);
-                    } else {
-                        assemble(&g, h, w, n, &matches, &bi, &mut v, spin);
-                    }
-                    // per-coefficient σ: the variance volume with the same matches and shift
-                    let sd = match &gv {
-                        None => None,
-                        Some(gv) => {
-                            let mut vv = self.take(len);
-                            assemble(gv, h, w, n, &matches, &bi, &mut vv, spin);
-                            let mut cv = self.take(len);
-                            transform.coefficient_variance(&vv, &mut cv)?;
-                            self.give(vv);
-                            for c in cv.iter_mut() {
-                                *c = c.max(0.0).sqrt();
-                            }
-                            Some(cv)
-                        }
-                    };
-                    // a scratch of the transform's own length: no re-zeroing per call
-                    let mut scratch = self.take(transform.scratch_len());
-                    if pre_haar {
-                        transform.forward_after_depth_haar_unchecked(&mut v, &mut scratch);
-                    } else {
-                        transform.forward_unchecked(&mut v, &mut scratch);
-                    }
-                    let mut out = Vec::with_capacity(alphas.len());
-                    for (ai, &a) in alphas.iter().enumerate() {
-                        let mut c = if ai + 1 == alphas.len() {
-                            std::mem::take(&mut v)
-                        } else {
-                            let mut c = self.take(len);
-                            c.copy_from_slice(&v);
-                            c
-                        };
-                        let noise = match &sd {
-                            None => CoefficientNoise::Uniform(sigma),
-                            Some(sd) => CoefficientNoise::PerCoefficient(sd),
-                        };
-                        transform.shrink(&mut c, noise, a as f32);
-                        if pre_haar {
-                            // the last depth step is undone by the aggregation as it reads
-                            transform.inverse_before_depth_haar_unchecked(&mut c, &mut scratch);
-                        } else {
-                            transform.inverse_unchecked(&mut c, &mut scratch);
-                        }
-                        out.push(c);
-                    }
-                    self.give(scratch);
-                    if let Some(sd) = sd {
-                        self.give(sd);
-                    }
-                    Ok(out)
-                })
-                .collect::<Result<_, _>>()?
-        };
-        let eps = (self.config.tv_epsilon as f32 * sigma).max(1e-6);
-        let mut result = Vec::with_capacity(alphas.len());
-        for ai in 0..alphas.len() {
-            let est = std::mem::take(&mut filtered[0][ai]);
+        for (ai, bufs) in agg[..inputs.alphas.len()].iter_mut().enumerate() {
             // the un-shifted average of the two spins and the clip are applied per group, as
             // aggregation reads it
-            let spun = filtered.get(1).map(|f| &f[ai][..]);
-            let (num, wgt) = if pre_haar {
-                aggregate_8x16_haar(&est, spun, clip, h, w, &matches, &self.window, eps)
-            } else {
-                aggregate(
-                    &est,
-                    spun,
-                    clip,
-                    h,
-                    w,
-                    n,
-                    k,
-                    &matches,
-                    &bi,
-                    &self.window,
-                    eps,
-                )
+            let f = Filtered {
+                est: &s0.coefs[ai],
+                spun: self.config.cycle_spin.then(|| &s1.coefs[ai][..]),
+                clip: inputs.clip,
             };
-            self.give(est);
-            // back to padded coordinates: padded[(y + t)][(x + t)] ← g-coordinates [y][x]
-            let back = |v: &[f32]| roll2(v, h, w, h - t % h, w - t % w);
-            result.push((back(&num), back(&wgt)));
+            match tp.path {
+                VolumePath::DepthHaar8x16 => {
+                    aggregate_8x16_haar(&f, (h, w), matches, &wts, &mut bufs.tiles)
+                }
+                VolumePath::Fixed8x16 => aggregate_fixed::<8, 16>(&f, (h, w), matches, &wts, bufs),
+                VolumePath::Generic => aggregate_generic(&f, grid, matches, index, &wts, bufs),
+            }
         }
-        for f in filtered.into_iter().flatten() {
-            self.give(f);
-        }
-        Ok(result)
+        Ok(())
     }
+
+    /// One cycle spin (`spin` = 1: the volume shifted by (1, 1, 1)) of one translation: the
+    /// volume assembled, transformed, then per α thresholded and inverted into `s.coefs`.
+    fn spin(
+        &self,
+        inputs: &FrameInputs<'_>,
+        src: &SpinInputs<'_>,
+        spin: usize,
+        s: &mut SpinScratch,
+    ) -> Result<(), DenoiseError> {
+        let grid = inputs.plan.grid;
+        let (h, w) = (grid.h, grid.w);
+        let transform: &dyn VolumeTransform = src.tp.transform.as_ref();
+        let len = transform.shape().len();
+        let m = src.matches;
+        let path = src.tp.path;
+        let SpinScratch {
+            coefs,
+            var_volume,
+            sd,
+            index,
+        } = s;
+        let coefs = &mut coefs[..inputs.alphas.len()];
+        let Some((v, copies)) = coefs.split_last_mut() else {
+            return Ok(());
+        };
+        v.resize(len, 0.0);
+        match path {
+            VolumePath::DepthHaar8x16 => assemble_8x16_haar_from_ext(src.ext, h, w, m, v, spin),
+            VolumePath::Fixed8x16 => assemble_fixed_from_ext::<8, 16>(src.ext, h, w, m, v, spin),
+            VolumePath::Generic => assemble_generic(src.g, grid, m, src.index, v, spin, index),
+        }
+        // per-coefficient σ: the variance volume with the same matches and shift
+        let sd = match inputs.variance {
+            None => None,
+            Some(_) => {
+                var_volume.resize(len, 0.0);
+                if path.fixed() {
+                    assemble_fixed_from_ext::<8, 16>(src.var_ext, h, w, m, var_volume, spin);
+                } else {
+                    assemble_generic(src.g_var, grid, m, src.index, var_volume, spin, index);
+                }
+                sd.resize(len, 0.0);
+                transform.coefficient_variance(var_volume, sd)?;
+                for c in sd.iter_mut() {
+                    *c = c.max(0.0).sqrt();
+                }
+                Some(&sd[..])
+            }
+        };
+        // a scratch of the transform's own length: no re-zeroing per call; from the pool, so
+        // that spins run one after the other share it
+        let mut scratch = take(inputs.transforms);
+        let tscratch = &mut scratch;
+        tscratch.resize(transform.scratch_len(), 0.0);
+        let pre_haar = path == VolumePath::DepthHaar8x16;
+        if pre_haar {
+            transform.forward_after_depth_haar_unchecked(v, tscratch);
+        } else {
+            transform.forward_unchecked(v, tscratch);
+        }
+        // every α but the last thresholds a copy of the coefficients, the last one them
+        for c in copies.iter_mut() {
+            c.resize(len, 0.0);
+            c.copy_from_slice(v);
+        }
+        for (c, &a) in copies.iter_mut().chain([v]).zip(inputs.alphas) {
+            let noise = match sd {
+                None => CoefficientNoise::Uniform(inputs.sigma),
+                Some(sd) => CoefficientNoise::PerCoefficient(sd),
+            };
+            transform.shrink(c, noise, a as f32);
+            if pre_haar {
+                // the last depth step is undone by the aggregation as it reads
+                transform.inverse_before_depth_haar_unchecked(c, tscratch);
+            } else {
+                transform.inverse_unchecked(c, tscratch);
+            }
+        }
+        give(inputs.transforms, scratch);
+        Ok(())
+    }
+}
+
+/// A numerator or weight image of translation `t` rolled back to padded coordinates
+/// (padded[(y + t)][(x + t)] ← translated [y][x]), into `out`.
+fn roll_back(img: &[f32], t: usize, (h, w): (usize, usize), out: &mut Vec<f32>) {
+    roll2_into(img, h, w, h - t % h, w - t % w, out);
 }
 
 /// The spatio-temporal groups of `spatial` (per tile, `k − p·l` matches of the current frame,
