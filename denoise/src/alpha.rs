@@ -67,6 +67,17 @@ pub trait AlphaScheme: Send + Sync + Debug {
     fn needs_magnitude(&self) -> bool {
         false
     }
+    /// Whether the scheme reads [`FrameContext::flux`] (the filter then sums the frame).
+    fn needs_flux(&self) -> bool {
+        false
+    }
+    /// The one α of a frame filtered to a single estimate (the per-frame filter, the loop
+    /// mode, the C handle), when the scheme can tell it from `ctx`; None: the caller's `alpha`
+    /// key (a per-mode scheme, or a table by magnitude without a magnitude).
+    fn single_alpha(&self, ctx: &FrameContext) -> Option<f64> {
+        let _ = ctx;
+        None
+    }
 }
 
 /// One α for every frame.
@@ -81,6 +92,9 @@ impl AlphaScheme for GlobalAlpha {
         // α = 0 with a global scheme is the filter at a zero threshold (not the noisy frame):
         // the historic behaviour of the `alpha` key
         vec![self.0]
+    }
+    fn single_alpha(&self, _ctx: &FrameContext) -> Option<f64> {
+        Some(self.0)
     }
 }
 
@@ -140,6 +154,16 @@ impl AlphaScheme for AlphaTable {
     }
     fn needs_magnitude(&self) -> bool {
         self.by == TableAxis::Magnitude
+    }
+    fn needs_flux(&self) -> bool {
+        self.by == TableAxis::Flux
+    }
+    fn single_alpha(&self, ctx: &FrameContext) -> Option<f64> {
+        match (self.by, ctx.magnitude) {
+            (TableAxis::Flux, _) => Some(self.alpha_at(ctx.flux)),
+            (TableAxis::Magnitude, Some(m)) => Some(self.alpha_at(m)),
+            (TableAxis::Magnitude, None) => None,
+        }
     }
 }
 

@@ -33,7 +33,7 @@ use tetrad_bases::Basis;
 use tetrad_noise::{Gat, GatInverse, NoiseModel};
 
 use crate::DenoiseError;
-use crate::alpha::{AlphaScheme, AlphaSchemeConfig, FrameContext, TableAxis};
+use crate::alpha::{AlphaScheme, FrameContext};
 use crate::config::{DenoiseConfig, NoiseKind, PupilTransform};
 use crate::matching::Matches;
 use crate::noise::{FrameNoise, check_pilot, inpaint};
@@ -147,10 +147,7 @@ impl Denoiser {
             config.depth_levels,
             Some(config.pupils.name()),
         )?;
-        let noise: Arc<dyn NoiseModel> = match config.sigma {
-            Some(s) => Arc::new(tetrad_noise::FixedSigma { sigma: s as f32 }),
-            None => Arc::from(config.estimator.build()),
-        };
+        let noise = FrameNoise::model_of(&config);
         let fixed_sigma = config.sigma.map(|s| s as f32);
         let mut d = Self::with_parts(config, basis, noise)?;
         d.fixed_sigma = fixed_sigma;
@@ -250,6 +247,15 @@ impl Denoiser {
         &self.config
     }
 
+    /// Replace the α scheme built from the config's `alpha_scheme` by any other (the plug
+    /// point): every path asks it — [`AlphaScheme::frame_alphas`] where the filter makes one
+    /// estimate per α ([`Denoiser::denoise_scheme`]), [`AlphaScheme::single_alpha`] where it
+    /// makes one ([`Denoiser::denoise`], the loop mode, [`Denoiser::denoise_into`]).
+    pub fn with_alpha_scheme(mut self, scheme: Box<dyn AlphaScheme>) -> Self {
+        self.scheme = scheme;
+        self
+    }
+
     /// The α scheme.
     pub fn alpha_scheme(&self) -> &dyn AlphaScheme {
         self.scheme.as_ref()
@@ -339,7 +345,6 @@ impl Denoiser {
     ) -> Result<FrameNoise, DenoiseError> {
         let good = self.bad_pixels.as_ref().map(|b| b.mapv(|x| !x));
         FrameNoise::estimate(
-            &self.config,
             self.noise.as_ref(),
             frame,
             pilot,
@@ -368,27 +373,21 @@ impl Denoiser {
         })
     }
 
-    /// The α of [`Denoiser::denoise_with_pilot`]: a flux table gives this frame's α; the global
-    /// scheme, a magnitude table (no magnitude here) and a per-mode scheme use the `alpha` key.
+    /// The α of a single-estimate path ([`Denoiser::denoise_with_pilot`], the loop mode, the
+    /// C handle): the α scheme's own [`AlphaScheme::single_alpha`] for this frame (no magnitude
+    /// here), or the `alpha` key where the scheme has none (per-mode; a magnitude table).
     fn frame_alpha(&self, frame: ArrayView2<'_, f32>) -> Result<f64, DenoiseError> {
-        Ok(match &self.config.alpha_scheme {
-            AlphaSchemeConfig::Table {
-                by: TableAxis::Flux,
-                ..
-            } => {
-                check_frame(frame, self.config.block)?;
-                let flux = frame.iter().map(|&v| f64::from(v)).sum();
-                self.scheme
-                    .frame_alphas(&FrameContext {
-                        flux,
-                        magnitude: None,
-                    })
-                    .first()
-                    .copied()
-                    .unwrap_or(self.config.alpha)
-            }
-            _ => self.config.alpha,
-        })
+        let flux = if self.scheme.needs_flux() {
+            check_frame(frame, self.config.block)?;
+            frame.iter().map(|&v| f64::from(v)).sum()
+        } else {
+            0.0
+        };
+        let ctx = FrameContext {
+            flux,
+            magnitude: None,
+        };
+        Ok(self.scheme.single_alpha(&ctx).unwrap_or(self.config.alpha))
     }
 
     /// [`Denoiser::denoise`] into a caller's buffer, reusing the denoiser's own buffers:

@@ -1,7 +1,7 @@
 //! The noise of one frame as the filter uses it: one σ, or a per-pixel variance map.
 
 use ndarray::{Array2, ArrayView2};
-use tetrad_noise::{NoiseModel, PhotonReadMap, PoissonGaussianFit, smooth_masked};
+use tetrad_noise::{FrameInput, NoiseModel, PhotonReadMap, PoissonGaussianFit, smooth_masked};
 
 use crate::DenoiseError;
 use crate::config::{DenoiseConfig, NoiseKind};
@@ -39,45 +39,43 @@ impl FrameNoise {
         }
     }
 
-    /// The configured model on a frame (bad pixels already replaced; `good` marks trusted
-    /// pixels). `gat` frames are filtered at σ = 1 and never come here.
+    /// The denoiser's noise model on a frame (bad pixels already replaced; `good` marks
+    /// trusted pixels): the model's own [`NoiseModel::frame_noise`], whatever the model.
     pub(crate) fn estimate(
-        config: &DenoiseConfig,
         model: &dyn NoiseModel,
         frame: ArrayView2<'_, f32>,
         pilot: Option<ArrayView2<'_, f32>>,
         good: Option<ArrayView2<'_, bool>>,
     ) -> Result<Self, DenoiseError> {
-        match config.noise {
-            NoiseKind::Global | NoiseKind::Gat => {
-                let est = model.estimate(frame)?;
-                Ok(match est.uniform_sigma() {
-                    Some(s) => FrameNoise::Uniform(s),
-                    // a plugged-in per-pixel model: its σ map squared
-                    None => Self::from_variance(est.sigma_map.mapv(|s| s * s)),
-                })
+        // one lifetime for the three views (array views are invariant in it)
+        let input = FrameInput {
+            frame: frame.reborrow(),
+            pilot: pilot.map(|p| p.reborrow()),
+            good: good.map(|g| g.reborrow()),
+        };
+        Ok(match model.frame_noise(&input)? {
+            tetrad_noise::FrameNoise::Uniform(s) => FrameNoise::Uniform(s),
+            tetrad_noise::FrameNoise::Variance(v) => Self::from_variance(v),
+        })
+    }
+
+    /// The noise model of a config: the `map` and `fit` models with the config's detector and
+    /// pilot smoothing; else a fixed `sigma`, or the σ̂ estimator.
+    pub(crate) fn model_of(config: &DenoiseConfig) -> std::sync::Arc<dyn NoiseModel> {
+        use std::sync::Arc;
+        match (config.noise, config.sigma) {
+            (NoiseKind::Map, _) => Arc::new(PhotonReadMap {
+                detector: config.detector,
+                pilot_smoothing: config.pilot_smoothing,
+            }),
+            (NoiseKind::Fit, _) => Arc::new(PoissonGaussianFit {
+                pilot_smoothing: config.pilot_smoothing,
+                ..PoissonGaussianFit::default()
+            }),
+            (NoiseKind::Global | NoiseKind::Gat, Some(s)) => {
+                Arc::new(tetrad_noise::FixedSigma { sigma: s as f32 })
             }
-            NoiseKind::Map => {
-                let m = PhotonReadMap {
-                    detector: config.detector,
-                    pilot_smoothing: config.pilot_smoothing,
-                };
-                Ok(Self::from_variance(m.variance_map(frame, pilot, good)?))
-            }
-            NoiseKind::Fit => {
-                let f = PoissonGaussianFit {
-                    pilot_smoothing: config.pilot_smoothing,
-                    ..PoissonGaussianFit::default()
-                };
-                let (fit, smoothed) = f.fit(frame, good)?;
-                let s = match pilot {
-                    Some(p) => p.reborrow(),
-                    None => smoothed.view(),
-                };
-                Ok(Self::from_variance(
-                    s.mapv(|x| fit.variance(f64::from(x)) as f32),
-                ))
-            }
+            (NoiseKind::Global | NoiseKind::Gat, None) => Arc::from(config.estimator.build()),
         }
     }
 }

@@ -23,7 +23,7 @@
 use ndarray::{Array2, ArrayView2};
 
 use crate::map::{check_finite, smooth_masked};
-use crate::{NoiseError, NoiseEstimate, NoiseModel};
+use crate::{FrameInput, FrameNoise, NoiseError, NoiseEstimate, NoiseModel};
 
 /// Result of a fit.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -226,5 +226,18 @@ impl NoiseModel for PoissonGaussianFit {
         Ok(NoiseEstimate {
             sigma_map: pilot.mapv(|s| fit.variance(f64::from(s)).sqrt() as f32),
         })
+    }
+
+    /// The fit on the trusted pixels of the frame, evaluated at the pilot (else the smoothed
+    /// frame of the fit).
+    fn frame_noise(&self, input: &FrameInput<'_>) -> Result<FrameNoise, NoiseError> {
+        let (fit, smoothed) = self.fit(input.frame, input.good)?;
+        let s = match input.pilot {
+            Some(p) => p.reborrow(),
+            None => smoothed.view(),
+        };
+        Ok(FrameNoise::Variance(
+            s.mapv(|x| fit.variance(f64::from(x)) as f32),
+        ))
     }
 }

@@ -71,6 +71,23 @@ pub trait NoiseModel: Send + Sync + fmt::Debug {
     /// or the model's parameters are invalid.
     fn estimate(&self, frame: ArrayView2<'_, f32>) -> Result<NoiseEstimate, NoiseError>;
 
+    /// The noise of one frame as a filter uses it, from the frame, an optional pilot (the
+    /// signal estimate ŝ, e.g. the previous denoised frame of a loop) and an optional mask of
+    /// trusted pixels: one σ ([`FrameNoise::Uniform`]) or a per-pixel variance
+    /// ([`FrameNoise::Variance`]). The default is [`NoiseModel::estimate`] on the frame (pilot
+    /// and mask unused): its σ when the map is uniform, else the square of its σ map. The
+    /// per-pixel models ([`PhotonReadMap`], [`PoissonGaussianFit`]) use the pilot and the mask.
+    ///
+    /// # Errors
+    /// As [`NoiseModel::estimate`], and a pilot or mask of another shape than the frame.
+    fn frame_noise(&self, input: &FrameInput<'_>) -> Result<FrameNoise, NoiseError> {
+        let est = self.estimate(input.frame)?;
+        Ok(match est.uniform_sigma() {
+            Some(s) => FrameNoise::Uniform(s),
+            None => FrameNoise::Variance(est.sigma_map.mapv(|s| s * s)),
+        })
+    }
+
     /// For a global model: the σ of [`NoiseModel::estimate`] (its map holds `σ as f32` in
     /// every pixel, and its errors are the same), computed with the reusable buffers of
     /// `scratch` so that repeated frames of one size allocate nothing. `None` when the model
@@ -86,6 +103,26 @@ pub trait NoiseModel: Send + Sync + fmt::Debug {
         let _ = (frame, scratch);
         None
     }
+}
+
+/// What a noise model may look at for one frame ([`NoiseModel::frame_noise`]).
+#[derive(Clone, Copy, Debug)]
+pub struct FrameInput<'a> {
+    /// The frame (e-).
+    pub frame: ArrayView2<'a, f32>,
+    /// The signal estimate ŝ, frame shape (None: the model's own, e.g. the smoothed frame).
+    pub pilot: Option<ArrayView2<'a, f32>>,
+    /// Trusted pixels (`false`: a bad pixel to leave out), frame shape.
+    pub good: Option<ArrayView2<'a, bool>>,
+}
+
+/// The noise of one frame ([`NoiseModel::frame_noise`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum FrameNoise {
+    /// White noise of this σ (e-).
+    Uniform(f32),
+    /// Independent noise of this variance per pixel (e-², frame shape).
+    Variance(Array2<f32>),
 }
 
 /// σ per pixel (e-). Global estimators return a constant map.

@@ -23,7 +23,7 @@
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
-use crate::{NoiseError, NoiseEstimate, NoiseModel};
+use crate::{FrameInput, FrameNoise, NoiseError, NoiseEstimate, NoiseModel};
 
 /// Detector noise parameters (frame units).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -289,6 +289,14 @@ impl NoiseModel for PhotonReadMap {
         Ok(NoiseEstimate {
             sigma_map: v.mapv(f32::sqrt),
         })
+    }
+
+    fn frame_noise(&self, input: &FrameInput<'_>) -> Result<FrameNoise, NoiseError> {
+        Ok(FrameNoise::Variance(self.variance_map(
+            input.frame,
+            input.pilot,
+            input.good,
+        )?))
     }
 }
 
