@@ -18,14 +18,13 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
-use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig, Denoiser};
+use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig};
 use tetrad_sim::control::{ModalTelemetry, OmgiMode, OmgiParams};
 use tetrad_sim::{
-    ControllerConfig, FrameProcessor, NoProcessing, Normalisation, RunOptions, RunResult,
-    ScaoConfig, System, paper_modes,
+    ControllerConfig, Normalisation, RunOptions, RunResult, ScaoConfig, System, paper_modes,
 };
 
-use crate::loop_run::{DenoiseProcessor, filter_detector};
+use crate::loop_run::filter_detector;
 
 /// One closed loop to run: the loop config (seeds, controller, modes, normalisation) and the
 /// frame processor (None: the noisy frames).
@@ -64,30 +63,6 @@ pub struct CaseOutcome {
     pub telemetry: Option<ModalTelemetry>,
 }
 
-/// The frame processor of a loop: the noisy frames (None), or the denoiser with the loop's bad
-/// pixels (hot, dead) as its bad-pixel map.
-pub fn loop_processor(
-    sys: &System,
-    denoise: Option<&DenoiseConfig>,
-) -> Result<Box<dyn FrameProcessor>> {
-    Ok(match denoise {
-        Some(d) => {
-            let mut den = Denoiser::new(d.clone())?;
-            let bad = sys.bad_pixel_map();
-            if bad.iter().any(|&b| b) {
-                den = den.with_bad_pixels(bad);
-            }
-            match d.loop_config() {
-                Some(_) => Box::new(crate::loop_run::LoopModeProcessor::new(
-                    tetrad_denoise::LoopDenoiser::from_denoiser(den)?,
-                )),
-                None => Box::new(DenoiseProcessor::from_denoiser(den)),
-            }
-        }
-        None => Box::new(NoProcessing),
-    })
-}
-
 /// Run one case (its own calibration).
 pub fn run_case(case: &LoopCase) -> Result<CaseOutcome> {
     let mut outcome = run_case_full(case, None)?.outcome;
@@ -111,19 +86,20 @@ pub struct FullOutcome {
 /// long-exposure science PSF (zero-padding factor: 4 → λ/(4D) pixels); the result keeps the
 /// residual RMS of every step.
 pub fn run_case_full(case: &LoopCase, psf_padding: Option<usize>) -> Result<FullOutcome> {
-    let sys = System::new(case.config.clone())
-        .with_context(|| format!("{}: building and calibrating the loop", case.label))?;
-    let mut processor = loop_processor(&sys, case.denoise.as_ref())
-        .with_context(|| format!("{}: building the denoiser", case.label))?;
     let options = RunOptions {
         telemetry: case.telemetry,
         kl_coefficients: case.kl_modes,
         psf_padding,
         ..RunOptions::default()
     };
-    let (result, rec) = sys
-        .run_with(processor.as_mut(), &options, |_| {})
-        .with_context(|| format!("{}: loop", case.label))?;
+    let out = crate::run::run_loop(
+        &case.config,
+        case.denoise.as_ref(),
+        &options,
+        &case.label,
+        &mut [],
+    )?;
+    let (result, rec) = (out.result, out.recordings);
     let discard = case.config.run.discard;
     let telemetry = rec.telemetry.map(|t| after(&t, discard));
     let modal_gain = telemetry.as_ref().and_then(|t| {
@@ -156,7 +132,7 @@ pub fn run_case_full(case: &LoopCase, psf_padding: Option<usize>) -> Result<Full
             kl_variance,
             telemetry,
         },
-        calibration_s: (sys.calibration_s, sys.interaction_matrix_s),
+        calibration_s: out.calibration_s,
         psf: rec.psf,
     })
 }

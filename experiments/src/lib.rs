@@ -15,4 +15,5 @@ pub mod loop_run;
 pub use tetrad_io::npy;
 pub mod plot;
 pub mod reference;
+pub mod run;
 pub mod sweep;

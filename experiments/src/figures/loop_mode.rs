@@ -98,7 +98,7 @@ fn frame_metrics(grid: &crate::sweep::Grid, mags: &[f64]) -> FrameMetrics {
             c.run.discard = SCORED_FRAMES;
             c.run.iterations = 2 * SCORED_FRAMES;
             let sys = tetrad_sim::System::new(c.clone()).ok()?;
-            let mut proc = crate::control::loop_processor(&sys, s.denoise.as_ref()).ok()?;
+            let mut proc = crate::run::loop_processor(&sys, s.denoise.as_ref()).ok()?;
             crate::learned::record_frames_with(&c, 1, proc.as_mut(), |_| {}).ok()
         });
         for p in &grid.processors {

@@ -140,6 +140,18 @@ impl System {
         options: &RunOptions,
         mut progress: impl FnMut(usize),
     ) -> Result<(RunResult, Recordings), SimError> {
+        self.run_recorded(processor, controller, options, &mut [&mut progress])
+    }
+
+    /// The loop with any controller, the recordings of `options` (built-in observers) and the
+    /// caller's own observers (after the recorders, in order).
+    pub fn run_recorded(
+        &self,
+        processor: &mut dyn FrameProcessor,
+        controller: &mut dyn Controller,
+        options: &RunOptions,
+        extra: &mut [&mut dyn Observer],
+    ) -> Result<(RunResult, Recordings), SimError> {
         let mut psf = options.psf_padding.map(PsfRecorder::new);
         let mut kl = options.kl_coefficients.map(KlRecorder::new);
         let mut frames = options.frame_stride.map(FrameRecorder::new);
@@ -157,7 +169,9 @@ impl System {
         if let Some(o) = telemetry.as_mut() {
             observers.push(o);
         }
-        observers.push(&mut progress);
+        for o in extra.iter_mut() {
+            observers.push(&mut **o);
+        }
         let result = self.run_observed(processor, controller, &mut observers)?;
         drop(observers);
         let rec = Recordings {

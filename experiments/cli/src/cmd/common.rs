@@ -8,7 +8,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{Array3, Axis};
 use tetrad_denoise::{BasisSpec, DenoiseConfig, EstimatorKind};
-use tetrad_sim::{Recordings, RunOptions, ScaoConfig, System};
+use tetrad_sim::{Recordings, RunOptions, ScaoConfig};
 
 /// The filter options of `denoise`, `bench denoise` and `evaluate`.
 #[derive(Args, Clone, Debug)]
@@ -201,12 +201,11 @@ pub(crate) fn run_loop_with(
     label: &str,
     options: &RunOptions,
 ) -> Result<(tetrad_sim::RunResult, (f64, f64), Recordings)> {
-    let sys = System::new(cfg.clone()).context("building and calibrating the loop")?;
-    let mut processor = tetrad_experiments::control::loop_processor(&sys, denoise)?;
     let pb = progress_bar(cfg.run.iterations as u64, label, "steps");
-    let (r, rec) = sys.run_with(processor.as_mut(), options, |_| pb.inc(1))?;
+    let mut tick = |_: usize| pb.inc(1);
+    let out = tetrad_experiments::run::run_loop(cfg, denoise, options, label, &mut [&mut tick])?;
     pb.finish_and_clear();
-    Ok((r, (sys.calibration_s, sys.interaction_matrix_s), rec))
+    Ok((out.result, out.calibration_s, out.recordings))
 }
 
 /// One loop run.

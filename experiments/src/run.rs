@@ -1,0 +1,80 @@
+//! One place that assembles a closed-loop run from its spec: the loop configuration (seeds,
+//! controller, modes, normalisation), the frame processor (None: the noisy frames; the
+//! denoiser, per frame or in its loop mode, with the loop's bad pixels as its map) and the
+//! recordings. The CLI's `simulate` and `quickstart`, the sweeps, the tuning and the studies
+//! all run their loops through [`run_loop`].
+
+use anyhow::{Context, Result};
+use tetrad_denoise::{DenoiseConfig, Denoiser};
+use tetrad_sim::{FrameProcessor, NoProcessing, Recordings, RunOptions, RunResult, ScaoConfig};
+use tetrad_sim::{Observer, System};
+
+use crate::loop_run::{DenoiseProcessor, LoopModeProcessor};
+
+/// The frame processor of a loop: the noisy frames (None), or the denoiser with the loop's bad
+/// pixels (hot, dead) as its bad-pixel map — per frame, or its loop mode when the filter
+/// config has a loop key.
+pub fn loop_processor(
+    sys: &System,
+    denoise: Option<&DenoiseConfig>,
+) -> Result<Box<dyn FrameProcessor>> {
+    Ok(match denoise {
+        Some(d) => {
+            let mut den = Denoiser::new(d.clone())?;
+            let bad = sys.bad_pixel_map();
+            if bad.iter().any(|&b| b) {
+                den = den.with_bad_pixels(bad);
+            }
+            match d.loop_config() {
+                Some(_) => Box::new(LoopModeProcessor::new(
+                    tetrad_denoise::LoopDenoiser::from_denoiser(den)?,
+                )),
+                None => Box::new(DenoiseProcessor::from_denoiser(den)),
+            }
+        }
+        None => Box::new(NoProcessing),
+    })
+}
+
+/// What [`run_loop`] gives.
+pub struct LoopOutput {
+    /// The run's result.
+    pub result: RunResult,
+    /// The recordings `options` asked for.
+    pub recordings: Recordings,
+    /// Calibration time (s) and, of it, the interaction matrix (s).
+    pub calibration_s: (f64, f64),
+    /// The calibrated system (modal basis, interaction matrix, geometry).
+    pub system: System,
+}
+
+/// Calibrate the loop of `config`, build its frame processor from `denoise` and its
+/// controller from `control.controller`, and run it with the recordings of `options` and the
+/// caller's `observers` (a progress bar, a diagnostic). Errors name `label`.
+pub fn run_loop(
+    config: &ScaoConfig,
+    denoise: Option<&DenoiseConfig>,
+    options: &RunOptions,
+    label: &str,
+    observers: &mut [&mut dyn Observer],
+) -> Result<LoopOutput> {
+    let system = System::new(config.clone())
+        .with_context(|| format!("{label}: building and calibrating the loop"))?;
+    let mut processor = loop_processor(&system, denoise)
+        .with_context(|| format!("{label}: building the denoiser"))?;
+    let mut controller = system
+        .config
+        .control
+        .controller
+        .build(system.config.control.gain)
+        .with_context(|| format!("{label}: building the controller"))?;
+    let (result, recordings) = system
+        .run_recorded(processor.as_mut(), controller.as_mut(), options, observers)
+        .with_context(|| format!("{label}: loop"))?;
+    Ok(LoopOutput {
+        result,
+        recordings,
+        calibration_s: (system.calibration_s, system.interaction_matrix_s),
+        system,
+    })
+}
