@@ -83,7 +83,7 @@ fn modal_error_ratio_meets_the_paper_bounds() {
 /// The cross-pupil Hadamard representation (`pupils = "hadamard"`) on the OOPAO frames: at
 /// mag 14 it lowers the modal error ratio well below the paper's filter (0.26 against 0.49 at
 /// α = 1.75) while shrinking the signal more (modal gain 0.41 against 0.68); at mag 16 both sit
-/// at the floor set by the signal itself (≈ 0.07, see the README's learned-bases section).
+/// at the floor set by the signal itself (≈ 0.07, see results/summary.md).
 #[test]
 fn hadamard_pupils_lower_the_mag14_error_and_keep_mag16() {
     let r = reference();
