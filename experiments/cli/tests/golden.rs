@@ -15,6 +15,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use tetrad_lab::fnv1a;
+
 /// Keys and CSV columns that hold wall times, removed before digesting.
 const TIMING_KEYS: &[&str] = &[
     "ms_per_iteration_median",
@@ -44,16 +46,6 @@ fn tetrad(args: &[&str]) {
         "tetrad {args:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-}
-
-/// 64-bit FNV-1a.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
 }
 
 fn strip_timing(v: &mut serde_json::Value) {
@@ -144,6 +136,16 @@ impl Digests {
     }
 }
 
+/// The file names of a folder, sorted.
+fn sorted_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    names.sort();
+    names
+}
+
 const LOOP_STACK: &str = "data/loop-vlt/frames_mag15_loop200.npy";
 const FAST: &[&str] = &[
     "--temporal",
@@ -197,20 +199,7 @@ fn simulate_cases(d: &mut Digests) {
             "sim_tuned_paper.json",
             &["--denoise", "paper", "--tuned", tuned],
         ),
-        (
-            "sim_fast_loop.json",
-            &[
-                "--denoise",
-                "paper",
-                "--temporal",
-                "7",
-                "--loop-rotate",
-                "--loop-mode",
-                "6",
-                "--loop-sigma-refresh",
-                "20",
-            ],
-        ),
+        ("sim_fast_loop.json", &["--denoise", "paper"]),
         ("sim_close.json", &["--controller", "close"]),
         ("sim_omgi.json", &["--controller", "omgi"]),
         ("sim_recordings.json", &["--modes", "50"]),
@@ -221,6 +210,9 @@ fn simulate_cases(d: &mut Digests) {
         let kl = d.path("sim_kl.npy");
         let mut args: Vec<&str> = base.to_vec();
         args.extend_from_slice(extra);
+        if name == "sim_fast_loop.json" {
+            args.extend_from_slice(FAST);
+        }
         if name == "sim_recordings.json" {
             args.extend_from_slice(&["--psf", psf.as_str(), "--kl-coefficients", kl.as_str()]);
         }
@@ -281,12 +273,10 @@ fn sweep_case(d: &mut Digests) {
         "--jobs",
         "2",
     ]);
-    let mut names: Vec<String> = std::fs::read_dir(d.dir.path().join("sweep"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+    let names: Vec<String> = sorted_names(&d.dir.path().join("sweep"))
+        .into_iter()
         .filter(|n| n.starts_with("merged"))
         .collect();
-    names.sort();
     assert!(!names.is_empty(), "the sweep wrote no merged results");
     for n in names {
         d.add(&format!("sweep/{n}"));
@@ -304,12 +294,7 @@ fn sweep_case(d: &mut Digests) {
         scale: "quick",
     })
     .unwrap();
-    let mut names: Vec<String> = std::fs::read_dir(&report)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-        .collect();
-    names.sort();
-    for n in names {
+    for n in sorted_names(&report) {
         d.add(&format!("report/{n}"));
     }
 }
