@@ -6,7 +6,12 @@
 #   3. compiles capi/tests/c/test_denoise.c against the static library and runs it: the
 #      frames and their sigma bit for bit through the C API, plus error cases,
 #   4. compiles and runs the C programs of the documentation (the first ```c block of
-#      README.md and of docs/library.md, each a complete program) against the same library.
+#      README.md and of docs/library.md, each a complete program) against the same library,
+#   5. compiles capi/tests/c/golden.c and runs it: the digests (FNV-1a of the raw bytes) of the
+#      C API's outputs on shipped frames (default config on 1, 2 and pool threads, α 2.5, the
+#      map, gat and fit noise models, estimators, bases, the loop mode with and without the
+#      fast options, tetrad_reset, the strided and double variants) against
+#      capi/tests/c/golden.txt, recorded at commit a5ed3f8 (before the refactor).
 # Exits non-zero on any failure. Options by environment: CC (default cc, else gcc),
 # TETRAD_C_FRAMES (frames to check, default 5), CARGO_TARGET_DIR.
 set -euo pipefail
@@ -44,3 +49,8 @@ for doc in README.md docs/library.md; do
     echo "$doc: the C example"
     "$work/doc_$name"
 done
+"$cc" -std=c11 -O2 -Wall -Wextra -Werror -I capi/include capi/tests/c/golden.c \
+    "$target/release/libtetrad.a" -lm -lpthread -ldl -o "$work/golden"
+"$work/golden" "$input" data/loop-vlt/frames_mag15_loop200.npy capi/tests/c/golden.txt \
+    > "$work/golden.out"
+tail -n 1 "$work/golden.out"
