@@ -39,7 +39,9 @@ use crate::control::{LoopCase, loop_filter, run_case_full};
 use crate::loop_run::{RunFile, load_config};
 use crate::npy::{write_bytes_atomic, write_f32_atomic};
 use tetrad_lab::fnv1a;
-use tetrad_lab::runs::{error_path, finished, run_path};
+use tetrad_lab::grid::{self, check_finite, json_of, plain, set_dotted};
+use tetrad_lab::job::{Job, JobError, JobOptions, Outcome, csv_field};
+use tetrad_lab::runs::run_path;
 
 /// Errors of grids, sweeps and merges; every message names the key, file or point.
 #[derive(Debug, thiserror::Error)]
@@ -103,6 +105,8 @@ impl From<tetrad_lab::LabError> for SweepError {
             L::Io { path, source } => SweepError::Io { path, source },
             L::Invalid { path, message } => SweepError::Invalid { path, message },
             L::Shard { index, count } => SweepError::Shard { index, count },
+            L::Parse { file, message } => SweepError::Parse { file, message },
+            L::Key { file, key, message } => SweepError::Key { file, key, message },
         }
     }
 }
@@ -159,15 +163,6 @@ pub struct Variant {
     /// Dotted-key overrides.
     #[serde(default)]
     pub set: toml::Table,
-}
-
-/// An axis: a dotted key and its values.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct GridAxis {
-    /// Dotted key (`run.magnitude`, `denoise.alpha`).
-    pub key: String,
-    /// Values, in order.
-    pub values: Vec<toml::Value>,
 }
 
 /// A parsed grid (at one scale).
@@ -246,61 +241,12 @@ impl Grid {
     /// whose keys override the top level; `set` and `axes` merged key by key). `paper` with
     /// no `[scales.paper]` is the top level.
     pub fn from_toml_str(text: &str, source: &str, scale: &str) -> Result<Grid, SweepError> {
-        let perr = |message: String| SweepError::Parse {
-            file: source.to_string(),
-            message,
-        };
         let kerr = |key: &str, message: String| SweepError::Key {
             file: source.to_string(),
             key: key.to_string(),
             message,
         };
-        let mut top: toml::Table = toml::from_str(text).map_err(|e| perr(e.to_string()))?;
-        for k in top.keys() {
-            if !TOP_KEYS.contains(&k.as_str()) {
-                return Err(kerr(
-                    k,
-                    format!("unknown key (known: {})", TOP_KEYS.join(", ")),
-                ));
-            }
-        }
-        let scales = match top.remove("scales") {
-            Some(toml::Value::Table(t)) => t,
-            Some(_) => return Err(kerr("scales", "must be a table of tables".into())),
-            None => toml::Table::new(),
-        };
-        match scales.get(scale) {
-            Some(toml::Value::Table(over)) => {
-                for (k, v) in over {
-                    if !TOP_KEYS.contains(&k.as_str()) || k == "scales" || k == "name" {
-                        return Err(kerr(&format!("scales.{scale}.{k}"), "unknown key".into()));
-                    }
-                    match (k.as_str(), top.get_mut(k), v) {
-                        ("set" | "axes", Some(toml::Value::Table(base)), toml::Value::Table(o)) => {
-                            for (kk, vv) in o {
-                                base.insert(kk.clone(), vv.clone());
-                            }
-                        }
-                        _ => {
-                            top.insert(k.clone(), v.clone());
-                        }
-                    }
-                }
-            }
-            Some(_) => return Err(kerr(&format!("scales.{scale}"), "must be a table".into())),
-            None if scale == "paper" => {}
-            None => {
-                let known: Vec<_> = scales.keys().cloned().collect();
-                return Err(kerr(
-                    "scales",
-                    format!(
-                        "no scale '{scale}' (this grid has: paper{}{})",
-                        if known.is_empty() { "" } else { ", " },
-                        known.join(", ")
-                    ),
-                ));
-            }
-        }
+        let top = grid::parse_scaled(text, source, scale, &TOP_KEYS)?;
         let name = match top.get("name") {
             Some(toml::Value::String(s)) if !s.is_empty() => s.clone(),
             _ => return Err(kerr("name", "a non-empty string is required".into())),
@@ -315,32 +261,7 @@ impl Grid {
             None => "vlt-paper".into(),
             Some(_) => return Err(kerr("preset", "must be a string".into())),
         };
-        let seeds = match top.get("seeds") {
-            None => {
-                return Err(kerr(
-                    "seeds",
-                    "required (a list or { from, to, step })".into(),
-                ));
-            }
-            Some(v) => expand_values(v)
-                .map_err(|m| kerr("seeds", m))?
-                .iter()
-                .map(|s| match s {
-                    toml::Value::Integer(i) if *i >= 0 => Ok(*i as u64),
-                    other => Err(kerr(
-                        "seeds",
-                        format!("seeds must be integers ≥ 0, got {other}"),
-                    )),
-                })
-                .collect::<Result<Vec<_>, _>>()?,
-        };
-        if seeds.is_empty() {
-            return Err(kerr("seeds", "empty: give at least one seed".into()));
-        }
-        let dup = seeds.iter().collect::<BTreeSet<_>>().len() != seeds.len();
-        if dup {
-            return Err(kerr("seeds", "a seed is listed twice".into()));
-        }
+        let seeds = grid::seeds_of(&top, source)?;
         let record: Record = match top.get("record") {
             None => Record::default(),
             Some(v) => v
@@ -348,34 +269,8 @@ impl Grid {
                 .try_into()
                 .map_err(|e: toml::de::Error| kerr("record", e.message().to_string()))?,
         };
-        let set = match top.get("set") {
-            None => toml::Table::new(),
-            Some(toml::Value::Table(t)) => t.clone(),
-            Some(_) => return Err(kerr("set", "must be a table of dotted keys".into())),
-        };
-        for (k, v) in &set {
-            check_finite(v).map_err(|m| kerr(&format!("set.\"{k}\""), m))?;
-        }
-        let axes = match top.get("axes") {
-            None => Vec::new(),
-            Some(toml::Value::Table(t)) => t
-                .iter()
-                .map(|(k, v)| {
-                    let values = expand_values(v).map_err(|m| kerr(&format!("axes.\"{k}\""), m))?;
-                    if values.is_empty() {
-                        return Err(kerr(&format!("axes.\"{k}\""), "empty axis".into()));
-                    }
-                    for x in &values {
-                        check_finite(x).map_err(|m| kerr(&format!("axes.\"{k}\""), m))?;
-                    }
-                    Ok(GridAxis {
-                        key: k.clone(),
-                        values,
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?,
-            Some(_) => return Err(kerr("axes", "must be a table of dotted keys".into())),
-        };
+        let set = grid::set_of(&top, source)?;
+        let axes = grid::axes_of(&top, source)?;
         let variants = |key: &str, default: &str| -> Result<Vec<Variant>, SweepError> {
             let list = match top.get(key) {
                 None => vec![Variant {
@@ -450,9 +345,7 @@ impl Grid {
                 self.seeds.len(),
             ])
             .collect();
-        let n = factors
-            .iter()
-            .try_fold(1usize, |acc, &k| acc.checked_mul(k));
+        let n = grid::product(&factors);
         match n {
             Some(n) if n <= MAX_POINTS => Ok(n),
             _ => Err(SweepError::Key {
@@ -477,6 +370,25 @@ impl Grid {
     pub fn load(path: &Path, scale: &str) -> Result<Grid, SweepError> {
         let text = std::fs::read_to_string(path).map_err(io(path))?;
         Grid::from_toml_str(&text, &path.display().to_string(), scale)
+    }
+
+    /// The numeric values of the axis `key` (its full dotted key or its last segment), in
+    /// order; empty when the grid has no such axis.
+    pub fn axis_values(&self, key: &str) -> Vec<f64> {
+        self.axes
+            .iter()
+            .find(|a| a.key == key || short_key(&a.key) == key)
+            .map(|a| {
+                a.values
+                    .iter()
+                    .filter_map(|v| match v {
+                        toml::Value::Float(f) => Some(*f),
+                        toml::Value::Integer(i) => Some(*i as f64),
+                        _ => None,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// The grid's hash (of its resolved, scaled form).
@@ -535,19 +447,7 @@ impl Grid {
                     .map_err(|e: toml::de::Error| kerr(label, e.message().to_string()))?;
             }
         }
-        let mut combos: Vec<Vec<(usize, usize)>> = vec![Vec::new()];
-        for (ai, a) in self.axes.iter().enumerate() {
-            combos = combos
-                .into_iter()
-                .flat_map(|c| {
-                    (0..a.values.len()).map(move |vi| {
-                        let mut c = c.clone();
-                        c.push((ai, vi));
-                        c
-                    })
-                })
-                .collect();
-        }
+        let combos = grid::combinations(&self.axes);
         let mut points = Vec::new();
         for combo in &combos {
             for p in &self.processors {
@@ -649,116 +549,7 @@ impl Grid {
     }
 }
 
-/// The last segment of a dotted key.
-pub fn short_key(k: &str) -> &str {
-    k.rsplit('.').next().unwrap_or(k)
-}
-
-fn plain(v: &serde_json::Value) -> String {
-    match v {
-        serde_json::Value::String(s) => s.clone(),
-        other => other.to_string(),
-    }
-}
-
-fn json_of(v: &toml::Value) -> serde_json::Value {
-    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
-}
-
-fn check_finite(v: &toml::Value) -> Result<(), String> {
-    match v {
-        toml::Value::Float(f) if !f.is_finite() => Err(format!("non-finite value {f}")),
-        toml::Value::Array(a) => a.iter().try_for_each(check_finite),
-        toml::Value::Table(t) => t.values().try_for_each(check_finite),
-        _ => Ok(()),
-    }
-}
-
-/// A list, or a range `{ from, to, step }` (inclusive of `to` within 1e-9 of a step).
-fn expand_values(v: &toml::Value) -> Result<Vec<toml::Value>, String> {
-    match v {
-        toml::Value::Array(a) => Ok(a.clone()),
-        toml::Value::Table(t) => {
-            for k in t.keys() {
-                if !["from", "to", "step"].contains(&k.as_str()) {
-                    return Err(format!("unknown range key '{k}' (from, to, step)"));
-                }
-            }
-            let num = |k: &str| -> Result<(f64, bool), String> {
-                match t.get(k) {
-                    Some(toml::Value::Integer(i)) => Ok((*i as f64, true)),
-                    Some(toml::Value::Float(f)) => Ok((*f, false)),
-                    Some(_) => Err(format!("range '{k}' must be a number")),
-                    None => Err(format!("range needs '{k}'")),
-                }
-            };
-            let (from, fi) = num("from")?;
-            let (to, ti) = num("to")?;
-            let (step, si) = num("step")?;
-            if !(from.is_finite() && to.is_finite() && step.is_finite()) {
-                return Err("non-finite range".into());
-            }
-            if step <= 0.0 {
-                return Err(format!("range step must be > 0, got {step}"));
-            }
-            if to < from {
-                return Err(format!("empty range: to ({to}) < from ({from})"));
-            }
-            // counted in f64 first: a span of ±1e308 or a tiny step gives ∞ (or more values
-            // than usize holds), which must be "too long", not wrap around to an empty range
-            let steps = ((to - from) / step + 1e-9).floor();
-            if steps.is_nan() || steps >= 100_000.0 {
-                return Err(format!(
-                    "range of {} values is too long (at most 100000)",
-                    steps + 1.0
-                ));
-            }
-            let n = steps as usize + 1;
-            let ints = fi && ti && si;
-            Ok((0..n)
-                .map(|i| {
-                    let x = from + i as f64 * step;
-                    if ints {
-                        toml::Value::Integer(x.round() as i64)
-                    } else {
-                        toml::Value::Float((x * 1e9).round() / 1e9)
-                    }
-                })
-                .collect())
-        }
-        _ => Err("must be a list or a range { from, to, step }".into()),
-    }
-}
-
-/// Set `a.b.c` in a table. Numbers adapt to the type already there (an integer given for a
-/// float key becomes a float).
-fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> Result<(), String> {
-    let parts: Vec<&str> = key.split('.').collect();
-    if parts.iter().any(|p| p.is_empty()) {
-        return Err("empty key segment".into());
-    }
-    let mut cur = t;
-    for (i, p) in parts.iter().enumerate() {
-        if i + 1 == parts.len() {
-            let v = match (cur.get(*p), v) {
-                (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => {
-                    toml::Value::Float(i as f64)
-                }
-                (_, v) => v,
-            };
-            cur.insert((*p).to_string(), v);
-            return Ok(());
-        }
-        let next = cur
-            .entry((*p).to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        cur = match next {
-            toml::Value::Table(t) => t,
-            _ => return Err(format!("'{p}' is not a table")),
-        };
-    }
-    Ok(())
-}
+pub use tetrad_lab::grid::{GridAxis, short_key};
 
 /// The long-exposure PSF of a run, summarised.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -888,18 +679,8 @@ impl SweepOptions {
     }
 }
 
-/// What [`run_sweep`] did.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct SweepSummary {
-    /// Unique runs in this shard.
-    pub planned: usize,
-    /// Already finished at the start (not redone).
-    pub skipped: usize,
-    /// Run now.
-    pub ran: usize,
-    /// Failed now (an `.error.json` each).
-    pub failed: usize,
-}
+/// What [`run_sweep`] did (the lab's summary of a job list).
+pub type SweepSummary = tetrad_lab::job::JobSummary;
 
 /// The grid record `OUT/grid.json`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -994,62 +775,53 @@ pub fn run_sweep(
     }
     let points = grid.expand()?;
     claim_folder(grid, &points, opts)?;
-    let runs = opts.runs_dir();
-    std::fs::create_dir_all(&runs).map_err(io(&runs))?;
-    let mine = shard_runs(&points, opts.shard)?;
-    let todo: Vec<&Point> = mine
-        .iter()
-        .copied()
-        .filter(|p| !finished(&runs, &p.hash))
-        .collect();
-    let skipped = mine.len() - todo.len();
-    on_plan(mine.len(), todo.len());
-    let ran = tetrad_lab::runs::run_parallel(
-        &todo,
-        opts.jobs,
-        opts.inner_threads,
-        &|p: &Point| run_point(p, &runs),
-        &|e: &SweepError| matches!(e, SweepError::Io { .. }),
-        &|p: &Point| tick(&p.name, finished(&runs, &p.hash)),
-    )
-    .map_err(|e| match e {
-        tetrad_lab::runs::PoolOrFatal::Fatal(e) => e,
-        tetrad_lab::runs::PoolOrFatal::Pool(message) => SweepError::Invalid {
-            path: runs.clone(),
-            message: format!("thread pool: {message}"),
+    Ok(tetrad_lab::job::run_jobs(
+        &points,
+        &opts.runs_dir(),
+        &JobOptions {
+            jobs: opts.jobs,
+            inner_threads: opts.inner_threads,
+            shard: opts.shard,
         },
-    })?;
-    Ok(SweepSummary {
-        planned: mine.len(),
-        skipped,
-        ran: ran.ok,
-        failed: ran.failed,
-    })
+        on_plan,
+        &|p: &Point, ok| tick(&p.name, ok),
+    )?)
 }
 
-/// Run one point: its JSON (and PSF) written atomically, or its error file.
-fn run_point(p: &Point, runs: &Path) -> Result<(), SweepError> {
-    let spec = p.spec.as_ref().ok_or_else(|| SweepError::Invalid {
-        path: runs.to_path_buf(),
-        message: format!("point {} has no run spec", p.name),
-    })?;
-    match execute(spec) {
-        Ok((doc, psf)) => {
-            if let Some((side, img)) = psf {
-                let path = psf_path(runs, &p.hash);
-                write_f32_atomic(
-                    &path,
-                    &[side as u64, side as u64],
-                    img.iter().map(|&v| v as f32),
-                )
-                .map_err(|e| SweepError::Invalid {
+/// A point is a job of the lab: its run writes the JSON of [`execute`] and, when recorded,
+/// the PSF image ([`psf_path`]).
+impl Job for Point {
+    fn hash(&self) -> &str {
+        &self.hash
+    }
+
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn run(&self, runs: &Path) -> Result<serde_json::Value, JobError> {
+        let spec = self.spec.as_ref().ok_or_else(|| {
+            JobError::Lab(tetrad_lab::LabError::Invalid {
+                path: runs.to_path_buf(),
+                message: format!("point {} has no run spec", self.name),
+            })
+        })?;
+        let (doc, psf) = execute(spec).map_err(|e| JobError::Failed(format!("{e:#}")))?;
+        if let Some((side, img)) = psf {
+            let path = psf_path(runs, &self.hash);
+            write_f32_atomic(
+                &path,
+                &[side as u64, side as u64],
+                img.iter().map(|&v| v as f32),
+            )
+            .map_err(|e| {
+                JobError::Lab(tetrad_lab::LabError::Invalid {
                     path: path.clone(),
                     message: e.to_string(),
-                })?;
-            }
-            Ok(tetrad_lab::runs::finish_run(runs, &p.hash, doc)?)
+                })
+            })?;
         }
-        Err(e) => Err(tetrad_lab::runs::fail_run(runs, &p.hash, &p.name, format!("{e:#}")).into()),
+        Ok(doc)
     }
 }
 
@@ -1142,29 +914,18 @@ pub fn merge(dir: &Path, runs: Option<&Path>) -> Result<Merged, SweepError> {
         failed: Vec::new(),
         timings: Vec::new(),
     };
-    let mut cache: BTreeMap<String, Option<serde_json::Value>> = BTreeMap::new();
-    for p in &rec.points {
-        let doc = cache
-            .entry(p.hash.clone())
-            .or_insert_with(|| {
-                finished(&runs, &p.hash)
-                    .then(|| read_json::<serde_json::Value>(&run_path(&runs, &p.hash)).ok())
-                    .flatten()
-            })
-            .clone();
-        let Some(doc) = doc else {
-            let ep = error_path(&runs, &p.hash);
-            match read_json::<serde_json::Value>(&ep) {
-                Ok(e) => m.failed.push((
-                    p.name.clone(),
-                    e.get("error")
-                        .and_then(|x| x.as_str())
-                        .unwrap_or("?")
-                        .to_string(),
-                )),
-                Err(_) => m.missing.push(p.name.clone()),
+    let outcomes = tetrad_lab::job::gather(&rec.points, &runs);
+    for (p, outcome) in rec.points.iter().zip(outcomes) {
+        let doc = match outcome {
+            Outcome::Done(doc) => doc,
+            Outcome::Failed(e) => {
+                m.failed.push((p.name.clone(), e));
+                continue;
             }
-            continue;
+            Outcome::Missing => {
+                m.missing.push(p.name.clone());
+                continue;
+            }
         };
         let path = run_path(&runs, &p.hash);
         let f = |k: &str| -> Result<f64, SweepError> {
@@ -1206,14 +967,6 @@ pub fn merge(dir: &Path, runs: Option<&Path>) -> Result<Merged, SweepError> {
         });
     }
     Ok(m)
-}
-
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
 }
 
 /// The rows as CSV (deterministic numbers only).
@@ -1307,16 +1060,15 @@ pub fn write_merged(dir: &Path, m: &Merged) -> Result<(), SweepError> {
             t.calibration_s
         ));
     }
-    for (name, text) in [
-        ("merged.csv", merged_csv(m)),
-        ("merged.json", json),
-        ("summary.md", summary_md(m)),
-        ("timings.csv", timings),
-    ] {
-        let p = dir.join(name);
-        write_bytes_atomic(&p, text.as_bytes()).map_err(io(&p))?;
-    }
-    Ok(())
+    Ok(tetrad_lab::job::write_files(
+        dir,
+        &[
+            ("merged.csv", merged_csv(m)),
+            ("merged.json", json),
+            ("summary.md", summary_md(m)),
+            ("timings.csv", timings),
+        ],
+    )?)
 }
 
 #[cfg(test)]

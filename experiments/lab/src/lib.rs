@@ -6,6 +6,11 @@
 //! - [`fnv1a`] / [`hex_hash`]: the 64-bit FNV-1a content hash every run is named by;
 //! - [`cached`]: the content-addressed cache of one unit of work (`RUNS/<kind>-<hash>.json`),
 //!   written atomically and read back instead of recomputed;
+//! - [`grid`]: the generic part of a grid file (scales, axes of lists or ranges, dotted-key
+//!   overrides, seeds, the cartesian product);
+//! - [`job`]: the [`job::Job`] trait and [`job::run_jobs`], which runs a list of jobs into a run
+//!   folder (unique by hash, a shard of them, finished ones skipped, on parallel workers), and
+//!   [`job::gather`], which reads their outcomes back for a merge;
 //! - [`runs`]: the run folder of a sweep (`RUNS/<hash>.json`, `.error.json`), what counts as
 //!   finished, the shards of a run list, and the parallel runner (workers, each with its own
 //!   thread pool);
@@ -20,6 +25,8 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+pub mod grid;
+pub mod job;
 pub mod runs;
 pub mod slurm;
 
@@ -39,6 +46,24 @@ pub enum LabError {
     Invalid {
         /// The file.
         path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A grid file does not parse.
+    #[error("grid {file}: {message}")]
+    Parse {
+        /// Grid file (or source name).
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A key of a grid file is wrong.
+    #[error("grid {file}: key '{key}': {message}")]
+    Key {
+        /// Grid file.
+        file: String,
+        /// The key.
+        key: String,
         /// What is wrong.
         message: String,
     },
