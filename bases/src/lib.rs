@@ -118,6 +118,10 @@ pub enum BasisError {
     /// A basis does not fit the filter (block size, frame geometry, tile positions).
     #[error("basis mismatch: {0}")]
     Mismatch(String),
+    /// Training parameters or training data that cannot give a basis (a sparsity out of
+    /// range, too few tiles for a class).
+    #[error("{0}")]
+    Training(String),
     /// The transform does not offer this operation.
     #[error("basis {basis} does not support {what}")]
     Unsupported {

@@ -15,6 +15,8 @@ use tetrad_bases::learned::{LearnedBasis, TileClasses};
 use tetrad_sim::SlopeGeometry;
 use tetrad_sim::{NoProcessing, RunOptions, ScaoConfig, SimError, System};
 
+use crate::progress::Progress;
+
 /// Evaluation runs use seeds below this; training seeds start at or above it.
 pub const EVAL_SEED_LIMIT: u64 = 1000;
 
@@ -347,4 +349,131 @@ pub fn train_tile_basis_on_stack(
     }
     lb.metadata.keep = opts.keep;
     Ok(lb)
+}
+
+/// Where a basis's training frames come from: closed loops of a preset (noiseless frames at
+/// several magnitudes, seeds ≥ [`EVAL_SEED_LIMIT`]) or a file of noiseless frames; and the
+/// representation the tiles are cut from. What `tetrad train-pca` and `train-dict` take.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainingInput {
+    /// Loop preset the training frames are simulated with.
+    pub preset: String,
+    /// Guide-star magnitudes of the training loops.
+    pub mags: Vec<f64>,
+    /// Recorded frames per magnitude.
+    pub frames: usize,
+    /// Loop steps between recorded frames.
+    pub stride: usize,
+    /// Loop steps before the first recorded frame.
+    pub discard: usize,
+    /// Tile size N (the filter's block size), 1..=64.
+    pub block: usize,
+    /// First seed.
+    pub seed: u64,
+    /// Train on these frames instead (.npy or FITS, `[N, H, W]` or `[H, W]`, noiseless, e-).
+    pub frames_from: Option<std::path::PathBuf>,
+    /// Frame representation the tiles are cut from.
+    pub pupils: tetrad_denoise::PupilTransform,
+}
+
+impl TrainingInput {
+    /// The training frames (`[frames][rows·cols]`) in the representation of `pupils`, their
+    /// `(rows, cols)` and the metadata that describes them.
+    pub fn frames(
+        &self,
+        progress: &dyn Progress,
+    ) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
+        let (mut frames, dims, meta) = self.raw_frames(progress)?;
+        frames_to_pupils(&mut frames, dims, self.pupils)?;
+        Ok((frames, dims, meta))
+    }
+
+    /// [`TrainingInput::frames`] before the pupil transform.
+    pub fn raw_frames(
+        &self,
+        progress: &dyn Progress,
+    ) -> Result<(Vec<f32>, (usize, usize), serde_json::Value)> {
+        if self.block == 0 || self.block > 64 {
+            bail!("--block must be in 1..=64");
+        }
+        if let Some(p) = &self.frames_from {
+            let f = tetrad_io::read_frames(p)
+                .with_context(|| format!("training frames {}", p.display()))?;
+            let data = f.data;
+            let n = data.dim().0;
+            if n == 0 {
+                bail!("{}: no frame", p.display());
+            }
+            check_finite_frames(&data, p)?;
+            let meta = serde_json::json!({"frames_from": p.display().to_string(), "frames": n});
+            // pad as the filter does (mirror at the bottom and right, to a multiple of the
+            // block), so the basis is trained on the geometry the filter will plan for
+            let (out, dims) = pad_frames_to_block(data.view(), self.block);
+            return Ok((out, dims, meta));
+        }
+        if self.mags.is_empty() || self.frames == 0 {
+            bail!("--mags and --frames must not be empty / zero");
+        }
+        let base = crate::loop_run::load_config(&self.preset, None)?;
+        let t = TrainingFrames {
+            preset: self.preset.clone(),
+            mags: self.mags.clone(),
+            frames_per_mag: self.frames,
+            stride: self.stride,
+            discard: self.discard,
+            seed: self.seed,
+        };
+        let steps = (self.discard + self.frames * self.stride) as u64;
+        progress.stage("simulating training frames", steps * self.mags.len() as u64);
+        let (frames, dims) = training_frames(&base, &t, |i, s| {
+            progress.set_position(i as u64 * steps + s as u64 + 1)
+        })?;
+        progress.finish();
+        Ok((frames, dims, serde_json::to_value(&t)?))
+    }
+}
+
+/// Check every pixel of every frame of `path` before any work, so errors name the frame.
+pub fn check_finite_frames(frames: &Array3<f32>, path: &std::path::Path) -> Result<()> {
+    for (i, f) in frames.outer_iter().enumerate() {
+        if let Some(((r, c), v)) = f.indexed_iter().find(|(_, v)| !v.is_finite()) {
+            bail!(
+                "{}: frame {i}, pixel (row {r}, col {c}) is not finite ({v})",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Fit `trainer` on `frames` (tiles of size `block` cut at [`training_shifts`]), reporting
+/// progress in the caller's current stage (its length is set here); the training metadata records `meta`, the trainer and the
+/// shifts, and the basis's pupils `pupils`. Returns the basis and the fit time (s).
+pub fn fit_basis(
+    frames: &[f32],
+    dims: (usize, usize),
+    block: usize,
+    meta: &serde_json::Value,
+    trainer: &Trainer,
+    pupils: tetrad_denoise::PupilTransform,
+    progress: &dyn Progress,
+) -> Result<(LearnedBasis, f64)> {
+    let sh = training_shifts(block);
+    let training = serde_json::json!({"frames": meta, "trainer": trainer, "shifts": sh});
+    let t0 = std::time::Instant::now();
+    let mut lb = train_basis(frames, dims, block, &sh, trainer, training, |i, n| {
+        progress.set_length(n as u64);
+        progress.set_position(i as u64);
+    })?;
+    progress.finish();
+    if pupils != tetrad_denoise::PupilTransform::Frame {
+        lb.metadata.pupils = Some(pupils.name().into());
+    }
+    Ok((lb, t0.elapsed().as_secs_f64()))
+}
+
+/// Write a basis as `.npz`, atomically.
+pub fn save_basis(lb: &LearnedBasis, out: &std::path::Path) -> Result<()> {
+    crate::npy::write_bytes_atomic(out, &lb.to_npz())
+        .with_context(|| format!("writing {}", out.display()))
 }

@@ -20,8 +20,8 @@ use super::train::{TrainingTiles, fit_pca, ksvd, learn_unitary};
 use super::{BasisMetadata, FORMAT, LearnedBasis, LearnedKind, TileClasses, VERSION};
 use crate::BasisError;
 
-fn mismatch(reason: String) -> BasisError {
-    BasisError::Mismatch(reason)
+fn training(reason: String) -> BasisError {
+    BasisError::Training(reason)
 }
 
 /// Atoms `[atoms][N²]` and each atom's mean squared coefficient on the training tiles.
@@ -53,7 +53,7 @@ impl PcaParams {
     /// Check for tiles of `dim = N²` values.
     pub fn check(&self, dim: usize) -> Result<Pca, BasisError> {
         if dim == 0 {
-            return Err(mismatch("PCA needs tiles of at least one value".into()));
+            return Err(training("PCA needs tiles of at least one value".into()));
         }
         Ok(Pca { params: *self, dim })
     }
@@ -88,7 +88,7 @@ impl UnitaryParams {
     /// Check for tiles of `dim = N²` values.
     pub fn check(&self, dim: usize) -> Result<Unitary, BasisError> {
         if dim == 0 || self.sparsity == 0 || self.sparsity > dim {
-            return Err(mismatch(format!(
+            return Err(training(format!(
                 "unitary learning: sparsity must be in 1..={dim}, got {}",
                 self.sparsity
             )));
@@ -102,7 +102,7 @@ impl Unitary {
     /// PCA basis); the energy is the new atoms' mean squared coefficient on the tiles.
     pub fn fit(&self, tiles: &[f32], init: &[f32]) -> Result<TileAtoms, BasisError> {
         if init.len() != self.dim * self.dim {
-            return Err(mismatch(format!(
+            return Err(training(format!(
                 "unitary learning: the starting basis has {} values, expected {}",
                 init.len(),
                 self.dim * self.dim
@@ -144,7 +144,7 @@ impl KsvdParams {
     pub fn check(&self, block: usize) -> Result<Ksvd, BasisError> {
         let dim = block * block;
         if block == 0 || self.atoms < dim || self.sparsity == 0 {
-            return Err(mismatch(format!(
+            return Err(training(format!(
                 "K-SVD needs atoms ≥ N² = {dim} and sparsity ≥ 1 (atoms {}, sparsity {})",
                 self.atoms, self.sparsity
             )));
@@ -213,7 +213,7 @@ impl TrainerParams {
     /// Check for `block × block` tiles (`block` in 1..=64).
     pub fn check(&self, block: usize) -> Result<Trainer, BasisError> {
         if block == 0 || block > 64 {
-            return Err(mismatch(format!("block must be in 1..=64, got {block}")));
+            return Err(training(format!("block must be in 1..=64, got {block}")));
         }
         let dim = block * block;
         match self {
@@ -285,7 +285,7 @@ impl Trainer {
         mut progress: impl FnMut(usize, usize),
     ) -> Result<TrainedAtoms, BasisError> {
         if tiles.is_empty() {
-            return Err(mismatch("no training tile (all frames empty?)".into()));
+            return Err(training("no training tile (all frames empty?)".into()));
         }
         let block = self.block;
         let dim = block * block;
@@ -311,7 +311,7 @@ impl Trainer {
                 for (ci, &k) in class_keys.iter().enumerate() {
                     let t = tiles.class(k);
                     if t.len() / dim < 2 * dim {
-                        return Err(mismatch(format!(
+                        return Err(training(format!(
                             "class {k:?} has only {} training tiles for {dim} dimensions; use \
                              more frames or fewer classes",
                             t.len() / dim

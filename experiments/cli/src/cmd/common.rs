@@ -284,3 +284,51 @@ impl LoopOpts {
         Ok(())
     }
 }
+
+/// A study's progress as progress bars on stderr: one bar per stage, cleared when it ends; the
+/// study's notes are printed.
+#[derive(Default)]
+pub(crate) struct Bars {
+    bar: std::sync::Mutex<Option<ProgressBar>>,
+}
+
+impl Bars {
+    fn with(&self, f: impl FnOnce(&ProgressBar)) {
+        if let Some(pb) = self.bar.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+            f(pb);
+        }
+    }
+}
+
+impl tetrad_experiments::progress::Progress for Bars {
+    fn stage(&self, label: &str, len: u64) {
+        let mut bar = self.bar.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(old) = bar.take() {
+            old.finish_and_clear();
+        }
+        *bar = Some(progress_bar(len, label, ""));
+    }
+    fn set_length(&self, len: u64) {
+        self.with(|pb| pb.set_length(len));
+    }
+    fn set_position(&self, pos: u64) {
+        self.with(|pb| pb.set_position(pos));
+    }
+    fn message(&self, msg: &str) {
+        self.with(|pb| pb.set_message(msg.to_string()));
+    }
+    fn inc(&self) {
+        self.with(|pb| pb.inc(1));
+    }
+    fn finish(&self) {
+        if let Some(pb) = self.bar.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            pb.finish_and_clear();
+        }
+    }
+    fn note(&self, line: &str) {
+        match self.bar.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+            Some(pb) => pb.suspend(|| eprintln!("{line}")),
+            None => eprintln!("{line}"),
+        }
+    }
+}
