@@ -411,7 +411,7 @@ pub fn run_resumable(
         lim(CONFIGS[0], 0.3),
         lim(CONFIGS[1], 0.3),
     );
-    md.push_str("\n## Targets of issue 11\n\n");
+    md.push_str("\n## Targets of the control study\n\n");
     let diff = |x: Option<f64>, y: Option<f64>| match (x, y) {
         (Some(x), Some(y)) => format!("{:+.2} mag", x - y),
         _ => "not on the grid".into(),

@@ -292,6 +292,7 @@ fn sweep_case(d: &mut Digests) {
         out: &report,
         runs: &sweep_dir.join("runs"),
         scale: "quick",
+        measured: &Default::default(),
     })
     .unwrap();
     for n in sorted_names(&report) {

@@ -283,20 +283,7 @@ pub(crate) fn paired_ratio(a: &[&Row], b: &[&Row], f: fn(&Row) -> f64, floor: f6
 /// The numeric values of a grid axis (by full or short key), in grid order; empty when the
 /// grid has no such axis.
 pub(crate) fn axis(grid: &Grid, key: &str) -> Vec<f64> {
-    grid.axes
-        .iter()
-        .find(|a| a.key == key || short_key(&a.key) == key)
-        .map(|a| {
-            a.values
-                .iter()
-                .filter_map(|v| match v {
-                    toml::Value::Float(f) => Some(*f),
-                    toml::Value::Integer(i) => Some(*i as f64),
-                    _ => None,
-                })
-                .collect()
-        })
-        .unwrap_or_default()
+    grid.axis_values(key)
 }
 
 /// A fixed numeric override of the grid (`[set]`), by full key.
@@ -697,11 +684,22 @@ pub(crate) mod testing {
 
     /// Run `report` on `m` at the quick scale, into `dir` (also its run folder).
     pub fn run(report: Report, m: &Merged, dir: &Path) -> String {
+        run_measured(report, m, dir, &Default::default())
+    }
+
+    /// [`run`] with the experiment's measurements.
+    pub fn run_measured(
+        report: Report,
+        m: &Merged,
+        dir: &Path,
+        measured: &super::super::Measurements,
+    ) -> String {
         report(&ReportInput {
             merged: m,
             out: dir,
             runs: dir,
             scale: "quick",
+            measured,
         })
         .unwrap()
     }
@@ -716,6 +714,7 @@ pub(crate) mod testing {
             out: &eo,
             runs: &eo,
             scale: "paper",
+            measured: &Default::default(),
         })
         .unwrap()
     }

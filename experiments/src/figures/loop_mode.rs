@@ -17,105 +17,10 @@ use crate::plot::{Axes, RangePoint};
 pub(crate) const GRID: &str = include_str!("../../grids/loop-mode.toml");
 
 /// The processor every other one is paired against.
-const BASE: &str = "per-frame";
-
-/// Timed passes over the timing stack per processor and thread count.
-const TIMING_REPEATS: usize = 5;
-
-/// Median ms per frame of each processor's filter at 1 and 2 threads, on the shipped loop
-/// stack (None where the stack or a config is missing): a warm-up pass of every timer, then
-/// [`TIMING_REPEATS`] rounds in which every processor and thread count takes one pass in turn.
-fn timings(grid: &crate::sweep::Grid) -> Vec<(String, Option<(f64, f64)>)> {
-    use crate::loop_run::FilterTimer;
-    let points = grid.expand().unwrap_or_default();
-    // (the report's unit tests check the tables, not the clock)
-    let frames = if cfg!(test) {
-        None
-    } else {
-        tetrad_io::read_frames(&crate::loop_run::loop_stack_path()).ok()
-    };
-    let mut timers: Vec<(String, Option<[FilterTimer; 2]>)> =
-        grid.processors
-            .iter()
-            .map(|p| {
-                let cfg = points
-                    .iter()
-                    .find(|pt| pt.processor == p.name)
-                    .and_then(|pt| pt.spec.as_ref())
-                    .and_then(|s| s.denoise.clone());
-                let t = frames.as_ref().and(cfg).and_then(|c| {
-                    Some([FilterTimer::new(&c, 1).ok()?, FilterTimer::new(&c, 2).ok()?])
-                });
-                (p.name.clone(), t)
-            })
-            .collect();
-    if let Some(f) = &frames {
-        for round in 0..=TIMING_REPEATS {
-            for (_, t) in timers.iter_mut() {
-                if let Some(ts) = t {
-                    let ok = ts.iter_mut().all(|x| x.pass(&f.data, round > 0).is_ok());
-                    if !ok {
-                        *t = None;
-                    }
-                }
-            }
-        }
-    }
-    timers
-        .into_iter()
-        .map(|(p, t)| (p, t.map(|[a, b]| (a.median(), b.median()))))
-        .collect()
-}
+pub(crate) const BASE: &str = "per-frame";
 
 /// Frames recorded per magnitude for the frame metrics (after as many discarded steps).
-const SCORED_FRAMES: usize = 200;
-
-/// Frame metrics per magnitude and processor: modal gain of the denoised slopes, modal error
-/// ratio, and the noisy slopes' modal gain, over [`SCORED_FRAMES`] consecutive frames of the
-/// loop closed through the per-frame filter (first seed) filtered as a time series (empty in the report's unit tests).
-type FrameMetrics = Vec<(f64, String, Option<(f64, f64, f64)>)>;
-
-fn frame_metrics(grid: &crate::sweep::Grid, mags: &[f64]) -> FrameMetrics {
-    if cfg!(test) {
-        return Vec::new();
-    }
-    let points = grid.expand().unwrap_or_default();
-    let seed = grid.seeds.first().copied().unwrap_or(1);
-    let at = |p: &str, g: f64| {
-        points.iter().find(|pt| {
-            pt.processor == p
-                && pt.seed == seed
-                && pt.coords.iter().any(|(k, v)| {
-                    k == "run.magnitude" && v.as_f64().is_some_and(|x| super::common::same(x, g))
-                })
-        })
-    };
-    let mut out = Vec::new();
-    for &g in mags {
-        // the frames of the loop closed through the per-frame filter
-        let frames = at(BASE, g).and_then(|pt| pt.spec.as_ref()).and_then(|s| {
-            let mut c = s.config.clone();
-            c.run.discard = SCORED_FRAMES;
-            c.run.iterations = 2 * SCORED_FRAMES;
-            let sys = tetrad_sim::System::new(c.clone()).ok()?;
-            let mut proc = crate::run::loop_processor(&sys, s.denoise.as_ref()).ok()?;
-            crate::learned::record_frames_with(&c, 1, proc.as_mut(), |_| {}).ok()
-        });
-        for p in &grid.processors {
-            let cfg = at(&p.name, g)
-                .and_then(|pt| pt.spec.as_ref())
-                .and_then(|s| s.denoise.clone());
-            let r = match (&frames, cfg) {
-                (Some(lf), Some(c)) => crate::loop_run::score_series(lf, &c)
-                    .ok()
-                    .map(|t| (t.gain(), t.error_ratio(), t.gain_noisy())),
-                _ => None,
-            };
-            out.push((g, p.name.clone(), r));
-        }
-    }
-    out
-}
+pub(crate) const SCORED_FRAMES: usize = 200;
 
 /// Write `loop-mode.md`, `loop-mode.json` and the PNGs.
 pub(crate) fn report(input: &ReportInput) -> Result<String> {
@@ -141,14 +46,14 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
          - `temporal-L-rotate`: both.\n\n\
          ΔSR: paired against `per-frame` on the same seed (same atmosphere and noise draws), mean [min, max] \
          over seeds, in points. Timing: the median ms per frame of the filter alone on the shipped stack of 200 \
-         consecutive loop frames (mag 15), measured in this process when the report is written \
+         consecutive loop frames (mag 15), measured by the experiment after its loops, in the same process \
          (every processor and thread count taking one pass in turn, 5 rounds): indicative only, \
          as timings inside one long process vary by ±30 % on a shared 2-core machine; the \
          reference figures are `tetrad bench denoise` in a process of its own \
          (`results/loop-mode/bench.sh`). The loop mode runs on one thread: its 2-thread column is \
          the same code.\n",
     );
-    let times = timings(&grid);
+    let times = &input.measured.filter_ms;
     let time_of = |p: &str| times.iter().find(|t| t.0 == p).and_then(|t| t.1);
     let mut cells_json = Vec::new();
     for &g in &mags {
@@ -184,7 +89,7 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
             &rows,
         ));
     }
-    let fm = frame_metrics(&grid, &mags);
+    let fm = &input.measured.frame_metrics;
     if !fm.is_empty() {
         md.push_str(&format!(
             "\n## Frame metrics (diagnostic)\n\n{SCORED_FRAMES} consecutive frames of the loop closed through the per-frame filter at each \

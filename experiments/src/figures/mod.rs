@@ -4,7 +4,10 @@
 //! means adding a grid, a report module and one entry of [`EXPERIMENTS`].
 //!
 //! `tetrad experiment NAME [--scale quick|paper] --out DIR [--runs RUNS] [--jobs N]` runs the
-//! grid into `DIR` (resuming: finished runs are kept), merges it and writes the report.
+//! grid into `DIR` (resuming: finished runs are kept), merges it, takes the experiment's
+//! [`Measurements`] ([`crate::measure`]: what it measures beside the grid's loops) and writes
+//! the report. A report is a pure function of its [`ReportInput`]: it runs no loop and times
+//! nothing, so its unit tests see exactly what a user's run would write from the same input.
 
 use std::path::Path;
 
@@ -25,6 +28,25 @@ mod fig9_10;
 mod loop_mode;
 mod modes;
 
+/// Frame metrics of one processor at one magnitude: (magnitude, processor, (modal gain of the
+/// denoised slopes, modal error ratio, modal gain of the noisy slopes)).
+pub type FrameMetric = (f64, String, Option<(f64, f64, f64)>);
+
+/// What an experiment measures beside the loops of its grid (by [`crate::measure`]), for its
+/// report; empty for the experiments that measure nothing else.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Measurements {
+    /// `loop-mode`: per processor, the median ms per frame of its filter at 1 and 2 threads on
+    /// the shipped stack of loop frames (None where it could not be timed).
+    pub filter_ms: Vec<(String, Option<(f64, f64)>)>,
+    /// `loop-mode`: per magnitude and processor, the modal gain of the denoised slopes, the
+    /// modal error ratio and the noisy slopes' modal gain on frames of the loop closed through
+    /// the per-frame filter (None where they could not be scored).
+    pub frame_metrics: Vec<FrameMetric>,
+    /// `modes`: the paper's Table 2 (modes controlled at 1 kHz) at each magnitude.
+    pub table2_modes: Vec<(f64, usize)>,
+}
+
 /// What a report gets.
 pub struct ReportInput<'a> {
     /// The merged results of the experiment's grid.
@@ -35,6 +57,8 @@ pub struct ReportInput<'a> {
     pub runs: &'a Path,
     /// `quick` or `paper`.
     pub scale: &'a str,
+    /// What the experiment measured beside its grid.
+    pub measured: &'a Measurements,
 }
 
 /// One experiment: a grid and its report.
@@ -107,7 +131,7 @@ pub const EXPERIMENTS: &[Experiment] = &[
     },
     Experiment {
         name: "loop-mode",
-        about: "Issue 14: per-frame filter vs its loop modes (reused matches, one translation per frame, running σ̂) and spatio-temporal groups: paired SR, modal gain, ms per frame",
+        about: "The per-frame filter vs its loop modes (reused matches, one translation per frame, running σ̂) and spatio-temporal groups: paired SR, modal gain, ms per frame",
         grid: loop_mode::GRID,
         report: loop_mode::report,
     },

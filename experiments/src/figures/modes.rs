@@ -2,7 +2,6 @@
 
 use anyhow::Result;
 use serde_json::json;
-use tetrad_sim::paper_modes;
 
 use super::ReportInput;
 use super::common::{
@@ -32,6 +31,14 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
          at magnitude 14.5, from 125 (noisy) to around 150 (denoised). (Its Table 2 lists 100 modes at 14.5, 1 kHz.) \
          §4.6: 30 modes are stable at magnitude 16 with the denoiser under JQ1, against 20 in Table 2.\n",
     );
+    let table2 = |g: f64| {
+        input
+            .measured
+            .table2_modes
+            .iter()
+            .find(|(x, _)| same(*x, g))
+            .map(|&(_, k)| k)
+    };
     let mut cells_json = Vec::new();
     let mut summary = Vec::new();
     let mut best_json = Vec::new();
@@ -107,7 +114,7 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
         };
         summary.push(vec![
             num(g),
-            paper_modes(g, 1000.0).to_string(),
+            table2(g).map_or("–".into(), |k| k.to_string()),
             n_at,
             n_sr,
             d_at,
@@ -121,7 +128,9 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
                 String::new()
             },
         ]);
-        best_json.push(json!({ "magnitude": g, "table2_modes": paper_modes(g, 1000.0), "noisy": bn, "denoised": bd }));
+        best_json.push(
+            json!({ "magnitude": g, "table2_modes": table2(g), "noisy": bn, "denoised": bd }),
+        );
         let series: Vec<(String, Vec<RangePoint>)> = ["noisy", "denoised"]
             .iter()
             .map(|p| {
@@ -207,7 +216,8 @@ pub(crate) fn report(input: &ReportInput) -> Result<String> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::common::testing::{merged, out_dir, row, run, run_empty};
+    use super::super::Measurements;
+    use super::super::common::testing::{merged, out_dir, row, run_empty, run_measured};
     use super::*;
 
     #[test]
@@ -229,8 +239,16 @@ mod tests {
         }
         rows.pop();
         let m = merged("modes", &["run.magnitude", "control.modes"], rows, true);
-        let md = run(report, &m, &dir);
+        // the report shows the Table 2 it is given (none: "–")
+        let table2 = Measurements {
+            table2_modes: vec![(14.5, 100), (16.0, 20)],
+            ..Measurements::default()
+        };
+        let md = run_measured(report, &m, &dir, &table2);
         assert!(md.contains("| 14.5 | 100 | 100 [100, 100]"), "{md}");
+        assert!(md.contains("| 16 | 20 |"), "{md}");
+        let without = run_measured(report, &m, &dir, &Measurements::default());
+        assert!(without.contains("| 14.5 | – | 100 [100, 100]"), "{without}");
         assert!(md.contains("| 150 [150, 150]"), "{md}");
         run_empty(report, "modes", &dir);
     }

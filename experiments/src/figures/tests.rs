@@ -29,7 +29,7 @@ fn coord(p: &Point, key: &str) -> Option<f64> {
         .and_then(|(_, v)| v.as_f64())
 }
 
-/// Single-core seconds of one run: the per-step cost of issue 12 (1200 vlt-paper steps ≈ 8.4 s
+/// Single-core seconds of one run: the measured per-step cost (1200 vlt-paper steps ≈ 8.4 s
 /// noisy, 10.6 s denoised at magnitude 14.5) and a calibration that grows with the modes
 /// (≈ 2 s at 100 modes, ≈ 5 s at 340 measured here), plus the recordings (the projection on
 /// 356 modes costs ≈ 35 % per step).
@@ -266,6 +266,7 @@ fn tiny_real_sweeps_end_to_end() {
             out: &out,
             runs: &runs,
             scale: "quick",
+            measured: &crate::measure::for_experiment(e.name, &g).unwrap(),
         })
         .unwrap();
         println!(

@@ -71,11 +71,13 @@ pub fn run(args: &[String]) -> Result<()> {
     let summary = run_grid(&grid, &a.out, a.runs.as_deref(), a.jobs, None)?;
     let merged = merge_dir(&a.out, a.runs.as_deref())?;
     let runs = a.runs.clone().unwrap_or_else(|| a.out.join("runs"));
+    let measured = tetrad_experiments::measure::for_experiment(name, &grid)?;
     let md = (exp.report)(&ReportInput {
         merged: &merged,
         out: &a.out,
         runs: &runs,
         scale: &a.scale,
+        measured: &measured,
     })?;
     println!("{md}");
     eprintln!(
