@@ -93,6 +93,25 @@ pub struct Denoiser {
     scratches: Mutex<Vec<Scratch>>,
 }
 
+/// The buffers of the filter on the calling thread, owned by the caller
+/// ([`Denoiser::denoise_into_workspace`]), as faer's explicit scratch: every buffer one call
+/// needs (the padded frame, block norms, matches, transform volumes, the aggregation's images)
+/// and the σ̂ estimator's scratch. It serves any denoiser and any frame size: buffers grow on
+/// the first frame of a size (what the call needs is planned from the frame and the request)
+/// and are reused after; their contents are overwritten before use, so a workspace carries
+/// nothing from one frame to the next and results never depend on which one a call gets.
+#[derive(Debug, Default)]
+pub struct Workspace {
+    scratch: Scratch,
+}
+
+impl Workspace {
+    /// An empty workspace (its buffers grow on the first call).
+    pub fn new() -> Self {
+        Workspace::default()
+    }
+}
+
 /// What the loop mode asks of one frame beyond the per-frame filter (all translations, fresh
 /// matches, spatial groups, σ̂ estimated: [`SeriesFrame::per_frame`]).
 #[derive(Debug)]
@@ -413,6 +432,29 @@ impl Denoiser {
     pub fn denoise_into(
         &self,
         frame: ArrayView2<'_, f32>,
+        out: ArrayViewMut2<'_, f32>,
+    ) -> Result<f32, DenoiseError> {
+        self.with_scratch(|scratch| self.denoise_into_scratch(frame, scratch, out))
+    }
+
+    /// [`Denoiser::denoise_into`] with the caller's buffers: the explicit form, of which
+    /// `denoise_into` is the thin wrapper that takes a [`Workspace`] from the denoiser's own
+    /// pool. Same bits, same allocation behaviour; the workspace stays with the caller (one per
+    /// thread), so a real-time loop can own, pin and pre-warm it.
+    pub fn denoise_into_workspace(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        workspace: &mut Workspace,
+        out: ArrayViewMut2<'_, f32>,
+    ) -> Result<f32, DenoiseError> {
+        self.denoise_into_scratch(frame, &mut workspace.scratch, out)
+    }
+
+    /// The body of [`Denoiser::denoise_into`] on the buffers of `scratch`.
+    fn denoise_into_scratch(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        scratch: &mut Scratch,
         mut out: ArrayViewMut2<'_, f32>,
     ) -> Result<f32, DenoiseError> {
         let (h0, w0) = check_frame(frame, self.config.block)?;
@@ -431,11 +473,9 @@ impl Denoiser {
             return Ok(d.sigma);
         }
         let alpha = self.frame_alpha(frame)?;
-        self.with_scratch(|scratch| {
-            let series = SeriesFrame::per_frame();
-            let (sigma, _) = self.denoise_into_with(frame, alpha, series, scratch, out)?;
-            Ok(sigma)
-        })
+        let series = SeriesFrame::per_frame();
+        let (sigma, _) = self.denoise_into_with(frame, alpha, series, scratch, out)?;
+        Ok(sigma)
     }
 
     /// [`Denoiser::denoise_into`] for the `global` and `gat` models, no bad pixels, the frame

@@ -2,7 +2,7 @@
 //! `Denoiser::denoise` for every configuration, frame size and memory layout.
 
 use ndarray::{Array2, ShapeBuilder};
-use tetrad_denoise::{DenoiseError, Denoiser};
+use tetrad_denoise::{DenoiseError, Denoiser, Workspace};
 
 mod common;
 use common::{denoiser, pupil_frame};
@@ -18,12 +18,18 @@ fn check(toml: &str, d: &Denoiser, f: &Array2<f32>) {
     let reference = denoiser(toml).denoise(f.view()).unwrap();
     let mut out = Array2::from_elem(f.dim(), f32::NAN);
     let sigma = d.denoise_into(f.view(), out.view_mut()).unwrap();
-    assert_eq!(sigma.to_bits(), reference.sigma.to_bits(), "σ̂ of {toml:?}");
-    let same = out
+    assert_same_bits(toml, (sigma, &out), &reference);
+}
+
+/// σ̂ and every pixel of `got` are those of `reference`, bit for bit.
+fn assert_same_bits(toml: &str, got: (f32, &Array2<f32>), reference: &tetrad_denoise::Denoised) {
+    assert_eq!(got.0.to_bits(), reference.sigma.to_bits(), "σ̂ of {toml:?}");
+    let same = got
+        .1
         .iter()
         .zip(&reference.frame)
         .all(|(a, b)| a.to_bits() == b.to_bits());
-    assert!(same, "config {toml:?}, frame {:?}", f.dim());
+    assert!(same, "config {toml:?}, frame {:?}", got.1.dim());
 }
 
 const CONFIGS: &[&str] = &[
@@ -65,6 +71,29 @@ fn denoise_into_equals_denoise_for_every_config_and_size() {
                 continue;
             }
             check(toml, &d, &frame(h, w, 30.0, i as u64 + 1));
+        }
+    }
+}
+
+#[test]
+fn a_callers_workspace_serves_every_config_and_size_with_the_same_bits() {
+    // one workspace, owned by the test, goes from denoiser to denoiser and size to size
+    let mut ws = Workspace::new();
+    let sizes = [(48, 48), (45, 53), (20, 36)];
+    for toml in CONFIGS {
+        let d = denoiser(toml);
+        for (i, &(h, w)) in sizes.iter().enumerate() {
+            let block = d.config().block;
+            if h < block || w < block || (toml.contains("hadamard") && (h % 2 + w % 2) > 0) {
+                continue;
+            }
+            let f = frame(h, w, 30.0, i as u64 + 11);
+            let reference = d.denoise(f.view()).unwrap();
+            let mut out = Array2::from_elem(f.dim(), f32::NAN);
+            let sigma = d
+                .denoise_into_workspace(f.view(), &mut ws, out.view_mut())
+                .unwrap();
+            assert_same_bits(toml, (sigma, &out), &reference);
         }
     }
 }
