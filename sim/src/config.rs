@@ -61,6 +61,31 @@ pub struct ControlConfig {
     /// loop as diverged and ends the run (see [`crate::RunResult::diverged`]).
     #[serde(default = "default_divergence_nm")]
     pub divergence_nm: f64,
+    /// How the modal measurement is made from the (processed) frame: `slopes` (the slopes and
+    /// the least-squares reconstructor; the default) or `pixel-wls` (the pixel-domain weighted
+    /// least squares about the flat-wavefront operating point, the flux a nuisance:
+    /// [`crate::bounds::PixelWls`]). Left out of the config's text at its default, so configs
+    /// and run names from before the key are unchanged.
+    #[serde(default, skip_serializing_if = "Measurement::is_slopes")]
+    pub measurement: Measurement,
+}
+
+/// How the loop measures the modes ([`ControlConfig::measurement`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Measurement {
+    /// Slopes (quad-cell, the loop's normalisation) and the least-squares reconstructor.
+    #[default]
+    Slopes,
+    /// The pixel-domain weighted least squares about the flat-wavefront operating point.
+    PixelWls,
+}
+
+impl Measurement {
+    /// The default.
+    pub fn is_slopes(&self) -> bool {
+        *self == Measurement::Slopes
+    }
 }
 
 fn default_divergence_nm() -> f64 {

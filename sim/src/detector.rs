@@ -109,6 +109,32 @@ pub fn defect_map(cfg: &DetectorConfig, d: usize, seed: u64) -> Vec<Defect> {
 }
 
 /// Read one pixel of expected signal `e` (e-) with defect `defect`.
+/// The variance (e-², in the frame's photo-electron units) of a working pixel of expected
+/// signal `signal` e- per frame, as the loop's detector draws it (module docs): the shot noise
+/// of the signal, dark and background (Poisson; through an EM register `Gamma(n, G)/G`, so
+/// with photon noise the excess factor F² = 2), the read noise at the amplifier divided by G
+/// (the variance of the rounded normal when `round_read_noise`) and the ADC step's Δ²/12
+/// divided by G². The Fisher information of a frame ([`crate::bounds`]) weighs each pixel by it.
+pub fn pixel_variance(cfg: &DetectorConfig, signal: f64) -> f64 {
+    let mean = signal.max(0.0) + cfg.dark_current + cfg.background;
+    let em = cfg.em_gain > 1.0;
+    let shot = match (cfg.photon_noise, em) {
+        (true, true) => 2.0 * mean,
+        (true, false) | (false, true) => mean,
+        (false, false) => 0.0,
+    };
+    let ron2 = if cfg.ron <= 0.0 {
+        0.0
+    } else if cfg.round_read_noise {
+        tetrad_noise::map::rounded_normal_variance(cfg.ron)
+    } else {
+        cfg.ron * cfg.ron
+    };
+    let quantisation = cfg.adc_step * cfg.adc_step / 12.0;
+    let g2 = cfg.em_gain * cfg.em_gain;
+    shot + (ron2 + quantisation) / g2
+}
+
 pub(crate) fn read_pixel(
     cfg: &DetectorConfig,
     e: f64,
@@ -319,5 +345,54 @@ mod tests {
         assert_eq!(e.0, "detector.dark_current");
         assert!(validate(&cfg, 4).is_err());
         assert!(validate(&base(), 100).is_ok());
+    }
+
+    #[test]
+    fn pixel_variance_is_the_drawn_variance() {
+        // the analytic variance against 200 000 draws of read_pixel, for the plain detector,
+        // unrounded read noise, an EMCCD, dark + background and an ADC
+        let cases: [(DetectorConfig, f64); 5] = [
+            (base(), 7.3),
+            (
+                DetectorConfig {
+                    round_read_noise: false,
+                    ron: 2.5,
+                    ..base()
+                },
+                3.1,
+            ),
+            (
+                DetectorConfig {
+                    em_gain: 100.0,
+                    ron: 10.0,
+                    ..base()
+                },
+                4.0,
+            ),
+            (
+                DetectorConfig {
+                    dark_current: 1.5,
+                    background: 2.0,
+                    ..base()
+                },
+                0.8,
+            ),
+            (
+                DetectorConfig {
+                    adc_step: 2.0,
+                    round_read_noise: false,
+                    ..base()
+                },
+                12.0,
+            ),
+        ];
+        for (cfg, e) in cases {
+            let (_, var) = moments(&cfg, e, 200_000);
+            let want = pixel_variance(&cfg, e);
+            assert!(
+                (var / want - 1.0).abs() < 0.02,
+                "{cfg:?} at {e} e-: drawn {var}, model {want}"
+            );
+        }
     }
 }

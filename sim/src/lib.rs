@@ -17,6 +17,9 @@
 //! - [`processor`]: the [`FrameProcessor`] hook (what a denoiser implements);
 //! - [`control`]: the [`control::Controller`] plug point (integrator, per-mode gains, CLOSE) and
 //!   OMGI (optimal modal gains from training telemetry);
+//! - [`bounds`]: the estimation limits of a frame at an operating point (Fisher information,
+//!   Cramér–Rao and Bayesian bounds, the pixel-domain weighted least squares that reaches the
+//!   bound);
 //! - [`closed_loop`]: the loop state, its one step (the stages in order), the [`Observer`]s
 //!   that watch it (telemetry, PSF, frames, KL coefficients, progress; the science metrics are
 //!   the built-in one) and the run results.
@@ -35,6 +38,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod bounds;
 pub mod calibration;
 pub mod closed_loop;
 pub mod config;
@@ -50,8 +54,8 @@ mod system;
 
 pub use closed_loop::{Observer, RecordedFrames, Recordings, RunOptions, RunResult, StepView};
 pub use config::{
-    CheckedConfig, ControlConfig, ControllerConfig, ModalBasisConfig, Normalisation, RunConfig,
-    ScaoConfig, ScienceConfig,
+    CheckedConfig, ControlConfig, ControllerConfig, Measurement, ModalBasisConfig, Normalisation,
+    RunConfig, ScaoConfig, ScienceConfig,
 };
 pub use detector::DetectorConfig;
 pub use error::SimError;

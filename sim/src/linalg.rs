@@ -26,8 +26,8 @@ pub struct LeastSquares {
     cols: usize,
     /// Aᵀ, `cols × rows` row-major.
     at: Vec<f64>,
-    /// Lower Cholesky factor of AᵀA, row-major.
-    chol: Vec<f64>,
+    /// Cholesky factor of AᵀA.
+    chol: Cholesky,
 }
 
 impl LeastSquares {
@@ -54,10 +54,61 @@ impl LeastSquares {
                 g[i * n + j] = ri.iter().zip(rj).map(|(x, y)| x * y).sum();
             }
         }
+        let chol = Cholesky::new(&g, n)?;
+        Ok(LeastSquares {
+            rows,
+            cols,
+            at,
+            chol,
+        })
+    }
+
+    /// Unknowns.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// `x = pinv(A) b` (`b` has `rows` values).
+    pub fn solve(&self, b: &[f64]) -> Vec<f64> {
+        let m = self.rows;
+        let mut y: Vec<f64> = (0..self.cols)
+            .map(|i| {
+                self.at[i * m..(i + 1) * m]
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| x * y)
+                    .sum()
+            })
+            .collect();
+        self.chol.solve_in_place(&mut y);
+        y
+    }
+}
+
+/// The Cholesky factor `L Lᵀ = A` of a symmetric positive-definite `n × n` matrix (only its
+/// lower triangle is read), for solves and the inverse of Fisher informations and normal
+/// equations.
+#[derive(Clone, Debug)]
+pub struct Cholesky {
+    n: usize,
+    /// Lower factor, row-major.
+    l: Vec<f64>,
+}
+
+impl Cholesky {
+    /// Factor `a` (`n × n`, row-major; the lower triangle is used).
+    pub fn new(a: &[f64], n: usize) -> Result<Self, LinalgError> {
+        if a.len() != n * n || n == 0 {
+            return Err(LinalgError::Shape {
+                len: a.len(),
+                rows: n,
+                cols: n,
+            });
+        }
         let mut l = vec![0.0; n * n];
         for i in 0..n {
             for j in 0..=i {
-                let mut s = g[i * n + j];
+                let mut s = a[i * n + j];
                 for k in 0..j {
                     s -= l[i * n + k] * l[j * n + k];
                 }
@@ -71,47 +122,55 @@ impl LeastSquares {
                 }
             }
         }
-        Ok(LeastSquares {
-            rows,
-            cols,
-            at,
-            chol: l,
-        })
+        Ok(Cholesky { n, l })
     }
 
-    /// Unknowns.
-    pub fn cols(&self) -> usize {
-        self.cols
+    /// Order of the matrix.
+    pub fn n(&self) -> usize {
+        self.n
     }
 
-    /// `x = pinv(A) b` (`b` has `rows` values).
+    /// Overwrite `b` (`n` values) with `A⁻¹ b`.
     #[allow(clippy::needless_range_loop)] // triangular solves read clearer with indices
-    pub fn solve(&self, b: &[f64]) -> Vec<f64> {
-        let (n, m) = (self.cols, self.rows);
-        let mut y: Vec<f64> = (0..n)
-            .map(|i| {
-                self.at[i * m..(i + 1) * m]
-                    .iter()
-                    .zip(b)
-                    .map(|(x, y)| x * y)
-                    .sum()
-            })
-            .collect();
+    pub fn solve_in_place(&self, y: &mut [f64]) {
+        let n = self.n;
         for i in 0..n {
             let mut v = y[i];
             for k in 0..i {
-                v -= self.chol[i * n + k] * y[k];
+                v -= self.l[i * n + k] * y[k];
             }
-            y[i] = v / self.chol[i * n + i];
+            y[i] = v / self.l[i * n + i];
         }
         for i in (0..n).rev() {
             let mut v = y[i];
             for k in i + 1..n {
-                v -= self.chol[k * n + i] * y[k];
+                v -= self.l[k * n + i] * y[k];
             }
-            y[i] = v / self.chol[i * n + i];
+            y[i] = v / self.l[i * n + i];
         }
-        y
+    }
+
+    /// `A⁻¹`, `n × n` row-major.
+    pub fn inverse(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut inv = vec![0.0; n * n];
+        let mut e = vec![0.0; n];
+        for j in 0..n {
+            e.iter_mut().for_each(|x| *x = 0.0);
+            e[j] = 1.0;
+            self.solve_in_place(&mut e);
+            for i in 0..n {
+                inv[i * n + j] = e[i];
+            }
+        }
+        inv
+    }
+
+    /// The diagonal of `A⁻¹`.
+    pub fn inverse_diagonal(&self) -> Vec<f64> {
+        let n = self.n;
+        let inv = self.inverse();
+        (0..n).map(|i| inv[i * n + i]).collect()
     }
 }
 
@@ -131,5 +190,22 @@ mod tests {
         assert!((got[0] - x[0]).abs() < 1e-12 && (got[1] - x[1]).abs() < 1e-12);
         assert!(LeastSquares::new(&[1.0, 2.0, 2.0, 4.0], 2, 2).is_err());
         assert!(LeastSquares::new(&[1.0; 3], 2, 2).is_err());
+    }
+
+    #[test]
+    fn cholesky_inverse_of_a_known_matrix() {
+        // [[4, 2], [2, 3]]⁻¹ = [[3, −2], [−2, 4]] / 8
+        let c = Cholesky::new(&[4.0, 2.0, 2.0, 3.0], 2).unwrap();
+        let inv = c.inverse();
+        let want = [3.0 / 8.0, -0.25, -0.25, 0.5];
+        assert!(
+            inv.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-14),
+            "{inv:?}"
+        );
+        assert_eq!(c.inverse_diagonal().len(), 2);
+        let mut b = vec![1.0, 1.0];
+        c.solve_in_place(&mut b);
+        assert!((b[0] - 0.125).abs() < 1e-14 && (b[1] - 0.25).abs() < 1e-14);
+        assert!(Cholesky::new(&[1.0, 2.0, 2.0, 1.0], 2).is_err());
     }
 }

@@ -213,9 +213,11 @@ pub enum Normalisation {
     Calibrated,
 }
 
-/// The slope divisor of the loop's [`Normalisation`].
+/// The slope divisor of the loop's [`Normalisation`], frame after frame (the running mean
+/// keeps its state): what the loop divides the slopes by, for measuring a series of frames the
+/// way the loop does ([`crate::System::slope_norm`]).
 #[derive(Clone, Debug)]
-pub(crate) struct SlopeNorm {
+pub struct SlopeNorm {
     kind: Normalisation,
     calibrated: f64,
     count: usize,
@@ -225,7 +227,8 @@ pub(crate) struct SlopeNorm {
 impl SlopeNorm {
     const WARMUP: usize = 100;
 
-    pub(crate) fn new(kind: Normalisation, calibrated: f64) -> Self {
+    /// A new series under `kind`; `calibrated` is the divisor of [`Normalisation::Calibrated`].
+    pub fn new(kind: Normalisation, calibrated: f64) -> Self {
         SlopeNorm {
             kind,
             calibrated,
@@ -235,7 +238,7 @@ impl SlopeNorm {
     }
 
     /// The divisor for this frame (None: the frame's own, the default path).
-    pub(crate) fn update(
+    pub fn update(
         &mut self,
         geometry: &SlopeGeometry,
         frame: ndarray::ArrayView2<'_, f32>,

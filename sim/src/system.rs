@@ -37,6 +37,9 @@ pub struct System {
     /// Mean valid-pixel intensity of the flat-wavefront calibration frame per photon (the
     /// `calibrated` slope normalisation).
     pub flat_norm_per_photon: f64,
+    /// The pixel-domain WLS measurement of `control.measurement = "pixel-wls"` (about the
+    /// flat wavefront, at the run's photons per frame); None for the slopes.
+    pub pixel_wls: Option<crate::bounds::PixelWls>,
 }
 
 impl System {
@@ -64,7 +67,7 @@ impl System {
         let reconstructor =
             calibration::reconstructor(&interaction, geometry.reference.len(), n_modes)?;
         let ModalBasis { m2c, n_available } = basis;
-        Ok(System {
+        let mut system = System {
             config: config.into_inner(),
             pyramid,
             dm,
@@ -77,7 +80,19 @@ impl System {
             calibration_s: t0.elapsed().as_secs_f64(),
             interaction_matrix_s,
             flat_norm_per_photon,
-        })
+            pixel_wls: None,
+        };
+        if system.config.control.measurement == crate::config::Measurement::PixelWls {
+            let res = system.config.telescope.resolution;
+            let op = system.operating_point(
+                &vec![0.0; res * res],
+                system.photons_per_frame(),
+                system.n_modes,
+            )?;
+            system.pixel_wls = Some(crate::bounds::PixelWls::new(&op)?);
+            system.calibration_s = t0.elapsed().as_secs_f64();
+        }
+        Ok(system)
     }
 
     /// The detector's bad pixels (hot or dead) of a run with this system's seeds, `[d, d]`
@@ -100,6 +115,29 @@ impl System {
     /// The slope divisor (mean valid intensity) of a flat wavefront at `photons` per frame.
     pub fn calibrated_norm(&self, photons: f64) -> f64 {
         self.flat_norm_per_photon * photons
+    }
+
+    /// The slope normalisation of a run at `photons` per frame, as the loop starts it
+    /// (`control.normalisation`).
+    pub fn slope_norm(&self, photons: f64) -> crate::slopes::SlopeNorm {
+        crate::slopes::SlopeNorm::new(
+            self.config.control.normalisation,
+            self.calibrated_norm(photons),
+        )
+    }
+
+    /// The modal measurement of a frame with the loop's slopes and reconstructor, the slopes
+    /// divided as `norm` says (the series' state advances).
+    pub fn measure_frame(
+        &self,
+        frame: ndarray::ArrayView2<'_, f32>,
+        norm: &mut crate::slopes::SlopeNorm,
+    ) -> Result<Vec<f64>, SimError> {
+        let s = match norm.update(&self.geometry, frame) {
+            None => self.geometry.slopes(frame)?,
+            Some(n) => self.geometry.slopes_with_norm(frame, n)?,
+        };
+        Ok(self.reconstructor.solve(&s))
     }
 
     /// The OPD (m, on the pupil grid) of each of the first `n` modes of the basis, for

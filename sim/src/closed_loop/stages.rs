@@ -72,6 +72,10 @@ impl System {
                 })?;
         let divisor = norm.update(&self.geometry, frame.view());
         let reconstruct = |f: ndarray::ArrayView2<'_, f32>| -> Result<Vec<f64>, SimError> {
+            if let Some(wls) = &self.pixel_wls {
+                let pixels: Vec<f32> = f.iter().copied().collect();
+                return Ok(wls.estimate(&pixels).0);
+            }
             let s = match divisor {
                 None => self.geometry.slopes(f)?,
                 Some(n) => self.geometry.slopes_with_norm(f, n)?,

@@ -45,8 +45,8 @@ mod omgi;
 
 pub use close::{Close, CloseConfig};
 pub use omgi::{
-    MAX_MODEL_DELAY, ModalTelemetry, Omgi, OmgiMode, OmgiParams, max_stable_gain,
-    modelled_residual, omgi_from_telemetry, omgi_gain, periodogram,
+    MAX_MODEL_DELAY, ModalTelemetry, ModeQuality, Omgi, OmgiMode, OmgiParams, max_stable_gain,
+    mode_quality, modelled_residual, omgi_from_telemetry, omgi_gain, periodogram,
 };
 
 /// Errors of the controllers and the gain optimisation.

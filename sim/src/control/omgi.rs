@@ -271,6 +271,74 @@ pub struct ModalTelemetry {
     pub measurement: Vec<f64>,
 }
 
+/// How well a measurement follows one mode ([`mode_quality`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModeQuality {
+    /// Sensitivity γ = Σ m·e / Σ e² (0 when Σ e² = 0).
+    pub gamma: f64,
+    /// Variance of the measurement noise n = m − γ·e.
+    pub noise_var: f64,
+    /// Variance of the true coefficient e.
+    pub signal_var: f64,
+}
+
+impl ModeQuality {
+    /// The modal SNR γ² Var(e) / Var(m − γe) (0 without sensitivity; +∞ without noise).
+    pub fn snr(&self) -> f64 {
+        if self.gamma <= 1e-6 {
+            0.0
+        } else if self.noise_var == 0.0 {
+            f64::INFINITY
+        } else {
+            self.gamma * self.gamma * self.signal_var / self.noise_var
+        }
+    }
+
+    /// The error of the unbiased-equivalent estimate m/γ, Var(m − γe)/γ² (+∞ without
+    /// sensitivity): what the Cramér–Rao bound ([`crate::bounds`]) bounds.
+    pub fn referred_error(&self) -> f64 {
+        if self.gamma <= 1e-6 {
+            f64::INFINITY
+        } else {
+            self.noise_var / (self.gamma * self.gamma)
+        }
+    }
+}
+
+/// The sensitivity, noise and modal SNR of every mode of a measurement `measurement` against
+/// the truth `truth` (both `[steps][n_modes]` row-major): γ as OMGI estimates it
+/// ([`omgi_from_telemetry`]). A filter that lowers the error by lowering γ lowers the SNR, and
+/// the loop pays for it.
+pub fn mode_quality(measurement: &[f64], truth: &[f64], n_modes: usize) -> Vec<ModeQuality> {
+    let steps = truth.len().checked_div(n_modes).unwrap_or(0);
+    (0..n_modes)
+        .map(|k| {
+            let e: Vec<f64> = (0..steps).map(|t| truth[t * n_modes + k]).collect();
+            let m: Vec<f64> = (0..steps).map(|t| measurement[t * n_modes + k]).collect();
+            let ee: f64 = e.iter().map(|x| x * x).sum();
+            let me: f64 = m.iter().zip(&e).map(|(a, b)| a * b).sum();
+            let gamma = if ee > 0.0 { me / ee } else { 0.0 };
+            let noise: Vec<f64> = m.iter().zip(&e).map(|(a, b)| a - gamma * b).collect();
+            ModeQuality {
+                gamma,
+                noise_var: mean_var(&noise).1,
+                signal_var: mean_var(&e).1,
+            }
+        })
+        .collect()
+}
+
+impl ModalTelemetry {
+    /// [`mode_quality`] of the loop's measurement over the steps `from..` (e.g. after the
+    /// discarded ones).
+    pub fn mode_quality(&self, from: usize) -> Vec<ModeQuality> {
+        let n = self.n_modes;
+        let start = (from * n).min(self.residual.len());
+        let end = self.residual.len().min(self.measurement.len());
+        mode_quality(&self.measurement[start..end], &self.residual[start..end], n)
+    }
+}
+
 /// OMGI gains of every mode from telemetry: γ_k = Σm·e/Σe² (least squares; 1 if Σe² = 0),
 /// noise n = m − γ_k·e, noise_var = var(n), then [`omgi_gain`] on φ_k.
 pub fn omgi_from_telemetry(
