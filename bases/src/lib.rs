@@ -197,6 +197,106 @@ pub fn hard_threshold(coeffs: &mut [f32], gains: &[f32], noise: CoefficientNoise
     }
 }
 
+/// How the coefficients are shrunk at the threshold `t = α·σᵢ` ([`threshold`]): `hard` keeps
+/// every coefficient at or above it unchanged and zeroes the others (the paper's filter); `soft`
+/// also moves the kept ones towards 0 by `t` (`sign(c)·(|c| − t)`); `garrote` (the non-negative
+/// garrote) by `t²/c` (`c − t²/c`), between the two: close to `soft` near the threshold and to
+/// `hard` far above it. All three zero the coefficients below the threshold (soft and garrote
+/// also take one exactly at it to 0), and at α = 0 all three are the identity.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Shrinkage {
+    /// Keep or kill (the paper).
+    #[default]
+    Hard,
+    /// Keep and shrink by the threshold.
+    Soft,
+    /// The non-negative garrote.
+    Garrote,
+}
+
+impl Shrinkage {
+    /// The default (`hard`).
+    pub fn is_hard(&self) -> bool {
+        *self == Shrinkage::Hard
+    }
+
+    /// The name in configs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Shrinkage::Hard => "hard",
+            Shrinkage::Soft => "soft",
+            Shrinkage::Garrote => "garrote",
+        }
+    }
+}
+
+impl std::fmt::Display for Shrinkage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Shrinkage {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "hard" => Ok(Shrinkage::Hard),
+            "soft" => Ok(Shrinkage::Soft),
+            "garrote" => Ok(Shrinkage::Garrote),
+            other => Err(format!("unknown shrinkage '{other}' (hard, soft, garrote)")),
+        }
+    }
+}
+
+/// One coefficient shrunk at threshold `t` (`t ≥ 0`) as `kind` says.
+#[inline(always)]
+fn shrink_one(v: f32, t: f32, kind: Shrinkage) -> f32 {
+    if v.abs() < t {
+        return 0.0;
+    }
+    match kind {
+        Shrinkage::Hard => v,
+        Shrinkage::Soft => v - t.copysign(v),
+        Shrinkage::Garrote => {
+            if v == 0.0 {
+                0.0
+            } else {
+                v - t * t / v
+            }
+        }
+    }
+}
+
+/// Shrink every coefficient at `t = α·σᵢ` ([`Shrinkage`]); `σᵢ` as in [`hard_threshold`],
+/// coefficients with gain 0 always kept. `Shrinkage::Hard` is [`hard_threshold`] itself.
+pub fn threshold(
+    coeffs: &mut [f32],
+    gains: &[f32],
+    noise: CoefficientNoise<'_>,
+    alpha: f32,
+    kind: Shrinkage,
+) {
+    if kind == Shrinkage::Hard {
+        return hard_threshold(coeffs, gains, noise, alpha);
+    }
+    match noise {
+        CoefficientNoise::Uniform(sigma) => {
+            let thr = alpha * sigma;
+            for (v, g) in coeffs.iter_mut().zip(gains) {
+                *v = shrink_one(*v, thr * g, kind);
+            }
+        }
+        CoefficientNoise::PerCoefficient(sd) => {
+            for ((v, g), s) in coeffs.iter_mut().zip(gains).zip(sd) {
+                if *g != 0.0 {
+                    *v = shrink_one(*v, alpha * s, kind);
+                }
+            }
+        }
+    }
+}
+
 /// Undo the depth Haar step of [`VolumeTransform::leading_depth_haar`] on every run of `k`
 /// values (nothing for an odd `k`, which has no such step).
 pub(crate) fn undo_depth_haar(data: &mut [f32], k: usize) {
@@ -255,6 +355,23 @@ pub trait VolumeTransform: Send + Sync + Debug {
     /// dictionary overrides it with sparse coding to the noise level.
     fn shrink(&self, coeffs: &mut [f32], noise: CoefficientNoise<'_>, alpha: f32) {
         hard_threshold(coeffs, self.noise_gains(), noise, alpha);
+    }
+
+    /// [`VolumeTransform::shrink`] with the shrinkage `kind`: `hard` is `shrink` itself; the
+    /// default for the others is [`threshold`] on the transform's noise gains. A learned
+    /// dictionary codes sparsely instead of thresholding and supports `hard` only (the filter's
+    /// config refuses the others with it).
+    fn shrink_with(
+        &self,
+        coeffs: &mut [f32],
+        noise: CoefficientNoise<'_>,
+        alpha: f32,
+        kind: Shrinkage,
+    ) {
+        match kind {
+            Shrinkage::Hard => self.shrink(coeffs, noise, alpha),
+            other => threshold(coeffs, self.noise_gains(), noise, alpha, other),
+        }
     }
 
     /// Exact noise variance of every coefficient when the voxels carry independent noise of
@@ -390,5 +507,64 @@ impl FromStr for BasisKind {
             "dct" => Ok(BasisKind::Dct),
             other => Err(BasisError::UnknownBasis(other.to_string())),
         }
+    }
+}
+
+#[cfg(test)]
+mod shrinkage_tests {
+    use super::*;
+
+    #[test]
+    fn soft_and_garrote_zero_what_hard_zeroes_and_reduce_to_it() {
+        let c: Vec<f32> = vec![-3.0, -1.25, -0.5, 0.0, 0.4, 0.9, 1.5, 2.5, 10.0, 100.0];
+        let gains = vec![1.0f32; c.len()];
+        let run = |kind, alpha: f32| {
+            let mut v = c.clone();
+            threshold(&mut v, &gains, CoefficientNoise::Uniform(1.0), alpha, kind);
+            v
+        };
+        let hard = run(Shrinkage::Hard, 1.0);
+        let mut plain = c.clone();
+        hard_threshold(&mut plain, &gains, CoefficientNoise::Uniform(1.0), 1.0);
+        assert_eq!(hard, plain);
+        for kind in [Shrinkage::Soft, Shrinkage::Garrote] {
+            let v = run(kind, 1.0);
+            for i in 0..c.len() {
+                // the same coefficients are zeroed
+                assert_eq!(v[i] == 0.0, hard[i] == 0.0, "{kind}: {v:?} vs {hard:?}");
+                // kept ones move towards 0 and keep their sign, by at most the threshold
+                if hard[i] != 0.0 {
+                    assert!(
+                        v[i].abs() <= c[i].abs() && v[i].signum() == c[i].signum() || v[i] == 0.0
+                    );
+                    assert!(c[i].abs() - v[i].abs() <= 1.0 + 1e-6);
+                }
+            }
+            // at α = 0 every shrinkage is the identity, bit for bit
+            assert_eq!(run(kind, 0.0), c);
+        }
+        let soft = run(Shrinkage::Soft, 1.0);
+        assert_eq!((soft[0], soft[7], soft[9]), (-2.0, 1.5, 99.0));
+        // the garrote tends to hard far above the threshold and is between soft and hard
+        let g = run(Shrinkage::Garrote, 1.0);
+        assert!((g[9] - 100.0).abs() < 0.011 && (g[7] - 2.1).abs() < 1e-6);
+        assert!(g[7] > soft[7] && g[7] < hard[7]);
+        // per-coefficient noise: a gain of 0 keeps the coefficient
+        let mut v = vec![0.5f32, 0.5];
+        threshold(
+            &mut v,
+            &[0.0, 1.0],
+            CoefficientNoise::PerCoefficient(&[1.0, 0.25]),
+            1.0,
+            Shrinkage::Soft,
+        );
+        assert_eq!(v, vec![0.5, 0.25]);
+        assert_eq!("garrote".parse::<Shrinkage>(), Ok(Shrinkage::Garrote));
+        assert!(
+            "wiener"
+                .parse::<Shrinkage>()
+                .unwrap_err()
+                .contains("hard, soft, garrote")
+        );
     }
 }

@@ -1,7 +1,7 @@
 //! The filter's parameters: one serde struct with the paper's defaults, loadable from TOML.
 
 use serde::{Deserialize, Serialize};
-use tetrad_bases::{BasisKind, BasisSpec};
+use tetrad_bases::{BasisKind, BasisSpec, Shrinkage};
 use tetrad_noise::{DetectorNoise, EstimatorKind};
 
 use crate::DenoiseError;
@@ -147,6 +147,11 @@ pub struct DenoiseConfig {
     pub depth_levels: usize,
     /// Threshold factor α (see the struct docs).
     pub alpha: f64,
+    /// How coefficients are shrunk at the threshold: `hard` (the paper, default), `soft` or
+    /// `garrote` ([`tetrad_bases::Shrinkage`]; not with a `dict:` basis, which codes sparsely).
+    /// Left out of the config's text at its default, so run names from before the key hold.
+    #[serde(skip_serializing_if = "Shrinkage::is_hard")]
+    pub shrinkage: Shrinkage,
     /// α scheme (`[alpha_scheme]`: `global` — the `alpha` key, default —, `table` by flux or
     /// magnitude, `per_mode`); see [`crate::alpha`].
     pub alpha_scheme: AlphaSchemeConfig,
@@ -217,6 +222,7 @@ impl Default for DenoiseConfig {
             levels: 3,
             depth_levels: 3,
             alpha: 1.75,
+            shrinkage: Shrinkage::Hard,
             alpha_scheme: AlphaSchemeConfig::Global,
             cycle_spin: true,
             clip_negative: true,
@@ -293,6 +299,15 @@ impl DenoiseConfig {
             );
         }
         self.alpha_scheme.validate()?;
+        if !self.shrinkage.is_hard() && matches!(self.basis, BasisSpec::Dict(_)) {
+            return bad(
+                "shrinkage",
+                format!(
+                    "'{}' needs a thresholded basis: a dict: basis codes sparsely (hard only)",
+                    self.shrinkage
+                ),
+            );
+        }
         if self.translations.is_empty() {
             return bad(
                 "translations",

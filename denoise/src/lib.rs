@@ -95,5 +95,5 @@ pub use alpha::{AlphaScheme, AlphaSchemeConfig, FrameContext, TableAxis};
 pub use config::{DenoiseConfig, MatchingMethod, NoiseKind, PilotKind, PupilTransform};
 pub use error::DenoiseError;
 pub use filter::{Denoised, Denoiser, LoopConfig, LoopDenoiser, SchemeEstimates, Workspace};
-pub use tetrad_bases::{BasisKind, BasisSpec};
+pub use tetrad_bases::{BasisKind, BasisSpec, Shrinkage};
 pub use tetrad_noise::EstimatorKind;

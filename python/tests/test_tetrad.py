@@ -131,6 +131,18 @@ def test_temporal_groups_and_rotation_equal_cli(tmp_path, sample):
         tetrad.Denoiser(temporal=1, temporal_positions=9)
 
 
+def test_soft_shrinkage_equals_cli(tmp_path, sample):
+    cfg = tmp_path / "soft.toml"
+    cfg.write_text('shrinkage = "soft"\nalpha = 1.0\n')
+    out = tetrad.Denoiser(shrinkage="soft", alpha=1.0, threads=1).denoise(sample[:4])
+    ref = run_cli(tmp_path, sample[:4], "--config", str(cfg), "--threads", "1")
+    assert np.array_equal(bits(out), bits(ref))
+    hard = tetrad.Denoiser(alpha=1.0, threads=1).denoise(sample[:4])
+    assert not np.array_equal(bits(out), bits(hard))
+    with pytest.raises(ValueError, match="shrinkage"):
+        tetrad.Denoiser(shrinkage="wiener")
+
+
 def test_bad_pixels_equal_cli(tmp_path, sample):
     bad = np.zeros((48, 48), dtype=bool)
     bad[10, 12] = bad[30, 40] = True

@@ -234,6 +234,24 @@ enum Pass {
 }
 
 impl TilePlan {
+    /// Zero every atom beyond the `keep` leading ones of each tile (all depths): the projection
+    /// on the leading atoms of a basis with `keep < N²`.
+    fn keep_leading(&self, coeffs: &mut [f32]) {
+        let n = self.n;
+        if self.keep >= n * n {
+            return;
+        }
+        let (cols, k) = (self.shape.cols, self.shape.depth);
+        let tx = cols / n;
+        for t in 0..self.tile_class.len() {
+            let (py, px) = ((t / tx) * n, (t % tx) * n);
+            for u in self.keep..n * n {
+                let i = ((py + u / n) * cols + px + u % n) * k;
+                coeffs[i..i + k].fill(0.0);
+            }
+        }
+    }
+
     /// Apply the pass to every tile; `tmp` holds `2·N²·depth` values.
     fn tiles(&self, data: &mut [f32], pass: Pass, tmp: &mut [f32]) {
         let n = self.n;
@@ -383,19 +401,17 @@ impl VolumeTransform for TilePlan {
     }
     fn shrink(&self, coeffs: &mut [f32], noise: CoefficientNoise<'_>, alpha: f32) {
         crate::hard_threshold(coeffs, &self.gains, noise, alpha);
-        let n = self.n;
-        if self.keep >= n * n {
-            return;
-        }
-        let (cols, k) = (self.shape.cols, self.shape.depth);
-        let tx = cols / n;
-        for t in 0..self.tile_class.len() {
-            let (py, px) = ((t / tx) * n, (t % tx) * n);
-            for u in self.keep..n * n {
-                let i = ((py + u / n) * cols + px + u % n) * k;
-                coeffs[i..i + k].fill(0.0);
-            }
-        }
+        self.keep_leading(coeffs);
+    }
+    fn shrink_with(
+        &self,
+        coeffs: &mut [f32],
+        noise: CoefficientNoise<'_>,
+        alpha: f32,
+        kind: crate::Shrinkage,
+    ) {
+        crate::threshold(coeffs, &self.gains, noise, alpha, kind);
+        self.keep_leading(coeffs);
     }
     fn coefficient_variance(
         &self,

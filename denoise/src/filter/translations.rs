@@ -429,7 +429,7 @@ impl Denoiser {
                 None => CoefficientNoise::Uniform(inputs.sigma),
                 Some(sd) => CoefficientNoise::PerCoefficient(sd),
             };
-            transform.shrink(c, noise, a as f32);
+            transform.shrink_with(c, noise, a as f32, self.config.shrinkage);
             if pre_haar {
                 // the last depth step is undone by the aggregation as it reads
                 transform.inverse_before_depth_haar_unchecked(c, tscratch);
