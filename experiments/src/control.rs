@@ -282,8 +282,13 @@ impl TunedFile {
     pub fn load(path: &Path) -> Result<Self> {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parse and check a tuned file's text (`path` names it in errors).
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
         let f: TunedFile =
-            toml::from_str(&text).with_context(|| format!("tuned file {}", path.display()))?;
+            toml::from_str(text).with_context(|| format!("tuned file {}", path.display()))?;
         for (side, list) in [
             ("noisy", &f.noisy),
             ("paper", &f.paper),

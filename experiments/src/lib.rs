@@ -16,6 +16,7 @@ pub mod compare_noise;
 pub mod control;
 pub mod control_experiment;
 pub mod figures;
+pub mod headroom;
 pub mod learned;
 pub mod loop_run;
 pub mod measure;

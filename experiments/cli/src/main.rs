@@ -47,7 +47,7 @@ enum Command {
     /// `tetrad sweep slurm GRID.toml --out DIR [--submit]`.
     Sweep(cmd::sweep::Args),
     /// Experiments (Markdown report, JSON and PNG in --out): compare-noise, compare-bases,
-    /// control, and the paper's figures on the sweep runner (`tetrad experiment list`; e.g.
+    /// control, headroom, and the paper's figures on the sweep runner (`tetrad experiment list`; e.g.
     /// `tetrad experiment fig4 --scale quick --out DIR`).
     #[command(after_help = format!("Figure experiments (tetrad experiment NAME [--scale quick|paper] --out DIR [--runs DIR] [--jobs N]):\n{}", cmd::figure::list()))]
     Experiment {
@@ -70,6 +70,10 @@ enum ExperimentCommand {
     /// Paired closed loops of noisy and denoised loops with fixed and tuned modal control,
     /// α tables and per-mode α (configurations A–I), on evaluation seeds.
     Control(cmd::control::Args),
+    /// The estimation limit of each mode at the operating points of the tuned noisy loop:
+    /// Cramér–Rao and Bayesian bounds, every estimator's error and modal SNR on the same
+    /// frames, SR ceilings under OMGI control.
+    Headroom(cmd::headroom::Args),
     /// A figure experiment: NAME [--scale quick|paper] --out DIR [--runs DIR] [--jobs N]
     /// (`tetrad experiment list` lists them).
     #[command(external_subcommand)]
@@ -109,6 +113,7 @@ fn run() -> Result<()> {
             ExperimentCommand::CompareNoise(a) => cmd::compare_noise::run(&a),
             ExperimentCommand::CompareBases(a) => cmd::learned::compare_bases(&a),
             ExperimentCommand::Control(a) => cmd::control::run(&a),
+            ExperimentCommand::Headroom(a) => cmd::headroom::run(&a),
             ExperimentCommand::Figure(a) => cmd::figure::run(&a),
         },
         Command::Evaluate(a) => cmd::evaluate::run(&a),

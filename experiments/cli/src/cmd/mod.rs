@@ -8,6 +8,7 @@ pub mod control;
 pub mod denoise;
 pub mod evaluate;
 pub mod figure;
+pub mod headroom;
 pub mod learned;
 pub mod quickstart;
 pub mod simulate;

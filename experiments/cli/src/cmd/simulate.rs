@@ -88,6 +88,10 @@ pub struct Args {
     /// Slope normalisation: frame (default), mean (running mean flux), calibrated.
     #[arg(long)]
     normalisation: Option<String>,
+    /// Modal measurement: slopes (default: slopes and the least-squares reconstructor) or
+    /// pixel-wls (the pixel-domain weighted least squares about the flat wavefront).
+    #[arg(long)]
+    measurement: Option<String>,
     /// Tuned profiles (e.g. sim/presets/vlt-paper-tuned.toml): the profile of the --denoise side
     /// nearest the magnitude sets modes, per-mode gains, normalisation (and α).
     #[arg(long)]
@@ -205,6 +209,13 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
             p.alpha.map(|x| format!(", α {x}")).unwrap_or_default()
         );
         apply_profile(cfg, denoise.as_mut(), p);
+    }
+    if let Some(m) = &a.measurement {
+        cfg.control.measurement = match m.as_str() {
+            "slopes" => tetrad_sim::Measurement::Slopes,
+            "pixel-wls" => tetrad_sim::Measurement::PixelWls,
+            other => bail!("--measurement: unknown measurement '{other}' (slopes, pixel-wls)"),
+        };
     }
     if let Some(n) = &a.normalisation {
         cfg.control.normalisation = parse_normalisation(n)?;
