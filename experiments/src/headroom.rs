@@ -232,7 +232,8 @@ impl Headroom {
         }
         if self.seed < crate::learned::EVAL_SEED_LIMIT {
             bail!(
-                "--seed {}: the study tunes nothing but reads the bounds off training seeds (≥ {})",
+                "--seed {}: the study runs on training seeds (≥ {}), so that the evaluation \
+                 seeds stay unseen",
                 self.seed,
                 crate::learned::EVAL_SEED_LIMIT
             );
