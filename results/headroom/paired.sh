@@ -3,12 +3,18 @@
 # per seed): B (the shipped tuned noisy profile), F (the shipped tuned hard filter), S (the soft
 # shrinkage under its own tuned profile) and G (the garrote under its own).
 #   results/headroom/paired.sh [MAG] [STEPS]     (defaults 15.5, 1000; OUT=DIR for the JSON)
+# SOFT_TUNED=FILE and GARROTE_TUNED=FILE choose the tuned profiles of S and G (GARROTE_TUNED=
+# empty: no G), e.g. SOFT_TUNED=results/headroom/tuned-soft-15-16.toml GARROTE_TUNED= for 15, 16.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out="${OUT:-/tmp/eval21}"
 mkdir -p "$out"
 bin=./target/release/tetrad
 mag=${1:-15.5}; steps=${2:-1000}
+soft_tuned="${SOFT_TUNED:-results/headroom/tuned-soft-15.5.toml}"
+garrote_tuned="${GARROTE_TUNED-results/headroom/tuned-garrote-15.5.toml}"
+kinds=BFS
+[ -n "$garrote_tuned" ] && kinds=BFSG
 run() { # name, then simulate's options
   local name=$1; shift
   "$bin" simulate --mag "$mag" --seed "$s" --iterations "$steps" --discard 200 "$@" \
@@ -17,13 +23,15 @@ run() { # name, then simulate's options
 for s in 1 11 21; do
   run B --tuned sim/presets/vlt-paper-tuned.toml --denoise none
   run F --tuned sim/presets/vlt-paper-tuned.toml --denoise paper
-  run S --tuned results/headroom/tuned-soft-15.5.toml --filter-config results/headroom/soft.toml --denoise paper
-  run G --tuned results/headroom/tuned-garrote-15.5.toml --filter-config results/headroom/garrote.toml --denoise paper
-  python3 - "$out" "$mag" "$s" <<'PY'
+  run S --tuned "$soft_tuned" --filter-config results/headroom/soft.toml --denoise paper
+  if [ -n "$garrote_tuned" ]; then
+    run G --tuned "$garrote_tuned" --filter-config results/headroom/garrote.toml --denoise paper
+  fi
+  python3 - "$out" "$mag" "$s" "$kinds" <<'PY'
 import json, sys
-out, mag, s = sys.argv[1:]
-r = {k: json.load(open(f"{out}/{k}_{mag}_{s}.json"))["sr_marechal_2200nm"] for k in "BFSG"}
-d = " ".join(f"{k}-B {100 * (r[k] - r['B']):+.1f}" for k in "FSG")
+out, mag, s, kinds = sys.argv[1:]
+r = {k: json.load(open(f"{out}/{k}_{mag}_{s}.json"))["sr_marechal_2200nm"] for k in kinds}
+d = " ".join(f"{k}-B {100 * (r[k] - r['B']):+.1f}" for k in kinds[1:])
 print(f"mag {mag} seed {s}:", " ".join(f"{k} {100 * v:.1f}" for k, v in r.items()), d)
 PY
 done
