@@ -36,11 +36,14 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use ndarray::ArrayView2;
 use serde::{Deserialize, Serialize};
-use tetrad_denoise::{DenoiseConfig, Denoiser, LoopDenoiser, Shrinkage};
+use tetrad_denoise::{DenoiseConfig, Shrinkage};
 use tetrad_sim::bounds::{Flux, PixelWls};
 use tetrad_sim::closed_loop::{RunContext, StepView};
 use tetrad_sim::control::omgi_gain;
-use tetrad_sim::{ControllerConfig, Measurement, Observer, RunOptions, ScaoConfig, SimError};
+use tetrad_sim::{
+    ControllerConfig, FrameProcessor, Measurement, Observer, Processed, RunOptions, RunStart,
+    ScaoConfig, SimError,
+};
 
 use crate::control::{TunedFile, apply_profile, loop_filter};
 use crate::npy::write_bytes_atomic;
@@ -182,10 +185,9 @@ enum Measure {
     Slopes,
     /// The pixel-domain WLS.
     Wls(Box<PixelWls>),
-    /// A filter, then the loop's slopes.
-    Filter(Box<Denoiser>),
-    /// A filter's loop mode, then the loop's slopes.
-    LoopMode(Box<LoopDenoiser>),
+    /// The loop's frame processor of a filter config (per frame, or its loop mode), then the
+    /// loop's slopes.
+    Processor(Box<dyn FrameProcessor>),
 }
 
 /// Per-mode γ, unbiased-equivalent error and SNR of measurements `m` against the truth `e`
@@ -398,12 +400,14 @@ impl Headroom {
             ),
         ];
         for (name, d) in filters {
-            let den = Denoiser::new(d.clone()).with_context(|| format!("{label}: {name}"))?;
-            let measure = match d.loop_config() {
-                Some(_) => Measure::LoopMode(Box::new(LoopDenoiser::from_denoiser(den)?)),
-                None => Measure::Filter(Box::new(den)),
-            };
-            estimators.push((name, Some(d), measure));
+            let mut p = crate::run::loop_processor(sys, Some(&d))
+                .with_context(|| format!("{label}: {name}"))?;
+            p.begin(&RunStart {
+                magnitude: g,
+                n_modes: n,
+            })
+            .map_err(|e| anyhow::anyhow!("{label}: {name}: {e}"))?;
+            estimators.push((name, Some(d), Measure::Processor(p)));
         }
         let mut stats = Vec::new();
         for (name, denoise, measure) in &mut estimators {
@@ -417,17 +421,15 @@ impl Headroom {
                 let est = match measure {
                     Measure::Slopes => sys.measure_frame(view, &mut norm)?,
                     Measure::Wls(w) => w.estimate(raw).0,
-                    Measure::Filter(d) => {
-                        let out = d
-                            .denoise(view)
-                            .with_context(|| format!("{name}, frame {t}"))?;
-                        sys.measure_frame(out.frame.view(), &mut norm)?
-                    }
-                    Measure::LoopMode(d) => {
-                        let out = d
-                            .denoise(view)
-                            .with_context(|| format!("{name}, frame {t}"))?;
-                        sys.measure_frame(out.frame.view(), &mut norm)?
+                    Measure::Processor(p) => {
+                        let mut f = view.to_owned();
+                        match p.process(f.view_mut()) {
+                            Ok(Processed::InPlace) => sys.measure_frame(f.view(), &mut norm)?,
+                            Ok(Processed::Modal(_)) => {
+                                bail!("{label}: {name}: per-mode estimates are not scored here")
+                            }
+                            Err(e) => bail!("{label}: {name}, frame {t}: {e}"),
+                        }
                     }
                 };
                 m.extend_from_slice(&est);
@@ -451,14 +453,13 @@ impl Headroom {
         }
         // 4. SR ceilings under OMGI control
         let delay = cfg.control.delay;
+        // the true disturbance of the recorded frames, [frames][modes], and per mode
+        let mut pol_recorded = Vec::with_capacity(nf * n);
+        for &s in &frames.steps {
+            pol_recorded.extend_from_slice(&telemetry.pol[s * n..(s + 1) * n]);
+        }
         let pol: Vec<Vec<f64>> = (0..n)
-            .map(|k| {
-                frames
-                    .steps
-                    .iter()
-                    .map(|&s| telemetry.pol[s * n + k])
-                    .collect()
-            })
+            .map(|k| pol_recorded.iter().skip(k).step_by(n).copied().collect())
             .collect();
         let controlled_ms: f64 = (0..n)
             .map(|k| (0..nf).map(|t| truth[t * n + k].powi(2)).sum::<f64>() / nf as f64)
@@ -505,7 +506,7 @@ impl Headroom {
          -> Result<f64> {
             let fit = tetrad_sim::control::ModalTelemetry {
                 n_modes: n,
-                pol: pol_rows(&pol, nf, n),
+                pol: pol_recorded.clone(),
                 residual: truth.clone(),
                 measurement: m.to_vec(),
             };
@@ -573,17 +574,6 @@ impl Headroom {
             bounds_s,
         })
     }
-}
-
-/// `[modes][frames]` columns as `[frames][modes]` rows.
-fn pol_rows(pol: &[Vec<f64>], nf: usize, n: usize) -> Vec<f64> {
-    let mut out = Vec::with_capacity(nf * n);
-    for t in 0..nf {
-        for col in pol.iter().take(n) {
-            out.push(col[t]);
-        }
-    }
-    out
 }
 
 /// The mode groups of the table.

@@ -274,7 +274,8 @@ pub struct ModalTelemetry {
 /// How well a measurement follows one mode ([`mode_quality`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModeQuality {
-    /// Sensitivity γ = Σ m·e / Σ e² (0 when Σ e² = 0).
+    /// Sensitivity γ = Σ m·e / Σ e² (1 when Σ e² = 0: a mode the run never moved gives no
+    /// evidence against unit sensitivity).
     pub gamma: f64,
     /// Variance of the measurement noise n = m − γ·e.
     pub noise_var: f64,
@@ -317,7 +318,7 @@ pub fn mode_quality(measurement: &[f64], truth: &[f64], n_modes: usize) -> Vec<M
             let m: Vec<f64> = (0..steps).map(|t| measurement[t * n_modes + k]).collect();
             let ee: f64 = e.iter().map(|x| x * x).sum();
             let me: f64 = m.iter().zip(&e).map(|(a, b)| a * b).sum();
-            let gamma = if ee > 0.0 { me / ee } else { 0.0 };
+            let gamma = if ee > 0.0 { me / ee } else { 1.0 };
             let noise: Vec<f64> = m.iter().zip(&e).map(|(a, b)| a - gamma * b).collect();
             ModeQuality {
                 gamma,
@@ -372,14 +373,13 @@ pub fn omgi_from_telemetry(
             return Err(ControlError::Data(msg));
         }
     }
-    let col = |v: &[f64], k: usize| -> Vec<f64> { v.iter().skip(k).step_by(nm).copied().collect() };
+    let quality = mode_quality(&t.measurement, &t.residual, nm);
     (0..nm)
         .map(|k| {
-            let (phi, e, m) = (col(&t.pol, k), col(&t.residual, k), col(&t.measurement, k));
-            let ee: f64 = e.iter().map(|x| x * x).sum();
-            let me: f64 = m.iter().zip(&e).map(|(a, b)| a * b).sum();
-            let gamma = if ee > 0.0 { me / ee } else { 1.0 };
-            let noise: Vec<f64> = m.iter().zip(&e).map(|(a, b)| a - gamma * b).collect();
+            let phi: Vec<f64> = t.pol.iter().skip(k).step_by(nm).copied().collect();
+            let ModeQuality {
+                gamma, noise_var, ..
+            } = quality[k];
             if gamma.is_nan() || gamma <= 1e-6 {
                 // the measurement does not follow the mode (no sensitivity, or worse): do not
                 // control it
@@ -387,12 +387,12 @@ pub fn omgi_from_telemetry(
                 return Ok(OmgiMode {
                     gain: 0.0,
                     gamma,
-                    noise_var: mean_var(&noise).1,
+                    noise_var,
                     open_loop_var: var,
                     residual_var: var,
                 });
             }
-            omgi_gain(&phi, mean_var(&noise).1, gamma, delay, segment)
+            omgi_gain(&phi, noise_var, gamma, delay, segment)
                 .map_err(|e| ControlError::Data(format!("mode {k}: {e}")))
         })
         .collect()
