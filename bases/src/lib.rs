@@ -109,7 +109,7 @@ pub enum BasisError {
     },
     /// An unknown basis name.
     #[error(
-        "unknown basis '{0}': expected one of bior1.5, bior4.4, haar, dct, pca:FILE.npz, dict:FILE.npz"
+        "unknown basis '{0}': expected one of bior1.5, bior4.4, haar, dct, pca:FILE.npz, dict:FILE.npz, kl:FILE.npz"
     )]
     UnknownBasis(String),
     /// A basis file cannot be read (corrupt, truncated, wrong format or version).
@@ -297,6 +297,36 @@ pub fn threshold(
     }
 }
 
+/// BM3D's Wiener shrinkage (its second stage): every coefficient multiplied by
+/// `wᵢ = pᵢ² / (pᵢ² + σᵢ²)`, with `pᵢ` the same coefficient of the pilot (a first-stage
+/// estimate, transformed like the data) and `σᵢ` its noise as in [`hard_threshold`] (α = 1);
+/// coefficients with gain 0 are always kept. Where the pilot is zero the coefficient is zeroed,
+/// and where the noise vanishes it is kept: with the hard-thresholded data as pilot and a
+/// vanishing σ, the Wiener shrinkage is the hard threshold.
+pub fn wiener(coeffs: &mut [f32], pilot: &[f32], gains: &[f32], noise: CoefficientNoise<'_>) {
+    let weight = |v: &mut f32, p: f32, s: f32| {
+        let p2 = p * p;
+        let d = p2 + s * s;
+        *v = if d > 0.0 { *v * (p2 / d) } else { 0.0 };
+    };
+    match noise {
+        CoefficientNoise::Uniform(sigma) => {
+            for ((v, &p), &g) in coeffs.iter_mut().zip(pilot).zip(gains) {
+                if g != 0.0 {
+                    weight(v, p, sigma * g);
+                }
+            }
+        }
+        CoefficientNoise::PerCoefficient(sd) => {
+            for (((v, &p), &g), &s) in coeffs.iter_mut().zip(pilot).zip(gains).zip(sd) {
+                if g != 0.0 {
+                    weight(v, p, s);
+                }
+            }
+        }
+    }
+}
+
 /// Undo the depth Haar step of [`VolumeTransform::leading_depth_haar`] on every run of `k`
 /// values (nothing for an odd `k`, which has no such step).
 pub(crate) fn undo_depth_haar(data: &mut [f32], k: usize) {
@@ -372,6 +402,14 @@ pub trait VolumeTransform: Send + Sync + Debug {
             Shrinkage::Hard => self.shrink(coeffs, noise, alpha),
             other => threshold(coeffs, self.noise_gains(), noise, alpha, other),
         }
+    }
+
+    /// BM3D's Wiener shrinkage of the coefficients with the pilot's coefficients `pilot` (same
+    /// transform, same length) and the coefficients' noise: [`wiener`] on the transform's noise
+    /// gains by default. A learned dictionary codes sparsely and has no Wiener stage (the
+    /// filter's config refuses it).
+    fn wiener_with(&self, coeffs: &mut [f32], pilot: &[f32], noise: CoefficientNoise<'_>) {
+        wiener(coeffs, pilot, self.noise_gains(), noise);
     }
 
     /// Exact noise variance of every coefficient when the voxels carry independent noise of
@@ -566,5 +604,36 @@ mod shrinkage_tests {
                 .unwrap_err()
                 .contains("hard, soft, garrote")
         );
+    }
+
+    #[test]
+    fn wiener_with_the_hard_estimate_as_pilot_and_vanishing_noise_is_the_hard_threshold() {
+        let c: Vec<f32> = vec![-3.0, -1.25, -0.5, 0.0, 0.4, 0.9, 1.5, 2.5, 10.0, 100.0];
+        let gains = vec![1.0f32; c.len()];
+        let mut hard = c.clone();
+        hard_threshold(&mut hard, &gains, CoefficientNoise::Uniform(1.0), 1.0);
+        let mut v = c.clone();
+        wiener(&mut v, &hard, &gains, CoefficientNoise::Uniform(1e-6));
+        for (a, b) in v.iter().zip(&hard) {
+            assert!((a - b).abs() <= 1e-6 * b.abs(), "{v:?} vs {hard:?}");
+        }
+        // the weight p²/(p² + σ²): a pilot at the noise level halves the coefficient; the
+        // per-coefficient σ and a gain of 0 (kept) as in the thresholds
+        let mut v = vec![2.0f32, 2.0, 2.0];
+        wiener(
+            &mut v,
+            &[1.0, 3.0, 0.0],
+            &[1.0, 1.0, 1.0],
+            CoefficientNoise::Uniform(1.0),
+        );
+        assert_eq!(v, vec![1.0, 2.0 * 0.9, 0.0]);
+        let mut v = vec![2.0f32, 2.0];
+        wiener(
+            &mut v,
+            &[1.0, 1.0],
+            &[0.0, 1.0],
+            CoefficientNoise::PerCoefficient(&[5.0, 2.0]),
+        );
+        assert_eq!(v, vec![2.0, 2.0 * 0.2]);
     }
 }

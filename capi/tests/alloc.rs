@@ -77,6 +77,9 @@ const ZERO_ALLOCATION: &[&str] = &[
     "sigma = 1.5\nblock = 4\nlevels = 2\ncycle_spin = false\ngroup_size = 8",
     "sigma = 2.0\nmatching = \"fft\"",
     "sigma = 2.0\nalpha = 2.5\ntranslations = [0.0, 0.5]\nsine_window = false",
+    // BM3D's Wiener stage (its pilot and buffers are the scratch's)
+    "wiener = true",
+    "sigma = 2.0\nwiener = true\nbasis = \"dct\"",
 ];
 
 #[test]

@@ -71,6 +71,35 @@ fn every_thread_mode_gives_the_rust_bits() {
 }
 
 #[test]
+fn the_wiener_stage_and_soft_shrinkage_give_the_rust_bits() {
+    for toml in [
+        "wiener = true\n",
+        "shrinkage = \"soft\"\nalpha = 1.0\nwiener = true\n",
+    ] {
+        let d = Denoiser::new(DenoiseConfig::from_toml_str(toml).unwrap()).unwrap();
+        let h = new(toml, 1);
+        assert!(!h.is_null(), "{toml}: {}", last_error());
+        for i in 0..2 {
+            let f = frame(48, 48, 30 + i);
+            let expected = d
+                .denoise(Array2::from_shape_vec((48, 48), f.clone()).unwrap().view())
+                .unwrap();
+            let (s, out, _) = denoise(h, &f, 48, 48);
+            assert_eq!(s, TetradStatus::Ok);
+            assert_eq!(
+                bits(&out),
+                bits(expected.frame.as_slice().unwrap()),
+                "{toml}"
+            );
+        }
+        // SAFETY: a live handle.
+        unsafe { tetrad_free(h) };
+    }
+    assert!(new("wiener = true\nloop_refresh = 4\ntemporal = 1\n", 1).is_null());
+    assert!(last_error().contains("wiener"), "{}", last_error());
+}
+
+#[test]
 fn one_handle_per_thread_gives_the_single_thread_bits() {
     let frames: Vec<Vec<f32>> = (0..8).map(|i| frame(48, 48, 10 + i)).collect();
     let single = new("", 1);

@@ -139,7 +139,11 @@ pub struct DenoiseConfig {
     /// Blocks per group K (the reference first), the depth of the volume.
     pub group_size: usize,
     /// Sparse basis of the 3D transform: `bior1.5`, `bior4.4`, `haar`, `dct`, or a learned basis
-    /// file `pca:FILE.npz` / `dict:FILE.npz` (see [`tetrad_bases::learned`]).
+    /// file `pca:FILE.npz` / `dict:FILE.npz` (see [`tetrad_bases::learned`]); or `kl:FILE.npz`,
+    /// a whole-frame KL basis ([`tetrad_bases::learned::frame`]), which replaces the
+    /// collaborative filter by the frame's Wiener (LMMSE) estimate in that basis: the noise
+    /// model sets the weights, α scales the noise in them (1 = LMMSE), and the block, matching,
+    /// translation, cycle-spin, clip, shrinkage and loop-mode keys do not apply.
     pub basis: BasisSpec,
     /// Wavelet levels along rows and columns.
     pub levels: usize,
@@ -152,6 +156,16 @@ pub struct DenoiseConfig {
     /// Left out of the config's text at its default, so run names from before the key hold.
     #[serde(skip_serializing_if = "Shrinkage::is_hard")]
     pub shrinkage: Shrinkage,
+    /// BM3D's second, Wiener stage (G-BM3D's, which the paper left out): the first stage's
+    /// estimate (thresholded at α with `shrinkage`) is the pilot; block matching is redone on
+    /// the pilot, the noisy blocks are grouped at the pilot's matches, and every coefficient is
+    /// weighted by `p² / (p² + σ²)` with `p` the pilot's coefficient and `σ` its noise (the
+    /// noise model's, α = 1), then aggregated as in the first stage. About twice the cost; in
+    /// the loop mode the second stage matches afresh on every frame. Not with a `dict:` or
+    /// `kl:` basis, nor with spatio-temporal groups. Default false (left out of the config's
+    /// text).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub wiener: bool,
     /// α scheme (`[alpha_scheme]`: `global` — the `alpha` key, default —, `table` by flux or
     /// magnitude, `per_mode`); see [`crate::alpha`].
     pub alpha_scheme: AlphaSchemeConfig,
@@ -223,6 +237,7 @@ impl Default for DenoiseConfig {
             depth_levels: 3,
             alpha: 1.75,
             shrinkage: Shrinkage::Hard,
+            wiener: false,
             alpha_scheme: AlphaSchemeConfig::Global,
             cycle_spin: true,
             clip_negative: true,
@@ -307,6 +322,43 @@ impl DenoiseConfig {
                     self.shrinkage
                 ),
             );
+        }
+        if self.wiener {
+            let no = |what: &str| {
+                bad(
+                    "wiener",
+                    format!("the Wiener stage does not work with {what}; set wiener = false"),
+                )
+            };
+            match &self.basis {
+                BasisSpec::Dict(_) => return no("a sparse-coded (dict:) basis"),
+                BasisSpec::Frame(_) => return no("a whole-frame KL (kl:) basis"),
+                _ => {}
+            }
+            if self.temporal.is_some() {
+                return no("spatio-temporal groups (temporal)");
+            }
+        }
+        if let BasisSpec::Frame(p) = &self.basis {
+            let why = |what: &str| {
+                format!(
+                    "{what} with basis kl:{}: a whole-frame KL basis is a linear (Wiener) \
+                     estimate of the frame in the pixel domain",
+                    p.display()
+                )
+            };
+            if !self.shrinkage.is_hard() {
+                return bad("shrinkage", why("has no threshold to shape"));
+            }
+            if self.pupils != PupilTransform::Frame {
+                return bad("pupils", why("must be 'frame'"));
+            }
+            if self.noise == NoiseKind::Gat {
+                return bad(
+                    "noise",
+                    why("'gat' is not supported (use global, map or fit)"),
+                );
+            }
         }
         if self.translations.is_empty() {
             return bad(

@@ -29,7 +29,8 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
-use tetrad_bases::Basis;
+use tetrad_bases::learned::FrameKl;
+use tetrad_bases::{Basis, BasisKind, BasisSpec};
 use tetrad_noise::{Gat, GatInverse, NoiseModel};
 
 use crate::DenoiseError;
@@ -91,6 +92,9 @@ pub struct Denoiser {
     fixed_sigma: Option<f32>,
     /// The filter path's reused buffers, one set per concurrent caller.
     scratches: Mutex<Vec<Scratch>>,
+    /// The whole-frame KL basis of a `kl:` basis, applied in place of the collaborative
+    /// filter.
+    frame_kl: Option<Arc<FrameKl>>,
 }
 
 /// The buffers of the filter on the calling thread, owned by the caller
@@ -160,17 +164,34 @@ pub struct SchemeEstimates {
 impl Denoiser {
     /// Build from a config: the basis and noise estimator named in it.
     pub fn new(config: DenoiseConfig) -> Result<Self, DenoiseError> {
-        let basis = config.basis.build_for(
-            config.block,
-            config.levels,
-            config.depth_levels,
-            Some(config.pupils.name()),
-        )?;
+        let frame_kl = match &config.basis {
+            BasisSpec::Frame(p) => {
+                config.validate()?;
+                Some(Arc::new(FrameKl::load(p)?))
+            }
+            _ => None,
+        };
+        let basis = match frame_kl {
+            // the tile plans are never made: a default basis fills the slot
+            Some(_) => BasisKind::default().build(config.block, config.levels, config.depth_levels),
+            None => config.basis.build_for(
+                config.block,
+                config.levels,
+                config.depth_levels,
+                Some(config.pupils.name()),
+            )?,
+        };
         let noise = FrameNoise::model_of(&config);
         let fixed_sigma = config.sigma.map(|s| s as f32);
         let mut d = Self::with_parts(config, basis, noise)?;
         d.fixed_sigma = fixed_sigma;
+        d.frame_kl = frame_kl;
         Ok(d)
+    }
+
+    /// The whole-frame KL basis of a `kl:` config, if any.
+    pub fn frame_kl(&self) -> Option<&FrameKl> {
+        self.frame_kl.as_deref()
     }
 
     /// Build with any basis and noise model (the plug points).
@@ -219,6 +240,7 @@ impl Denoiser {
         Ok(Denoiser {
             shifts,
             fixed_sigma: None,
+            frame_kl: None,
             scratches: Mutex::new(Vec::new()),
             config,
             basis,

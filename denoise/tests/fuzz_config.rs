@@ -113,6 +113,10 @@ fn seeds(pca: &str, dict: &str) -> Vec<String> {
     };
     v(&|c| c.basis = "dct".parse().expect("dct"));
     v(&|c| {
+        c.wiener = true;
+        c.shrinkage = tetrad_denoise::Shrinkage::Soft;
+    });
+    v(&|c| {
         c.basis = "haar".parse().expect("haar");
         c.sigma = Some(2.5);
         c.translations = vec![0.0];
@@ -206,6 +210,8 @@ fn filter_config_reader_survives_mutated_and_random_texts() {
         format!("pca:{dict}"),
         format!("dict:{pca}"),
         format!("pca:{}", dir.path().display()),
+        format!("kl:{pca}"),
+        format!("kl:{}", dir.path().display()),
     ]);
     let own = [Path::new(&pca), Path::new(&dict)];
     let mut rng = Pcg64Mcg::seed_from_u64(0x1341);
@@ -221,7 +227,7 @@ fn filter_config_reader_survives_mutated_and_random_texts() {
             assert!(cfg.validate().is_ok(), "a parsed config validates");
             // open only the test's own files or paths that do not exist
             let path = match &cfg.basis {
-                BasisSpec::Tile(p) | BasisSpec::Dict(p) => Some(p.clone()),
+                BasisSpec::Tile(p) | BasisSpec::Dict(p) | BasisSpec::Frame(p) => Some(p.clone()),
                 BasisSpec::Builtin(_) => None,
             };
             if let Some(p) = path

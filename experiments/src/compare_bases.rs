@@ -464,6 +464,8 @@ mod tests {
             frames: 1,
             zero_signal_ratio: 1.0,
             oracle_wiener_ratio: 0.1,
+            modal_snr_median: 0.5,
+            modal_snr_median_noisy: 0.5,
         }
     }
 

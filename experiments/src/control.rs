@@ -56,6 +56,11 @@ pub struct CaseOutcome {
     /// Modal gain of the loop's measurement: Σ m·e / Σ e² over the controlled modes and the
     /// recorded steps (m the measurement, e the true residual coefficient), when telemetry ran.
     pub modal_gain: Option<f64>,
+    /// Median over the controlled modes of the measurement's modal SNR
+    /// ([`tetrad_sim::control::ModeQuality::snr`]: γₖ² Var(eₖ) / Var(mₖ − γₖ eₖ)) over the
+    /// recorded steps, when telemetry ran.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub modal_snr_median: Option<f64>,
     /// Residual variance per mode over the recorded steps (m²), when asked.
     pub kl_variance: Option<Vec<f64>>,
     /// Telemetry after the discarded steps (not serialised).
@@ -110,6 +115,16 @@ pub fn run_case_full(case: &LoopCase, psf_padding: Option<usize>) -> Result<Full
         }
         (ee > 0.0).then_some(me / ee)
     });
+    let modal_snr_median = telemetry.as_ref().and_then(|t| {
+        let mut snr: Vec<f64> = t
+            .mode_quality(0)
+            .iter()
+            .map(|q| q.snr())
+            .filter(|v| !v.is_nan())
+            .collect();
+        snr.sort_by(f64::total_cmp);
+        snr.get(snr.len() / 2).copied()
+    });
     let kl_variance = rec.kl_coefficients.map(|(n, c)| {
         let steps = c.len() / n.max(1);
         let from = discard.min(steps);
@@ -129,6 +144,7 @@ pub fn run_case_full(case: &LoopCase, psf_padding: Option<usize>) -> Result<Full
             seed: case.config.run.atmosphere_seed,
             result,
             modal_gain,
+            modal_snr_median,
             kl_variance,
             telemetry,
         },
@@ -245,6 +261,10 @@ pub struct TunedProfile {
     /// How it was found: `omgi`, `scalar G` (one gain on the Table-2 modes) or `hybrid`.
     #[serde(default)]
     pub method: String,
+    /// Denoised side: the filter runs BM3D's Wiener stage (`wiener = true` of the filter
+    /// config). Absent: false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub wiener: bool,
 }
 
 /// A tuned file: profiles for the noisy and the denoised loop, and the α table and per-mode
@@ -374,6 +394,7 @@ pub fn apply_profile(cfg: &mut ScaoConfig, denoise: Option<&mut DenoiseConfig>, 
         gains: p.gains.clone(),
     };
     if let Some(d) = denoise {
+        d.wiener = p.wiener;
         if let Some(a) = &p.alpha_modes {
             d.alpha_scheme = AlphaSchemeConfig::PerMode { alphas: a.clone() };
         } else if let Some(a) = p.alpha {
@@ -394,6 +415,10 @@ pub struct TuneOptions {
     pub discard: usize,
     /// Candidate α of the denoised loop.
     pub alphas: Vec<f64>,
+    /// Candidate settings of the filter's Wiener stage (`wiener`) of the denoised OMGI chains,
+    /// each with every α; the scalar-gain candidates take the winner's, the hybrid the filter
+    /// config's own.
+    pub wiener: Vec<bool>,
     /// Normalisations tried for the noisy loop (the denoised loop uses the noisy winner).
     pub normalisations: Vec<Normalisation>,
     /// Modes reconstructed in the telemetry runs: this factor × Table 2 (at least 30).
@@ -495,6 +520,7 @@ fn tune_chain(
             validation_sr: v.result.sr_marechal_2200nm,
             modal_gain: second.modal_gain.unwrap_or(f64::NAN),
             method: "omgi".into(),
+            wiener: denoise.is_some_and(|d| d.wiener),
         },
         modes2,
     ))
@@ -532,6 +558,7 @@ fn scalar_candidate(
         validation_sr: v.result.sr_marechal_2200nm,
         modal_gain: v.modal_gain.unwrap_or(f64::NAN),
         method: format!("scalar {gain}"),
+        wiener: denoise.is_some_and(|d| d.wiener),
     })
 }
 
@@ -581,6 +608,7 @@ fn hybrid_candidate(
         validation_sr: v.result.sr_marechal_2200nm,
         modal_gain: v.modal_gain.unwrap_or(f64::NAN),
         method: "hybrid".into(),
+        wiener: denoise.wiener,
     })
 }
 
@@ -644,15 +672,30 @@ pub fn tune(
         c.run.discard = opts.discard;
         c
     };
-    let den_at = |cfg: &ScaoConfig, a: f64| {
+    let den_at = |cfg: &ScaoConfig, a: f64, wiener: bool| {
         loop_filter(
             cfg,
             DenoiseConfig {
                 alpha: a,
+                wiener,
                 ..denoise.clone()
             },
         )
     };
+    let wiener: Vec<bool> = if opts.wiener.is_empty() {
+        vec![denoise.wiener]
+    } else {
+        opts.wiener.clone()
+    };
+    if wiener.contains(&true) {
+        // a filter the Wiener stage cannot take fails here, not after the noisy chains
+        DenoiseConfig {
+            wiener: true,
+            ..denoise.clone()
+        }
+        .validate()
+        .context("--wiener true: the filter config")?;
+    }
     // noisy OMGI chains: magnitude × normalisation
     let noisy_jobs: Vec<(f64, Normalisation)> = opts
         .mags
@@ -668,26 +711,28 @@ pub fn tune(
         })
         .collect::<Result<_>>()?;
     let noisy_omgi = best_per_magnitude(noisy.iter().map(|c| c.0.clone()));
-    // denoised OMGI chains: magnitude × α with the noisy winner's normalisation
-    let den_jobs: Vec<(f64, f64, Normalisation)> = noisy_omgi
+    // denoised OMGI chains: magnitude × Wiener stage × α with the noisy winner's normalisation
+    let den_jobs: Vec<(f64, f64, bool, Normalisation)> = noisy_omgi
         .iter()
         .flat_map(|p| {
-            opts.alphas
-                .iter()
-                .map(move |&a| (p.magnitude, a, p.normalisation))
+            let wiener = &wiener;
+            wiener.iter().flat_map(move |&w| {
+                opts.alphas
+                    .iter()
+                    .map(move |&a| (p.magnitude, a, w, p.normalisation))
+            })
         })
         .collect();
     let den: Vec<(TunedProfile, Vec<OmgiMode>)> = den_jobs
         .par_iter()
-        .map(|&(m, a, n)| {
+        .map(|&(m, a, w, n)| {
             let cfg = at(m);
-            let r = tune_chain(
-                &cfg,
-                Some(&den_at(&cfg, a)),
-                n,
-                opts,
-                &format!("paper α {a}"),
-            );
+            let label = if w {
+                format!("paper α {a} wiener")
+            } else {
+                format!("paper α {a}")
+            };
+            let r = tune_chain(&cfg, Some(&den_at(&cfg, a, w)), n, opts, &label);
             tick();
             r
         })
@@ -695,7 +740,7 @@ pub fn tune(
     let paper_omgi = best_per_magnitude(den.iter().map(|c| c.0.clone()));
     // scalar-gain candidates and the hybrids
     enum Job {
-        Scalar(f64, Option<f64>, Normalisation, f64),
+        Scalar(f64, Option<(f64, bool)>, Normalisation, f64),
         Hybrid(f64, Normalisation),
     }
     let mut jobs = Vec::new();
@@ -703,17 +748,21 @@ pub fn tune(
         for &g in &opts.noisy_gains {
             jobs.push(Job::Scalar(p.magnitude, None, p.normalisation, g));
         }
-        let best_alpha = paper_omgi
-            .iter()
-            .find(|q| q.magnitude == p.magnitude)
-            .and_then(|q| q.alpha);
+        let best = paper_omgi.iter().find(|q| q.magnitude == p.magnitude);
+        let best_alpha = best.and_then(|q| q.alpha);
+        let best_wiener = best.map_or(denoise.wiener, |q| q.wiener);
         let mut alphas = vec![1.75];
         if let Some(a) = best_alpha.filter(|a| *a != 1.75) {
             alphas.push(a);
         }
         for a in alphas {
             for &g in &opts.paper_gains {
-                jobs.push(Job::Scalar(p.magnitude, Some(a), p.normalisation, g));
+                jobs.push(Job::Scalar(
+                    p.magnitude,
+                    Some((a, best_wiener)),
+                    p.normalisation,
+                    g,
+                ));
             }
         }
         // the hybrid runs a per-mode α scheme, which the loop mode does not take
@@ -727,7 +776,7 @@ pub fn tune(
             let r = match job {
                 Job::Scalar(m, a, n, g) => {
                     let cfg = at(*m);
-                    let d = a.map(|a| den_at(&cfg, a));
+                    let d = a.map(|(a, w)| den_at(&cfg, a, w));
                     scalar_candidate(&cfg, d.as_ref(), *n, *g).map(|p| (a.is_some(), p))
                 }
                 Job::Hybrid(m, n) => {
@@ -737,9 +786,11 @@ pub fn tune(
                         .filter(|c| c.0.magnitude == *m && c.0.normalisation == *n)
                         .map(|c| (0.0, &c.1))
                         .collect();
+                    // per-mode α over one filter: the chains with the config's own Wiener
+                    // setting
                     cands.extend(
                         den.iter()
-                            .filter(|c| c.0.magnitude == *m)
+                            .filter(|c| c.0.magnitude == *m && c.0.wiener == denoise.wiener)
                             .map(|c| (c.0.alpha.unwrap_or(0.0), &c.1)),
                     );
                     hybrid_candidate(&cfg, denoise, *n, &cands, opts).map(|p| (true, p))
@@ -781,7 +832,7 @@ pub fn tune(
             fixed.push(LoopCase {
                 label: format!("fixed mag {m} α {a}"),
                 config: cfg.clone(),
-                denoise: Some(den_at(&cfg, a)),
+                denoise: Some(den_at(&cfg, a, denoise.wiener)),
                 telemetry: false,
                 kl_modes: Some(t2),
             });

@@ -15,7 +15,9 @@
 //!   (flux a nuisance) and about the states' mean operating point, the paper's filter (hard
 //!   threshold, α 1.75 and 1.0, per frame), its `soft` and `garrote` shrinkages (α 1.75, 1.0 soft)
 //!   and its fast loop mode (spatio-temporal groups of 3 frames, one translation per frame,
-//!   matches kept 6 frames), the filters followed by the loop's slopes; per mode the sensitivity `γₖ = Σ m e / Σ e²`, the error of
+//!   matches kept 6 frames), BM3D's Wiener stage after the hard threshold (α 1.0 and 1.75),
+//!   then any further filter configs of `extra_filters`, the filters followed by the loop's
+//!   slopes; per mode the sensitivity `γₖ = Σ m e / Σ e²`, the error of
 //!   the unbiased-equivalent estimate `Var(mₖ − γₖ eₖ) / γₖ²` (comparable with the CRB) and the
 //!   **modal SNR** `γₖ² Var(eₖ) / Var(mₖ − γₖ eₖ)`;
 //! - **SR ceilings under OMGI control**: per mode the OMGI-optimal residual
@@ -70,6 +72,20 @@ pub struct Headroom {
     pub seed: u64,
     /// Run the check loop through the best denoiser under its OMGI gains.
     pub check_loops: bool,
+    /// Further frame processors scored beside the built-in ones (`--filter NAME=FILE`): any
+    /// filter config, e.g. a `kl:` whole-frame KL basis; the loop's detector keys are set on
+    /// them as on the others. Left out of the JSON when empty.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_filters: Vec<NamedFilter>,
+}
+
+/// A named filter config scored by the study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NamedFilter {
+    /// Name in the tables.
+    pub name: String,
+    /// The filter config.
+    pub config: DenoiseConfig,
 }
 
 impl Default for Headroom {
@@ -81,6 +97,7 @@ impl Default for Headroom {
             states: 16,
             seed: 1000,
             check_loops: true,
+            extra_filters: Vec::new(),
         }
     }
 }
@@ -390,6 +407,18 @@ impl Headroom {
             "fast loop mode α 1.75".into(),
             fast_loop(filter(1.75, Shrinkage::Hard)),
         ));
+        for alpha in [1.0, 1.75] {
+            filters.push((
+                format!("wiener α {alpha}"),
+                DenoiseConfig {
+                    wiener: true,
+                    ..filter(alpha, Shrinkage::Hard)
+                },
+            ));
+        }
+        for f in &self.extra_filters {
+            filters.push((f.name.clone(), loop_filter(&cfg, f.config.clone())));
+        }
         let mut estimators: Vec<(String, Option<DenoiseConfig>, Measure)> = vec![
             ("noisy (slope LS)".into(), None, Measure::Slopes),
             ("pixel WLS".into(), None, Measure::Wls(Box::new(wls))),
@@ -691,12 +720,22 @@ impl HeadroomReport {
         md.push_str(
             "\n## Modal SNR and sensitivity\n\nMedian over the group's modes of the modal SNR \
              `γ² Var(e) / Var(m − γe)` and of γ (a filter that lowers the error by lowering γ \
-             lowers the SNR), and ms per frame of each estimator in this study.\n\n| mag | \
-             estimator | SNR 1–10 | SNR 11–50 | SNR 51+ | γ 1–10 | γ 11–50 | ms/frame |\n\
-             |---|---|---|---|---|---|---|---|\n",
+             lowers the SNR), and ms per frame of each estimator in this study. On the modes \
+             that carry 90 % of the residual (the largest residual variances first): on how \
+             many the SNR is at least the noisy measurement's, and the median ratio of the two \
+             there.\n\n| mag | estimator | SNR 1–10 | SNR 11–50 | SNR 51+ | γ 1–10 | γ 11–50 \
+             | SNR ≥ noisy (90 % modes) | SNR / noisy | ms/frame |\n\
+             |---|---|---|---|---|---|---|---|---|---|\n",
         );
         for m in &self.magnitudes {
+            let top = modes_carrying(&m.residual_var, 0.9);
+            let noisy = m
+                .estimators
+                .first()
+                .map(|e| e.snr.clone())
+                .unwrap_or_default();
             for e in &m.estimators {
+                let (above, ratio) = snr_against(&e.snr, &noisy, &top);
                 let med = |v: &[f64], g: (usize, usize)| {
                     let hi = g.1.min(v.len());
                     if g.0 >= hi {
@@ -707,7 +746,7 @@ impl HeadroomReport {
                     format!("{:.2}", x[x.len() / 2])
                 };
                 md.push_str(&format!(
-                    "| {} | {} | {} | {} | {} | {} | {} | {:.3} |\n",
+                    "| {} | {} | {} | {} | {} | {} | {} | {above}/{} | {ratio:.2} | {:.3} |\n",
                     m.magnitude,
                     e.name,
                     med(&e.snr, GROUPS[0]),
@@ -715,6 +754,7 @@ impl HeadroomReport {
                     med(&e.snr, GROUPS[2]),
                     med(&e.gamma, GROUPS[0]),
                     med(&e.gamma, GROUPS[1]),
+                    top.len(),
                     e.ms_per_frame
                 ));
             }
@@ -775,8 +815,49 @@ impl HeadroomReport {
     }
 }
 
+/// The modes that carry the share `share` of the total of `var` (the largest first), in
+/// that order.
+pub fn modes_carrying(var: &[f64], share: f64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..var.len()).collect();
+    order.sort_by(|&a, &b| var[b].total_cmp(&var[a]).then(a.cmp(&b)));
+    let total: f64 = var.iter().sum();
+    let mut acc = 0.0;
+    let mut out = Vec::new();
+    for k in order {
+        if acc >= share * total {
+            break;
+        }
+        acc += var[k];
+        out.push(k);
+    }
+    out
+}
+
+/// On the modes `modes`: how many have `snr ≥ noisy`, and the median of `snr / noisy`.
+pub fn snr_against(snr: &[f64], noisy: &[f64], modes: &[usize]) -> (usize, f64) {
+    let mut ratios: Vec<f64> = modes
+        .iter()
+        .filter(|&&k| k < snr.len() && k < noisy.len())
+        .map(|&k| snr[k] / noisy[k])
+        .collect();
+    let above = ratios.iter().filter(|r| **r >= 1.0).count();
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios.get(ratios.len() / 2).copied().unwrap_or(f64::NAN);
+    (above, median)
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_modes_of_ninety_percent_and_the_snr_count() {
+        let var = [1.0, 6.0, 0.5, 2.0, 0.5];
+        // 6 + 2 + 1 = 9 of 10
+        assert_eq!(super::modes_carrying(&var, 0.9), vec![1, 3, 0]);
+        assert_eq!(super::modes_carrying(&var, 0.5), vec![1]);
+        let (above, median) = super::snr_against(&[2.0, 1.0, 9.0, 0.5, 0.0], &[1.0; 5], &[1, 3, 0]);
+        assert_eq!((above, median), (2, 1.0));
+    }
+
     use super::*;
 
     #[test]

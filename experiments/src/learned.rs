@@ -477,3 +477,25 @@ pub fn save_basis(lb: &LearnedBasis, out: &std::path::Path) -> Result<()> {
     crate::npy::write_bytes_atomic(out, &lb.to_npz())
         .with_context(|| format!("writing {}", out.display()))
 }
+
+/// Fit a whole-frame KL basis ([`tetrad_bases::learned::FrameKl`]) with `components`
+/// components on noiseless `frames` (`[N][rows·cols]`, e-, in the detector's frame
+/// representation); the training metadata records `meta`. Returns the basis and the fit time
+/// (s).
+pub fn fit_frame_kl(
+    frames: &[f32],
+    dims: (usize, usize),
+    components: usize,
+    meta: &serde_json::Value,
+) -> Result<(tetrad_bases::learned::FrameKl, f64)> {
+    let training = serde_json::json!({"frames": meta, "components": components});
+    let t0 = std::time::Instant::now();
+    let kl = tetrad_bases::learned::FrameKl::fit(frames, dims, components, training)?;
+    Ok((kl, t0.elapsed().as_secs_f64()))
+}
+
+/// Write a whole-frame KL basis as `.npz`, atomically.
+pub fn save_frame_kl(kl: &tetrad_bases::learned::FrameKl, out: &std::path::Path) -> Result<()> {
+    crate::npy::write_bytes_atomic(out, &kl.to_npz())
+        .with_context(|| format!("writing {}", out.display()))
+}

@@ -206,6 +206,17 @@ pub struct Score {
     /// The modal error ratio of the oracle per-mode Wiener shrinkage of the noisy slopes; see
     /// [`ModalTally::oracle_wiener_ratio`].
     pub oracle_wiener_ratio: f64,
+    /// Median over the modes of the denoised coefficients' modal SNR
+    /// ([`ModalTally::mode_snr`]); absent in results from before it (read as NaN).
+    #[serde(default = "nan")]
+    pub modal_snr_median: f64,
+    /// The same of the noisy coefficients.
+    #[serde(default = "nan")]
+    pub modal_snr_median_noisy: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// Denoise every frame of `set` at each α (σ̂ per frame from the denoiser's noise model) and score.
@@ -304,6 +315,8 @@ pub fn score_frames(
             frames: nf,
             zero_signal_ratio: tally.zero_signal_ratio(),
             oracle_wiener_ratio: tally.oracle_wiener_ratio(),
+            modal_snr_median: tally.snr_median(),
+            modal_snr_median_noisy: tally.snr_median_noisy(),
         });
     }
     Ok(scores)
@@ -322,6 +335,11 @@ pub struct ModalTally {
     /// Per mode: Σ m0² and Σ (mn − m0)².
     signal_k: Vec<f64>,
     noise_k: Vec<f64>,
+    /// Per mode: Σ md·m0, Σ md², Σ mn·m0, Σ mn² (the modal SNRs).
+    cross_den_k: Vec<f64>,
+    power_den_k: Vec<f64>,
+    cross_noisy_k: Vec<f64>,
+    power_noisy_k: Vec<f64>,
 }
 
 impl ModalTally {
@@ -329,12 +347,24 @@ impl ModalTally {
     /// noiseless valid flux.
     pub fn add(&mut self, m0: &[f64], mn: &[f64], md: &[f64], flux_change: f64) {
         if self.signal_k.len() < m0.len() {
-            self.signal_k.resize(m0.len(), 0.0);
-            self.noise_k.resize(m0.len(), 0.0);
+            for v in [
+                &mut self.signal_k,
+                &mut self.noise_k,
+                &mut self.cross_den_k,
+                &mut self.power_den_k,
+                &mut self.cross_noisy_k,
+                &mut self.power_noisy_k,
+            ] {
+                v.resize(m0.len(), 0.0);
+            }
         }
         for j in 0..m0.len() {
             self.signal_k[j] += m0[j] * m0[j];
             self.noise_k[j] += (mn[j] - m0[j]).powi(2);
+            self.cross_den_k[j] += md[j] * m0[j];
+            self.power_den_k[j] += md[j] * md[j];
+            self.cross_noisy_k[j] += mn[j] * m0[j];
+            self.power_noisy_k[j] += mn[j] * mn[j];
             self.e_den += (md[j] - m0[j]).powi(2);
             self.e_noisy += (mn[j] - m0[j]).powi(2);
             self.dot_den += md[j] * m0[j];
@@ -365,6 +395,27 @@ impl ModalTally {
     pub fn zero_signal_ratio(&self) -> f64 {
         self.norm0 / self.e_noisy
     }
+    /// Modal SNR of every mode of the denoised coefficients, `γ² Σe² / Σ(m − γe)²` with
+    /// `γ = Σme / Σe²` (`e` the noiseless coefficients, `m` the denoised ones, sums over the
+    /// frames: second moments about zero, the frames' modal means being ≈ 0): the sensitivity
+    /// squared times the signal over the noise left after the sensitivity is taken out. A
+    /// filter that lowers the error by lowering γ lowers it. NaN for a mode without signal,
+    /// +∞ for one measured without noise.
+    pub fn mode_snr(&self) -> Vec<f64> {
+        snr_of(&self.signal_k, &self.cross_den_k, &self.power_den_k)
+    }
+    /// [`ModalTally::mode_snr`] of the noisy coefficients.
+    pub fn mode_snr_noisy(&self) -> Vec<f64> {
+        snr_of(&self.signal_k, &self.cross_noisy_k, &self.power_noisy_k)
+    }
+    /// The median over the modes of [`ModalTally::mode_snr`] (modes without signal left out).
+    pub fn snr_median(&self) -> f64 {
+        median_finite_or_inf(self.mode_snr())
+    }
+    /// The median over the modes of [`ModalTally::mode_snr_noisy`].
+    pub fn snr_median_noisy(&self) -> f64 {
+        median_finite_or_inf(self.mode_snr_noisy())
+    }
     /// The error ratio of the best per-mode linear shrinkage `md_k = w_k · mn_k` of the noisy
     /// modes with the true per-mode signal and noise energies of these frames (an oracle:
     /// `w_k = S_k / (S_k + N_k)`, error `Σ S_k N_k / (S_k + N_k)`). For Gaussian signal and
@@ -381,9 +432,69 @@ impl ModalTally {
     }
 }
 
+/// Per mode `γ² S / (P − γ C)`, `γ = C / S` (S = Σe², C = Σme, P = Σm²).
+fn snr_of(signal: &[f64], cross: &[f64], power: &[f64]) -> Vec<f64> {
+    signal
+        .iter()
+        .zip(cross)
+        .zip(power)
+        .map(|((&s, &c), &p)| {
+            if s <= 0.0 {
+                return f64::NAN;
+            }
+            let g = c / s;
+            let noise = (p - g * c).max(0.0);
+            if noise == 0.0 {
+                f64::INFINITY
+            } else {
+                g * g * s / noise
+            }
+        })
+        .collect()
+}
+
+/// The median of the values that are not NaN (NaN when none is).
+fn median_finite_or_inf(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| !x.is_nan());
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::ModalTally;
+
+    #[test]
+    fn modal_snr_follows_its_definition_and_ignores_a_pure_gain() {
+        // mode 0: e = (1, −1, 2, −2), noise (0.5, 0.5, −0.5, −0.5) ⟂ e: SNR = Σe² / Σn² = 10 / 1
+        let e = [1.0, -1.0, 2.0, -2.0];
+        let n = [0.5, 0.5, -0.5, -0.5];
+        let mut t = ModalTally::default();
+        let mut scaled = ModalTally::default();
+        for i in 0..4 {
+            let mn = [e[i] + n[i], 0.3];
+            // a measurement that is the noisy one times 0.2: the same SNR
+            t.add(&[e[i], 0.0], &mn, &[0.2 * mn[0], 0.0], 0.0);
+            scaled.add(&[e[i], 0.0], &mn, &[e[i], 0.0], 0.0);
+        }
+        let snr = t.mode_snr_noisy();
+        assert!((snr[0] - 10.0).abs() < 1e-12, "{snr:?}");
+        assert!(snr[1].is_nan());
+        assert!((t.mode_snr()[0] - 10.0).abs() < 1e-12);
+        assert!((t.snr_median() - 10.0).abs() < 1e-12);
+        // an exact measurement: infinite SNR
+        assert_eq!(scaled.mode_snr()[0], f64::INFINITY);
+        // the shrunk measurement has a fifth of the modal gain and the same SNR
+        assert!((t.gain() - 0.2 * t.gain_noisy()).abs() < 1e-12);
+    }
 
     #[test]
     fn floors_follow_their_closed_forms() {

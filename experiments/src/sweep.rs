@@ -646,6 +646,9 @@ pub fn execute(spec: &RunSpec) -> anyhow::Result<(serde_json::Value, Option<PsfI
     let file = RunFile::new(r, full.calibration_s, &spec.config, spec.denoise.as_ref());
     let mut doc = serde_json::to_value(&file)?;
     doc["modal_gain"] = serde_json::json!(full.outcome.modal_gain);
+    if let Some(snr) = full.outcome.modal_snr_median {
+        doc["modal_snr_median"] = serde_json::json!(snr);
+    }
     if let Some(v) = &full.outcome.kl_variance {
         doc["kl_variance"] = serde_json::json!(v);
     }

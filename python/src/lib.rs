@@ -268,7 +268,7 @@ fn thread_pool(threads: Option<usize>) -> PyResult<(Arc<rayon::ThreadPool>, usiz
 
 /// Build the denoiser; a basis file that cannot be read is an `OSError`.
 fn build_denoiser(cfg: DenoiseConfig, bad: Option<Array2<bool>>) -> PyResult<Denoiser> {
-    if let BasisSpec::Tile(p) | BasisSpec::Dict(p) = &cfg.basis
+    if let BasisSpec::Tile(p) | BasisSpec::Dict(p) | BasisSpec::Frame(p) = &cfg.basis
         && let Err(e) = std::fs::File::open(p)
     {
         let msg = tetrad_bases::BasisError::File(format!("{}: {e}", p.display())).to_string();
@@ -430,7 +430,7 @@ impl PyDenoiser {
     /// Denoiser(**config, threads=None, bad_pixels=None)
     ///
     /// Every key of the filter's TOML config is a keyword argument (`alpha`, `block`, `basis`
-    /// incl. "pca:FILE.npz" / "dict:FILE.npz", `noise`, `detector={...}`, `alpha_scheme={...}`,
+    /// incl. "pca:FILE.npz" / "dict:FILE.npz" / "kl:FILE.npz", `wiener`, `noise`, `detector={...}`, `alpha_scheme={...}`,
     /// `pupils`, `pilot`, `sigma`, ...); `threads` is the size of the denoiser's thread pool
     /// (default: all cores) and `bad_pixels` a 2-D map (non-zero = bad).
     #[new]
@@ -828,6 +828,8 @@ fn modal_scores<'py>(
     d.set_item("modal_gain_noisy", tally.gain_noisy())?;
     d.set_item("zero_signal_ratio", tally.zero_signal_ratio())?;
     d.set_item("oracle_wiener_ratio", tally.oracle_wiener_ratio())?;
+    d.set_item("modal_snr_median", tally.snr_median())?;
+    d.set_item("modal_snr_median_noisy", tally.snr_median_noisy())?;
     d.set_item("frames", s0.nrows())?;
     d.set_item("n_modes", n_modes)?;
     Ok(d)

@@ -144,12 +144,15 @@ def outputs():
     im = np.load(DATA / "interaction_matrix_KL125.npy").astype(np.float64)
     s0 = np.load(DATA / "slopes_mag14_noiseless.npy")[:5].astype(np.float64)
     flux = np.load(DATA / "valid_flux_noiseless_mag14.npy")[:5]
-    out["modal_scores_125"] = tetrad.modal_scores(s0, noisy_slopes, denoised_slopes, im, 125)
-    out["modal_scores_50"] = tetrad.modal_scores(s0, noisy_slopes, denoised_slopes, im, 50)
-    out["score_frames"] = tetrad.score_frames(
+    out["modal_scores_125"] = without_added(
+        tetrad.modal_scores(s0, noisy_slopes, denoised_slopes, im, 125))
+    out["modal_scores_50"] = without_added(
+        tetrad.modal_scores(s0, noisy_slopes, denoised_slopes, im, 50))
+    out["score_frames"] = without_added(tetrad.score_frames(
         tetrad.Denoiser(threads=2), f, s0, flux, g, im, 125, alphas=[1.75, 2.5], mag=14
-    )
-    out["score_frames_default_alpha"] = tetrad.score_frames(d, f, s0, flux, g, im, 125)
+    ))
+    out["score_frames_default_alpha"] = without_added(
+        tetrad.score_frames(d, f, s0, flux, g, im, 125))
 
     pca = tetrad.train_pca(f, components=8, threads=1)
     out["train_pca_npz"] = pca
@@ -170,6 +173,19 @@ def outputs():
         if meta is not None
     )
     return out
+
+
+# Keys added to the score dicts after the digests were taken (the modal SNR medians of issue
+# 21, tested in test_tetrad.py): left out before digesting, so that every key the digests cover
+# still guards its bytes.
+ADDED_KEYS = ("modal_snr_median", "modal_snr_median_noisy")
+
+
+def without_added(v):
+    """The score dict (or list of dicts) without ADDED_KEYS."""
+    if isinstance(v, list):
+        return [without_added(x) for x in v]
+    return {k: x for k, x in v.items() if k not in ADDED_KEYS}
 
 
 def digests():

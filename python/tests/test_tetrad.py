@@ -143,6 +143,49 @@ def test_soft_shrinkage_equals_cli(tmp_path, sample):
         tetrad.Denoiser(shrinkage="wiener")
 
 
+def test_wiener_stage_equals_cli(tmp_path, sample):
+    cfg = tmp_path / "wiener.toml"
+    cfg.write_text("wiener = true\n")
+    out = tetrad.Denoiser(wiener=True, threads=1).denoise(sample[:3])
+    ref = run_cli(tmp_path, sample[:3], "--config", str(cfg), "--threads", "1")
+    assert np.array_equal(bits(out), bits(ref))
+    hard = tetrad.Denoiser(threads=1).denoise(sample[:3])
+    assert not np.array_equal(bits(out), bits(hard))
+    assert "wiener = true" in tetrad.Denoiser(wiener=True).config_toml()
+    with pytest.raises(ValueError, match="wiener"):
+        tetrad.Denoiser(wiener=True, temporal=1, loop_refresh=4)
+
+
+def test_frame_kl_basis_written_by_numpy_equals_cli(tmp_path, sample):
+    import json
+
+    h, w = sample.shape[1:]
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.standard_normal((h * w, 20)))
+    mean = np.abs(sample.astype(np.float64)).mean(0).ravel()
+    mean /= mean.sum()
+    meta = json.dumps({"format": "tetrad-basis", "version": 1, "kind": "framekl",
+                       "frame_rows": h, "frame_cols": w, "training": {"numpy": True}})
+    path = tmp_path / "kl.npz"
+    np.savez(path, metadata=np.frombuffer(meta.encode(), dtype=np.uint8),
+             mean=mean.astype(np.float32), components=q.T.astype(np.float32),
+             eigenvalues=np.geomspace(1e-4, 1e-7, 20).astype(np.float32))
+    d = tetrad.Denoiser(basis=f"kl:{path}", alpha=1.0, sigma=2.0, threads=1)
+    out = d.denoise(sample[:3])
+    cfg = tmp_path / "kl.toml"
+    cfg.write_text(f'basis = "kl:{path}"\nalpha = 1.0\nsigma = 2.0\n')
+    ref = run_cli(tmp_path, sample[:3], "--config", str(cfg), "--threads", "1")
+    assert np.array_equal(bits(out), bits(ref))
+    # the estimate lies in the mean + the span of the components, at the frame's flux
+    f = sample[0].astype(np.float64).sum()
+    r = out[0].astype(np.float64).ravel() / f - mean
+    assert np.abs(r - q @ (q.T @ r)).max() < 1e-5 * np.abs(mean).max()
+    with pytest.raises(OSError):
+        tetrad.Denoiser(basis=f"kl:{tmp_path / 'missing.npz'}")
+    with pytest.raises(ValueError, match="pupils"):
+        tetrad.Denoiser(basis=f"kl:{path}", pupils="hadamard")
+
+
 def test_bad_pixels_equal_cli(tmp_path, sample):
     bad = np.zeros((48, 48), dtype=bool)
     bad[10, 12] = bad[30, 40] = True
@@ -362,7 +405,15 @@ def numpy_scores(s0, sn, sd, im, n):
         "modal_error_ratio": np.sum((md - m0) ** 2) / np.sum((mn - m0) ** 2),
         "modal_gain": np.sum(md * m0) / np.sum(m0 * m0),
         "modal_gain_noisy": np.sum(mn * m0) / np.sum(m0 * m0),
+        "modal_snr_median": np.median(snr(md, m0)),
+        "modal_snr_median_noisy": np.median(snr(mn, m0)),
     }
+
+
+def snr(m, e):
+    """Per mode γ² Σe² / Σ(m − γe)², γ = Σme / Σe² (sums over frames)."""
+    g = np.sum(m * e, axis=0) / np.sum(e * e, axis=0)
+    return g * g * np.sum(e * e, axis=0) / np.sum((m - g * e) ** 2, axis=0)
 
 
 def test_modal_scores_match_numpy(geometry, sample):

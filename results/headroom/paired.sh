@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # Paired loops at one magnitude on the evaluation seeds 1, 11, 21 (same atmosphere and noise
 # per seed): B (the shipped tuned noisy profile), F (the shipped tuned hard filter), S (the soft
-# shrinkage under its own tuned profile) and G (the garrote under its own).
+# shrinkage under its own tuned profile), G (the garrote under its own) and W (the hard filter
+# with BM3D's Wiener stage under its own).
 #   results/headroom/paired.sh [MAG] [STEPS]     (defaults 15.5, 1000; OUT=DIR for the JSON)
 # SOFT_TUNED=FILE and GARROTE_TUNED=FILE choose the tuned profiles of S and G (GARROTE_TUNED=
-# empty: no G), e.g. SOFT_TUNED=results/headroom/tuned-soft-15-16.toml GARROTE_TUNED= for 15, 16.
+# empty: no G), e.g. SOFT_TUNED=results/headroom/tuned-soft-15-16.toml GARROTE_TUNED= for 15, 16;
+# WIENER_TUNED=FILE that of W (empty: no W). ONLY=W (say) runs B and W only; SEEDS="31 41" other
+# evaluation seeds.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out="${OUT:-/tmp/eval21}"
@@ -13,19 +16,28 @@ bin=./target/release/tetrad
 mag=${1:-15.5}; steps=${2:-1000}
 soft_tuned="${SOFT_TUNED:-results/headroom/tuned-soft-15.5.toml}"
 garrote_tuned="${GARROTE_TUNED-results/headroom/tuned-garrote-15.5.toml}"
+wiener_tuned="${WIENER_TUNED-results/headroom/tuned-wiener-15.5.toml}"
 kinds=BFS
-[ -n "$garrote_tuned" ] && kinds=BFSG
+[ -n "$garrote_tuned" ] && kinds="${kinds}G"
+[ -n "$wiener_tuned" ] && kinds="${kinds}W"
+[ -n "${ONLY:-}" ] && kinds="B${ONLY}"
+has() { [[ "$kinds" == *"$1"* ]]; }
 run() { # name, then simulate's options
   local name=$1; shift
   "$bin" simulate --mag "$mag" --seed "$s" --iterations "$steps" --discard 200 "$@" \
     --out "$out/${name}_${mag}_${s}.json" 2>/dev/null
 }
-for s in 1 11 21; do
+for s in ${SEEDS:-1 11 21}; do
   run B --tuned sim/presets/vlt-paper-tuned.toml --denoise none
-  run F --tuned sim/presets/vlt-paper-tuned.toml --denoise paper
-  run S --tuned "$soft_tuned" --filter-config results/headroom/soft.toml --denoise paper
-  if [ -n "$garrote_tuned" ]; then
+  if has F; then run F --tuned sim/presets/vlt-paper-tuned.toml --denoise paper; fi
+  if has S; then
+    run S --tuned "$soft_tuned" --filter-config results/headroom/soft.toml --denoise paper
+  fi
+  if has G; then
     run G --tuned "$garrote_tuned" --filter-config results/headroom/garrote.toml --denoise paper
+  fi
+  if has W; then
+    run W --tuned "$wiener_tuned" --filter-config results/headroom/wiener.toml --denoise paper
   fi
   python3 - "$out" "$mag" "$s" "$kinds" <<'PY'
 import json, sys

@@ -26,11 +26,13 @@ use crate::{Basis, BasisError, BasisKind};
 
 pub mod dict;
 pub mod fit;
+pub mod frame;
 pub mod npz;
 pub mod tile;
 pub mod train;
 
 pub use dict::{Dictionary, Omp, OmpScratch};
+pub use frame::{FrameKl, PixelNoise};
 pub use tile::{TileBasis, TileClasses};
 
 /// The format name in every basis file.
@@ -198,6 +200,11 @@ impl LearnedBasis {
                 version.map_or("?".to_string(), |v| v.to_string())
             )));
         }
+        if probe.get("kind").and_then(|k| k.as_str()) == Some(frame::FRAME_KL_KIND) {
+            return Err(BasisError::Mismatch(format!(
+                "{source} holds a whole-frame KL basis, not a tile basis; use kl:{source}"
+            )));
+        }
         let metadata: BasisMetadata =
             serde_json::from_value(probe).map_err(|e| bad(format!("metadata: {e}")))?;
         let n = metadata.block;
@@ -340,7 +347,8 @@ pub(crate) fn check_trained_frame(
 
 /// A basis as named in a config or on the command line: a built-in name (`bior1.5`, `bior4.4`,
 /// `haar`, `dct`) or a learned basis file (`pca:FILE.npz` for orthonormal tile bases — PCA or
-/// learned unitary — and `dict:FILE.npz` for dictionaries).
+/// learned unitary —, `dict:FILE.npz` for dictionaries, `kl:FILE.npz` for a whole-frame KL
+/// basis).
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub enum BasisSpec {
     /// A built-in basis.
@@ -349,6 +357,9 @@ pub enum BasisSpec {
     Tile(PathBuf),
     /// A dictionary file.
     Dict(PathBuf),
+    /// A whole-frame KL basis file (`kl:FILE.npz`, [`frame`]): not a tile basis; the
+    /// denoiser applies it to the whole frame in place of the collaborative filter.
+    Frame(PathBuf),
 }
 
 impl Default for BasisSpec {
@@ -375,6 +386,7 @@ impl std::fmt::Display for BasisSpec {
             BasisSpec::Builtin(k) => f.write_str(k.name()),
             BasisSpec::Tile(p) => write!(f, "pca:{}", p.display()),
             BasisSpec::Dict(p) => write!(f, "dict:{}", p.display()),
+            BasisSpec::Frame(p) => write!(f, "kl:{}", p.display()),
         }
     }
 }
@@ -386,6 +398,8 @@ impl std::str::FromStr for BasisSpec {
             Ok(BasisSpec::Tile(PathBuf::from(p)))
         } else if let Some(p) = s.strip_prefix("dict:") {
             Ok(BasisSpec::Dict(PathBuf::from(p)))
+        } else if let Some(p) = s.strip_prefix("kl:") {
+            Ok(BasisSpec::Frame(PathBuf::from(p)))
         } else {
             Ok(BasisSpec::Builtin(s.parse()?))
         }
@@ -439,6 +453,13 @@ impl BasisSpec {
             BasisSpec::Builtin(k) => return Ok(k.build(block, levels, depth_levels)),
             BasisSpec::Tile(p) => (p, false),
             BasisSpec::Dict(p) => (p, true),
+            BasisSpec::Frame(p) => {
+                return Err(BasisError::Mismatch(format!(
+                    "kl:{} is a whole-frame KL basis, applied to the whole frame by the \
+                     denoiser, not a tile basis",
+                    p.display()
+                )));
+            }
         };
         let lb = LearnedBasis::load(path)?;
         let is_dict = lb.metadata.kind == LearnedKind::Dict;

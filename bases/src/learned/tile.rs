@@ -413,6 +413,10 @@ impl VolumeTransform for TilePlan {
         crate::threshold(coeffs, &self.gains, noise, alpha, kind);
         self.keep_leading(coeffs);
     }
+    fn wiener_with(&self, coeffs: &mut [f32], pilot: &[f32], noise: CoefficientNoise<'_>) {
+        crate::wiener(coeffs, pilot, &self.gains, noise);
+        self.keep_leading(coeffs);
+    }
     fn coefficient_variance(
         &self,
         voxel_variance: &[f32],

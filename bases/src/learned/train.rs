@@ -146,7 +146,7 @@ pub fn extract_tiles(
 
 /// Symmetric eigen-decomposition (faer, sequential): eigenvalues ascending, eigenvectors as the
 /// columns of a row-major `n × n` matrix.
-fn symmetric_eigen(a: &[f64], n: usize) -> Result<(Vec<f64>, Vec<f64>), BasisError> {
+pub(crate) fn symmetric_eigen(a: &[f64], n: usize) -> Result<(Vec<f64>, Vec<f64>), BasisError> {
     let m = Mat::<f64>::from_fn(n, n, |i, j| a[i * n + j]);
     let mut s = faer::diag::Diag::<f64>::zeros(n);
     let mut u = Mat::<f64>::zeros(n, n);

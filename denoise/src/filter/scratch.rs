@@ -70,6 +70,9 @@ pub(crate) struct Scratch {
     pub(crate) translations: Mutex<Vec<TranslationScratch>>,
     /// The transforms' scratch (a pool).
     pub(crate) transforms: Mutex<Vec<Vec<f32>>>,
+    /// The Wiener stage: the first stage's estimate (frame shape) and it padded.
+    pub(crate) pilot: Vec<f32>,
+    pub(crate) pilot_padded: Vec<f32>,
 }
 
 impl Scratch {
@@ -125,6 +128,9 @@ pub(crate) struct TranslationScratch {
     pub(crate) var_ext: Vec<f32>,
     /// The earlier frames, translated like this one (spatio-temporal groups).
     pub(crate) history_g: Vec<Vec<f32>>,
+    /// The Wiener stage's pilot, translated, and extended for blocks.
+    pub(crate) pilot_g: Vec<f32>,
+    pub(crate) pilot_ext: Vec<f32>,
     /// The two cycle spins.
     pub(crate) spins: [SpinScratch; 2],
     /// Per α: the aggregation's images and buffers.
@@ -150,6 +156,8 @@ impl TranslationScratch {
 pub(crate) struct SpinScratch {
     /// Per α: the volume, transformed, thresholded and inverted.
     pub(crate) coefs: Vec<Vec<f32>>,
+    /// The Wiener stage: the pilot's volume, transformed.
+    pub(crate) pilot: Vec<f32>,
     /// The variance volume and the coefficients' σ (a variance map).
     pub(crate) var_volume: Vec<f32>,
     pub(crate) sd: Vec<f32>,

@@ -10,6 +10,7 @@
 use std::sync::Mutex;
 
 use ndarray::{ArrayView2, ArrayViewMut2};
+use tetrad_bases::learned::{FrameKl, PixelNoise};
 use tetrad_bases::{CoefficientNoise, VolumeTransform};
 
 use super::Denoiser;
@@ -42,6 +43,9 @@ struct FrameInputs<'a> {
     parallelism: Parallelism,
     /// The pool of the transforms' scratch.
     transforms: &'a Mutex<Vec<Vec<f32>>>,
+    /// The Wiener stage: the padded pilot (the first stage's estimate), which block matching
+    /// reads and whose coefficients set the weights.
+    pilot: Option<&'a [f32]>,
 }
 
 /// What both cycle spins of one translation read.
@@ -53,6 +57,8 @@ struct SpinInputs<'a> {
     var_ext: &'a [f32],
     matches: &'a Matches,
     index: &'a super::assembly::BlockIndex,
+    /// The Wiener stage: the translated pilot and it extended (fixed paths).
+    pilot: Option<(&'a [f32], &'a [f32])>,
 }
 
 impl Denoiser {
@@ -65,8 +71,72 @@ impl Denoiser {
         scratch: &mut Scratch,
         outs: &mut [ArrayViewMut2<'_, f32>],
     ) -> Result<(), DenoiseError> {
+        check_levels(request.noise.sigma(), request.alphas)?;
+        if let Some(kl) = &self.frame_kl {
+            return self.filter_frame_kl(kl, frame, &request, outs);
+        }
+        if !self.config.wiener {
+            return self.filter_stage(frame, request, None, scratch, outs);
+        }
+        // BM3D's two stages, per α: the first stage (as asked) into the pilot, then the Wiener
+        // stage on the pilot's fresh matches
+        let FilterRequest {
+            alphas,
+            noise,
+            clip,
+            translations,
+            matches,
+            temporal,
+            parallelism,
+        } = request;
+        let (h0, w0) = frame.dim();
+        let mut pilot = std::mem::take(&mut scratch.pilot);
+        pilot.clear();
+        pilot.resize(h0 * w0, 0.0);
+        let mut first = Some(matches);
+        let mut run = || -> Result<(), DenoiseError> {
+            for (i, out) in outs.iter_mut().enumerate().take(alphas.len()) {
+                let alpha = std::slice::from_ref(&alphas[i]);
+                let stage = |matches, temporal| FilterRequest {
+                    alphas: alpha,
+                    noise,
+                    clip,
+                    translations,
+                    matches,
+                    temporal,
+                    parallelism,
+                };
+                let m = first.take().unwrap_or(MatchSource::Fresh);
+                let pv = ArrayViewMut2::from_shape((h0, w0), &mut pilot[..])
+                    .expect("frame-sized buffer");
+                self.filter_stage(frame, stage(m, temporal), None, scratch, &mut [pv])?;
+                self.filter_stage(
+                    frame,
+                    stage(MatchSource::Fresh, None),
+                    Some(&pilot),
+                    scratch,
+                    std::slice::from_mut(out),
+                )?;
+            }
+            Ok(())
+        };
+        let r = run();
+        scratch.pilot = pilot;
+        r
+    }
+
+    /// One stage of the filter path: the first (`pilot` None: threshold) or the Wiener stage
+    /// (block matching on `pilot`, the frame-shaped first-stage estimate, whose coefficients
+    /// set the weights).
+    fn filter_stage(
+        &self,
+        frame: ArrayView2<'_, f32>,
+        request: FilterRequest<'_>,
+        pilot: Option<&[f32]>,
+        scratch: &mut Scratch,
+        outs: &mut [ArrayViewMut2<'_, f32>],
+    ) -> Result<(), DenoiseError> {
         let sigma = request.noise.sigma();
-        check_levels(sigma, request.alphas)?;
         let (h0, w0) = frame.dim();
         let plan = self.plan_for(h0, w0)?;
         let grid = plan.grid;
@@ -99,12 +169,23 @@ impl Denoiser {
             parts,
             translations,
             transforms,
+            pilot_padded,
             ..
         } = scratch;
         pad_reflect_into(frame, h, w, padded);
-        // the block norms of the padded frame, shared by the translations (rolled with it)
+        let pilot = match pilot {
+            Some(p) => {
+                let view = ArrayView2::from_shape((h0, w0), p).expect("frame-sized pilot");
+                pad_reflect_into(view, h, w, pilot_padded);
+                Some(&pilot_padded[..])
+            }
+            None => None,
+        };
+        // the block norms of the padded frame (of the pilot in the Wiener stage, which matches
+        // on it), shared by the translations (rolled with it)
         if request.matches.matches_frame() {
-            plan.matcher.norm_map_into(padded, norm_scratch, norms);
+            plan.matcher
+                .norm_map_into(pilot.unwrap_or(padded), norm_scratch, norms);
         }
         let padded_variance = match request.noise {
             NoiseLevel::Uniform(_) => None,
@@ -131,6 +212,7 @@ impl Denoiser {
             temporal: request.temporal,
             parallelism: request.parallelism,
             transforms,
+            pilot,
         };
         let selected = request.translations.range(count);
         let mut source = request.matches;
@@ -220,6 +302,61 @@ impl Denoiser {
         Ok(())
     }
 
+    /// The filter path of a `kl:` basis: the frame's Wiener estimate in the whole-frame KL
+    /// basis at each α (the noise model's σ̂ or variance map sets the weights).
+    fn filter_frame_kl(
+        &self,
+        kl: &FrameKl,
+        frame: ArrayView2<'_, f32>,
+        request: &FilterRequest<'_>,
+        outs: &mut [ArrayViewMut2<'_, f32>],
+    ) -> Result<(), DenoiseError> {
+        let file = |e: tetrad_bases::BasisError| DenoiseError::Parameter {
+            key: "basis".into(),
+            reason: format!("{}: {e}", self.config.basis),
+        };
+        if frame.dim() != kl.dims() {
+            let (r, c) = kl.dims();
+            return Err(DenoiseError::Parameter {
+                key: "basis".into(),
+                reason: format!(
+                    "{} is for {r}x{c} frames, the frame is {}x{}",
+                    self.config.basis,
+                    frame.nrows(),
+                    frame.ncols()
+                ),
+            });
+        }
+        let pixels = frame.as_standard_layout();
+        let pixels = pixels.as_slice().expect("standard layout");
+        let variance = match &request.noise {
+            NoiseLevel::Uniform(_) => None,
+            NoiseLevel::Map { variance, .. } => Some(variance.as_standard_layout()),
+        };
+        let noise = match &variance {
+            None => PixelNoise::Sigma(request.noise.sigma()),
+            Some(v) => PixelNoise::Variance(v.as_slice().expect("standard layout")),
+        };
+        for (out, &a) in outs.iter_mut().zip(request.alphas) {
+            match out.as_slice_mut() {
+                // the caller's buffer: no allocation per frame
+                Some(o) => {
+                    kl.estimate(pixels, noise, a as f32, None, o)
+                        .map_err(file)?;
+                }
+                None => {
+                    let mut est = vec![0.0f32; pixels.len()];
+                    kl.estimate(pixels, noise, a as f32, None, &mut est)
+                        .map_err(file)?;
+                    for (o, &e) in out.iter_mut().zip(&est) {
+                        *o = e;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// One translation: its numerator and weight images per α (translated coordinates) are
     /// left in `slot.agg`. With a variance map each coefficient is thresholded at α times its
     /// own σ (the variance volume assembled like the data, propagated exactly); `sigma` (then
@@ -246,16 +383,23 @@ impl Denoiser {
             ext,
             var_ext,
             history_g,
+            pilot_g,
+            pilot_ext,
             spins,
             agg,
         } = slot;
         // g[y][x] = padded[(y + t) mod h][(x + t) mod w]
         roll2_into(inputs.padded, h, w, t, t, g);
+        if let Some(p) = inputs.pilot {
+            roll2_into(p, h, w, t, t, pilot_g);
+        }
+        // block matching reads the pilot in the Wiener stage
+        let seen: &[f32] = if inputs.pilot.is_some() { pilot_g } else { g };
         let mut find = |out: &mut Matches| {
             roll2_into(inputs.norms, h, w, t, t, g_norms);
             match (inputs.temporal, &inputs.plan.temporal_matcher) {
                 (Some(tm), Some(matcher)) => {
-                    matcher.match_frame_into(g, g_norms, match_scratch, spatial);
+                    matcher.match_frame_into(seen, g_norms, match_scratch, spatial);
                     let l = tm.history.len();
                     let stride = h + n - 1;
                     expand_temporal(spatial, l, tm.positions, grid.k, stride, out);
@@ -265,10 +409,10 @@ impl Denoiser {
                         inputs
                             .plan
                             .matcher
-                            .match_frame_into(g, g_norms, match_scratch, out)
+                            .match_frame_into(seen, g_norms, match_scratch, out)
                     }
                     Parallelism::Pool => {
-                        *out = inputs.plan.matcher.match_frame_with_norms(g, g_norms)
+                        *out = inputs.plan.matcher.match_frame_with_norms(seen, g_norms)
                     }
                 },
             }
@@ -304,6 +448,9 @@ impl Denoiser {
                 extend_for_blocks(g_var, h, w, n, var_ext);
             }
         }
+        if inputs.pilot.is_some() && fixed {
+            extend_for_blocks(pilot_g, h, w, n, pilot_ext);
+        }
         let src = SpinInputs {
             tp,
             g,
@@ -312,6 +459,7 @@ impl Denoiser {
             var_ext,
             matches,
             index,
+            pilot: inputs.pilot.map(|_| (&pilot_g[..], &pilot_ext[..])),
         };
         // cycle spinning: the second volume is the first circularly shifted by (1, 1, 1)
         let [s0, s1] = spins;
@@ -376,6 +524,7 @@ impl Denoiser {
         let path = src.tp.path;
         let SpinScratch {
             coefs,
+            pilot,
             var_volume,
             sd,
             index,
@@ -419,6 +568,30 @@ impl Denoiser {
         } else {
             transform.forward_unchecked(v, tscratch);
         }
+        // the Wiener stage: the pilot's volume at the same matches and shift, transformed
+        let pilot = match src.pilot {
+            None => None,
+            Some((pg, pext)) => {
+                pilot.resize(len, 0.0);
+                match path {
+                    VolumePath::DepthHaar8x16 => {
+                        assemble_8x16_haar_from_ext(pext, h, w, m, pilot, spin)
+                    }
+                    VolumePath::Fixed8x16 => {
+                        assemble_fixed_from_ext::<8, 16>(pext, h, w, m, pilot, spin)
+                    }
+                    VolumePath::Generic => {
+                        assemble_generic(pg, grid, m, src.index, pilot, spin, index)
+                    }
+                }
+                if pre_haar {
+                    transform.forward_after_depth_haar_unchecked(pilot, tscratch);
+                } else {
+                    transform.forward_unchecked(pilot, tscratch);
+                }
+                Some(&pilot[..])
+            }
+        };
         // every α but the last thresholds a copy of the coefficients, the last one them
         for c in copies.iter_mut() {
             c.resize(len, 0.0);
@@ -429,7 +602,10 @@ impl Denoiser {
                 None => CoefficientNoise::Uniform(inputs.sigma),
                 Some(sd) => CoefficientNoise::PerCoefficient(sd),
             };
-            transform.shrink_with(c, noise, a as f32, self.config.shrinkage);
+            match pilot {
+                Some(p) => transform.wiener_with(c, p, noise),
+                None => transform.shrink_with(c, noise, a as f32, self.config.shrinkage),
+            }
             if pre_haar {
                 // the last depth step is undone by the aggregation as it reads
                 transform.inverse_before_depth_haar_unchecked(c, tscratch);

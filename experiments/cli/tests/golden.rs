@@ -7,8 +7,9 @@
 //! `simulate` (noisy, paper, tuned, loop mode, CLOSE, OMGI, with PSF and KL-coefficient files),
 //! `train-pca` from the loop's recorded frames, a sweep's merged results, and a figure report.
 //!
-//! Fields that measure time (`ms_per_iteration_median`, `calibration_s`, …) are removed before
-//! digesting; every other byte counts. When an output is meant to change, rerun with
+//! Fields that measure time (`ms_per_iteration_median`, `calibration_s`, …) and the keys added
+//! since the digests were taken (`ADDED_KEYS`) are removed before digesting; every other byte
+//! counts. When an output is meant to change, rerun with
 //! `TETRAD_GOLDEN_WRITE=1` and say in the commit why the digests moved.
 
 use std::collections::BTreeMap;
@@ -26,6 +27,11 @@ const TIMING_KEYS: &[&str] = &[
     "seconds",
     "elapsed_s",
 ];
+
+/// Keys added to JSON outputs after the digests were taken, removed before digesting so that
+/// every key the digests cover still guards its bytes: the modal SNR medians of `evaluate`'s
+/// scores (issue 21; tested in `tetrad_experiments::reference`).
+const ADDED_KEYS: &[&str] = &["modal_snr_median", "modal_snr_median_noisy"];
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -51,7 +57,7 @@ fn tetrad(args: &[&str]) {
 fn strip_timing(v: &mut serde_json::Value) {
     match v {
         serde_json::Value::Object(m) => {
-            for k in TIMING_KEYS {
+            for k in TIMING_KEYS.iter().chain(ADDED_KEYS) {
                 m.remove(*k);
             }
             for x in m.values_mut() {
@@ -190,7 +196,9 @@ fn simulate_cases(d: &mut Digests) {
         "--threads",
         "2",
     ];
-    let tuned = "sim/presets/vlt-paper-tuned.toml";
+    // the tuned profiles as shipped at a5ed3f8, frozen here: the shipped preset may be retuned
+    // (it was, with the Wiener stage among the tuner's candidates), the digests guard the code
+    let tuned = "experiments/cli/tests/golden/vlt-paper-tuned-a5ed3f8.toml";
     let cases: [(&str, &[&str]); 8] = [
         ("sim_noisy.json", &[]),
         ("sim_paper.json", &["--denoise", "paper"]),

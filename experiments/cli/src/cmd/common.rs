@@ -20,7 +20,8 @@ pub(crate) struct FilterOpts {
     #[arg(long)]
     block: Option<usize>,
     /// Sparse basis: bior1.5, bior4.4, haar, dct, pca:FILE.npz (learned tile basis),
-    /// dict:FILE.npz (learned dictionary).
+    /// dict:FILE.npz (learned dictionary), kl:FILE.npz (whole-frame KL basis: a Wiener estimate
+    /// of the frame instead of the filter).
     #[arg(long)]
     basis: Option<String>,
     /// Noise estimator: paper, chen, mad.

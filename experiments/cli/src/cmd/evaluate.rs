@@ -61,17 +61,19 @@ pub fn run(args: &Args) -> Result<()> {
         all.first().map(|s| s.frames).unwrap_or(0)
     );
     println!(
-        "| mag | modes | alpha | modal error ratio | modal gain | flux change (e-) | noiseless flux (e-) | mean sigma (e-) |"
+        "| mag | modes | alpha | modal error ratio | modal gain | modal SNR (noisy) | flux change (e-) | noiseless flux (e-) | mean sigma (e-) |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for s in &all {
         println!(
-            "| {} | {} | {:.2} | {:.3} | {:.3} | {:+.2} | {:.1} | {:.3} |",
+            "| {} | {} | {:.2} | {:.3} | {:.3} | {:.3} ({:.3}) | {:+.2} | {:.1} | {:.3} |",
             s.mag,
             s.n_modes,
             s.alpha,
             s.modal_error_ratio,
             s.modal_gain,
+            s.modal_snr_median,
+            s.modal_snr_median_noisy,
             s.flux_change_mean,
             s.noiseless_flux_mean,
             s.sigma_mean

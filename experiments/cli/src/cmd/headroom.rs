@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use tetrad_experiments::headroom::Headroom;
+use tetrad_experiments::headroom::{Headroom, NamedFilter};
 
 use super::common::{Bars, pool};
 
@@ -32,6 +32,10 @@ pub struct Args {
     /// Skip the check loop through the best denoiser under its OMGI gains.
     #[arg(long)]
     no_check_loops: bool,
+    /// A further frame processor to score, `NAME=FILE.toml` (a filter config, e.g. a `kl:`
+    /// whole-frame KL basis); repeatable.
+    #[arg(long = "filter", value_name = "NAME=FILE")]
+    filters: Vec<String>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -40,6 +44,20 @@ pub struct Args {
 /// `tetrad experiment headroom`: the study with progress bars; prints the tables and writes
 /// them with the JSON and the per-mode plots.
 pub fn run(a: &Args) -> Result<()> {
+    let mut extra_filters = Vec::new();
+    for f in &a.filters {
+        let Some((name, file)) = f.split_once('=') else {
+            anyhow::bail!("--filter {f}: expected NAME=FILE.toml");
+        };
+        let text =
+            std::fs::read_to_string(file).with_context(|| format!("--filter {name}: {file}"))?;
+        let config = tetrad_denoise::DenoiseConfig::from_toml_str(&text)
+            .with_context(|| format!("--filter {name}: {file}"))?;
+        extra_filters.push(NamedFilter {
+            name: name.to_string(),
+            config,
+        });
+    }
     let study = Headroom {
         mags: a.mags.clone(),
         iterations: a.iterations,
@@ -47,6 +65,7 @@ pub fn run(a: &Args) -> Result<()> {
         states: a.states,
         seed: a.seed,
         check_loops: !a.no_check_loops,
+        extra_filters,
     };
     study.check()?;
     let pool = pool(a.threads)?;

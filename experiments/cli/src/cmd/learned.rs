@@ -8,7 +8,8 @@ use tetrad_bases::learned::TileClasses;
 use tetrad_denoise::PupilTransform;
 use tetrad_experiments::compare_bases::CompareBases;
 use tetrad_experiments::learned::{
-    Trainer, TrainingInput, fit_basis, save_basis, training_shifts as shifts,
+    Trainer, TrainingInput, fit_basis, fit_frame_kl, save_basis, save_frame_kl,
+    training_shifts as shifts,
 };
 use tetrad_experiments::progress::Progress;
 
@@ -75,9 +76,16 @@ impl TrainArgs {
 pub struct TrainPcaArgs {
     #[command(flatten)]
     train: TrainArgs,
-    /// Leading PCA components fitted by linfa (the basis is completed to N² atoms).
-    #[arg(long, default_value_t = 12)]
-    components: usize,
+    /// What the PCA is of: `tile` (default: a tile basis for the collaborative filter, used as
+    /// `pca:FILE.npz`) or `frame` (a whole-frame KL basis of the noiseless frames, all four
+    /// pupils together, applied as a Wiener estimate of the frame: `kl:FILE.npz`; --block,
+    /// --classes, --unitary-iterations, --sparsity and --keep do not apply).
+    #[arg(long, default_value = "tile", value_parser = ["tile", "frame"])]
+    scope: String,
+    /// Leading PCA components: fitted by linfa and completed to N² atoms for a tile basis
+    /// (default 12); the components kept for a frame basis (default 200).
+    #[arg(long)]
+    components: Option<usize>,
     /// Tile classes: shared (one basis), quadrant (per tile position modulo the pupil
     /// quadrant, shared by the four pupils), position (per tile position), quarter (per
     /// quarter of the frame: per pupil, or per Hadamard channel with --pupils hadamard).
@@ -95,15 +103,60 @@ pub struct TrainPcaArgs {
     keep: Option<usize>,
 }
 
+/// `tetrad train-pca --scope frame`.
+fn train_frame_kl(args: &TrainPcaArgs) -> Result<()> {
+    let a = &args.train;
+    if args.keep.is_some() {
+        bail!("--keep applies to tile bases, not to --scope frame (use --components)");
+    }
+    if a.pupils != PupilTransform::Frame {
+        bail!("--scope frame needs --pupils frame: the KL basis is of the detector frame");
+    }
+    let components = args.components.unwrap_or(200);
+    if components == 0 {
+        bail!("--components must be ≥ 1");
+    }
+    let pool = pool(a.threads)?;
+    let bars = Bars::default();
+    // block 1: the frames as the detector gives them (no padding to a tile multiple)
+    let input = TrainingInput {
+        block: 1,
+        ..a.input()
+    };
+    let (frames, dims, meta) = pool.install(|| input.raw_frames(&bars))?;
+    eprintln!(
+        "fitting a {components}-component frame KL basis on {} frames of {}x{} …",
+        frames.len() / (dims.0 * dims.1),
+        dims.0,
+        dims.1
+    );
+    let (kl, secs) = fit_frame_kl(&frames, dims, components, &meta)?;
+    save_frame_kl(&kl, &a.out)?;
+    let total: f64 = kl.eigenvalues.iter().map(|&v| f64::from(v)).sum();
+    eprintln!(
+        "frame KL basis: {} components (variance {:.3e} per unit-flux frame), fit in {:.2} s → \
+         {}",
+        kl.len(),
+        total,
+        secs,
+        a.out.display()
+    );
+    Ok(())
+}
+
 /// `tetrad train-pca`.
 pub fn train_pca(args: &TrainPcaArgs) -> Result<()> {
+    if args.scope == "frame" {
+        return train_frame_kl(args);
+    }
+    let components = args.components.unwrap_or(12);
     let classes: TileClasses = args
         .classes
         .parse()
         .map_err(|e: String| anyhow::anyhow!("--classes: {e}"))?;
     let (a, components, unitary_iterations, sparsity, keep) = (
         &args.train,
-        args.components,
+        components,
         args.unitary_iterations,
         args.sparsity,
         args.keep,

@@ -57,7 +57,7 @@ pub struct Args {
     #[arg(long)]
     pupils: Option<String>,
     /// Denoiser basis (with --denoise paper): bior1.5 (default), bior4.4, haar, dct,
-    /// pca:FILE.npz, dict:FILE.npz.
+    /// pca:FILE.npz, dict:FILE.npz, kl:FILE.npz.
     #[arg(long)]
     basis: Option<String>,
     /// Denoiser noise model (with --denoise paper): global, map, gat, fit; the detector keys

@@ -32,6 +32,11 @@ pub struct Args {
     /// Candidate α of the denoised loop.
     #[arg(long, value_delimiter = ',', default_value = "1,1.75,2.5")]
     alphas: Vec<f64>,
+    /// Candidate settings of the filter's Wiener stage (BM3D's second stage) for the denoised
+    /// OMGI chains, each with every α (`false,true` doubles them; `false` is the tuner before
+    /// the Wiener stage). The profile records the winner's (`wiener = true`).
+    #[arg(long, value_delimiter = ',', default_value = "false,true")]
+    wiener: Vec<bool>,
     /// Slope normalisations tried on the noisy loop (frame, mean, calibrated).
     #[arg(long, value_delimiter = ',', default_value = "frame,mean")]
     normalisations: Vec<String>,
@@ -69,6 +74,7 @@ pub fn run(args: &Args) -> Result<()> {
         iterations: args.iterations,
         discard: args.discard,
         alphas: args.alphas.clone(),
+        wiener: args.wiener.clone(),
         normalisations: args
             .normalisations
             .iter()
@@ -116,7 +122,7 @@ pub fn run(args: &Args) -> Result<()> {
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let chains = opts.mags.len()
         * (opts.normalisations.len()
-            + opts.alphas.len()
+            + opts.alphas.len() * opts.wiener.len().max(1)
             + opts.noisy_gains.len()
             + 2 * opts.paper_gains.len()
             + 1);
@@ -142,9 +148,10 @@ pub fn run(args: &Args) -> Result<()> {
     ] {
         for p in list {
             eprintln!(
-                "{side} mag {}: {}, {} modes, {:?}, α {:?}, validation SR {:.3}, modal gain {:.2}",
+                "{side} mag {}: {}{}, {} modes, {:?}, α {:?}, validation SR {:.3}, modal gain {:.2}",
                 p.magnitude,
                 p.method,
+                if p.wiener { " (wiener)" } else { "" },
                 p.modes,
                 p.normalisation,
                 p.alpha,
