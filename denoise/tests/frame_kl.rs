@@ -8,29 +8,15 @@ use tetrad_denoise::{DenoiseConfig, Denoiser, LoopDenoiser};
 
 #[allow(dead_code)]
 mod common;
-use common::pupil_frame;
+use common::{pupil_frame, pupil_mean};
 
 const H: usize = 32;
 const W: usize = 32;
 
-/// The noiseless pattern of `common::pupil_frame` at `phase` (its mean, no noise).
+/// The noiseless mean of `common::pupil_frame` at `phase`, row-major.
 fn noiseless(phase: f64, level: f64) -> Vec<f32> {
-    let centres = [(0.27, 0.27), (0.27, 0.73), (0.73, 0.73), (0.73, 0.27)];
     (0..H * W)
-        .map(|i| {
-            let (y, x) = ((i / W) as f64 / H as f64, (i % W) as f64 / W as f64);
-            centres
-                .iter()
-                .map(|(cy, cx)| {
-                    let d2 = ((y - cy).powi(2) + (x - cx).powi(2)) / 0.2f64.powi(2);
-                    if d2 < 1.0 {
-                        level * (1.0 + 0.3 * (9.0 * x + phase).sin() * (7.0 * y).cos())
-                    } else {
-                        0.0
-                    }
-                })
-                .sum::<f64>() as f32
-        })
+        .map(|i| pupil_mean(H, W, level, phase, (i / W, i % W)) as f32)
         .collect()
 }
 

@@ -404,22 +404,7 @@ impl FrameKl {
                 .get(name)
                 .ok_or_else(|| bad(format!("member '{name}.npy' is missing")))
         };
-        let meta_bytes = match &get("metadata")?.data {
-            npz::NpyData::U8(b) => b.clone(),
-            _ => return Err(bad("metadata is not a u8 array".into())),
-        };
-        let probe: serde_json::Value = serde_json::from_slice(&meta_bytes)
-            .map_err(|e| bad(format!("metadata is not JSON: {e}")))?;
-        if probe.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
-            return Err(bad(format!("not a {FORMAT} file (metadata.format)")));
-        }
-        let version = probe.get("version").and_then(|v| v.as_u64());
-        if version != Some(u64::from(VERSION)) {
-            return Err(bad(format!(
-                "file format version {} but this build reads version {VERSION}",
-                version.map_or("?".to_string(), |v| v.to_string())
-            )));
-        }
+        let probe = super::metadata_json(get("metadata")?).map_err(bad)?;
         let kind = probe.get("kind").and_then(|k| k.as_str()).unwrap_or("?");
         if kind != FRAME_KL_KIND {
             return Err(BasisError::Mismatch(format!(

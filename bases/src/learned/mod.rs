@@ -183,23 +183,7 @@ impl LearnedBasis {
                 .get(name)
                 .ok_or_else(|| bad(format!("member '{name}.npy' is missing")))
         };
-        let meta_arr = get("metadata")?;
-        let meta_bytes = match &meta_arr.data {
-            npz::NpyData::U8(b) => b.clone(),
-            _ => return Err(bad("metadata is not a u8 array".into())),
-        };
-        let probe: serde_json::Value = serde_json::from_slice(&meta_bytes)
-            .map_err(|e| bad(format!("metadata is not JSON: {e}")))?;
-        if probe.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
-            return Err(bad(format!("not a {FORMAT} file (metadata.format)")));
-        }
-        let version = probe.get("version").and_then(|v| v.as_u64());
-        if version != Some(u64::from(VERSION)) {
-            return Err(bad(format!(
-                "file format version {} but this build reads version {VERSION}",
-                version.map_or("?".to_string(), |v| v.to_string())
-            )));
-        }
+        let probe = metadata_json(get("metadata")?).map_err(bad)?;
         if probe.get("kind").and_then(|k| k.as_str()) == Some(frame::FRAME_KL_KIND) {
             return Err(BasisError::Mismatch(format!(
                 "{source} holds a whole-frame KL basis, not a tile basis; use kl:{source}"
@@ -327,6 +311,27 @@ impl LearnedBasis {
             .map_err(|e| BasisError::File(format!("{}: {e}", path.display())))?;
         Self::from_npz(&bytes, &path.display().to_string())
     }
+}
+
+/// The metadata member of a basis file as JSON, its format name and version checked (the
+/// message of the error, without the file's name).
+pub(crate) fn metadata_json(member: &npz::NpyArray) -> Result<serde_json::Value, String> {
+    let npz::NpyData::U8(bytes) = &member.data else {
+        return Err("metadata is not a u8 array".into());
+    };
+    let probe: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| format!("metadata is not JSON: {e}"))?;
+    if probe.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
+        return Err(format!("not a {FORMAT} file (metadata.format)"));
+    }
+    let version = probe.get("version").and_then(|v| v.as_u64());
+    if version != Some(u64::from(VERSION)) {
+        return Err(format!(
+            "file format version {} but this build reads version {VERSION}",
+            version.map_or("?".to_string(), |v| v.to_string())
+        ));
+    }
+    Ok(probe)
 }
 
 /// Error unless the filter's (padded) frame `shape` is the frame geometry `frame` a learned
