@@ -394,7 +394,11 @@ pub fn apply_profile(cfg: &mut ScaoConfig, denoise: Option<&mut DenoiseConfig>, 
         gains: p.gains.clone(),
     };
     if let Some(d) = denoise {
-        d.wiener = p.wiener;
+        // a profile tuned with the Wiener stage turns it on; one from before the key (or
+        // without the stage) leaves the filter config's setting
+        if p.wiener {
+            d.wiener = true;
+        }
         if let Some(a) = &p.alpha_modes {
             d.alpha_scheme = AlphaSchemeConfig::PerMode { alphas: a.clone() };
         } else if let Some(a) = p.alpha {
@@ -1001,6 +1005,43 @@ pub fn omgi_gains(cfg: &ScaoConfig, denoise: Option<&DenoiseConfig>) -> Result<V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_profile_tuned_with_the_wiener_stage_turns_it_on() {
+        // the shipped file: every denoised profile won with the Wiener stage, no noisy one has it
+        let shipped = TunedFile::from_toml_str(
+            include_str!("../../sim/presets/vlt-paper-tuned.toml"),
+            Path::new("vlt-paper-tuned.toml"),
+        )
+        .unwrap();
+        assert!(shipped.paper.iter().all(|p| p.wiener));
+        assert!(shipped.noisy.iter().all(|p| !p.wiener));
+        let mut cfg = crate::loop_run::load_config("vlt-paper", None).unwrap();
+        let mut d = DenoiseConfig::default();
+        apply_profile(&mut cfg, Some(&mut d), &shipped.paper[3]);
+        assert!(d.wiener && d.alpha == shipped.paper[3].alpha.unwrap());
+        // a profile from before the key leaves the filter config's setting, either way
+        let old = TunedProfile {
+            wiener: false,
+            ..shipped.paper[3].clone()
+        };
+        for on in [false, true] {
+            let mut d = DenoiseConfig {
+                wiener: on,
+                ..DenoiseConfig::default()
+            };
+            apply_profile(&mut cfg, Some(&mut d), &old);
+            assert_eq!(d.wiener, on);
+        }
+        // written only when true
+        let text = toml::to_string(&old).unwrap();
+        assert!(!text.contains("wiener"));
+        assert!(
+            toml::to_string(&shipped.paper[3])
+                .unwrap()
+                .contains("wiener = true")
+        );
+    }
 
     #[test]
     fn limiting_magnitude_interpolates_the_first_crossing() {

@@ -168,7 +168,8 @@ def test_frame_kl_basis_written_by_numpy_equals_cli(tmp_path, sample):
                        "frame_rows": h, "frame_cols": w, "training": {"numpy": True}})
     path = tmp_path / "kl.npz"
     np.savez(path, metadata=np.frombuffer(meta.encode(), dtype=np.uint8),
-             mean=mean.astype(np.float32), components=q.T.astype(np.float32),
+             mean=mean.astype(np.float32),
+             components=np.ascontiguousarray(q.T, dtype=np.float32),
              eigenvalues=np.geomspace(1e-4, 1e-7, 20).astype(np.float32))
     d = tetrad.Denoiser(basis=f"kl:{path}", alpha=1.0, sigma=2.0, threads=1)
     out = d.denoise(sample[:3])
@@ -182,6 +183,12 @@ def test_frame_kl_basis_written_by_numpy_equals_cli(tmp_path, sample):
     assert np.abs(r - q @ (q.T @ r)).max() < 1e-5 * np.abs(mean).max()
     with pytest.raises(OSError):
         tetrad.Denoiser(basis=f"kl:{tmp_path / 'missing.npz'}")
+    # numpy's default for a transposed array is Fortran order, which the reader refuses by name
+    np.savez(tmp_path / "fortran.npz", metadata=np.frombuffer(meta.encode(), dtype=np.uint8),
+             mean=mean.astype(np.float32), components=q.T.astype(np.float32),
+             eigenvalues=np.geomspace(1e-4, 1e-7, 20).astype(np.float32))
+    with pytest.raises(ValueError, match="components.npy: Fortran-order"):
+        tetrad.Denoiser(basis=f"kl:{tmp_path / 'fortran.npz'}")
     with pytest.raises(ValueError, match="pupils"):
         tetrad.Denoiser(basis=f"kl:{path}", pupils="hadamard")
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Paired loops at one magnitude on the evaluation seeds 1, 11, 21 (same atmosphere and noise
-# per seed): B (the shipped tuned noisy profile), F (the shipped tuned hard filter), S (the soft
+# per seed): B (the shipped tuned noisy profile), F (the shipped tuned denoised profile: the hard
+# filter before the retune, the Wiener stage since), S (the soft
 # shrinkage under its own tuned profile), G (the garrote under its own) and W (the hard filter
 # with BM3D's Wiener stage under its own).
 #   results/headroom/paired.sh [MAG] [STEPS]     (defaults 15.5, 1000; OUT=DIR for the JSON)

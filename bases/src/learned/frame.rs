@@ -398,7 +398,11 @@ impl FrameKl {
     /// Parse `.npz` bytes (`source` names the file in errors).
     pub fn from_npz(bytes: &[u8], source: &str) -> Result<Self, BasisError> {
         let bad = |why: String| BasisError::File(format!("{source}: {why}"));
-        let arrays = npz::read_npz(bytes).map_err(|e| bad(e.to_string()))?;
+        let arrays = npz::read_npz(bytes).map_err(|e| match e {
+            // the archive's own message, without a second "basis file:"
+            BasisError::File(m) => bad(m),
+            other => bad(other.to_string()),
+        })?;
         let get = |name: &str| {
             arrays
                 .get(name)
