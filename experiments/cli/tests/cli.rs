@@ -432,6 +432,163 @@ fn trains_a_pca_basis_from_frames_and_denoises_with_it() {
 }
 
 #[test]
+fn trains_a_frame_kl_basis_and_denoises_with_it_and_with_the_wiener_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("train.npy");
+    // 40 smooth, positive 40x36 frames (not a multiple of the block: the frame scope keeps the
+    // detector's shape)
+    let (h, w) = (40usize, 36usize);
+    let mut v = Vec::with_capacity(40 * h * w);
+    for f in 0..40 {
+        for i in 0..h * w {
+            let (y, x) = ((i / w) as f32, (i % w) as f32);
+            v.push(
+                5.0 + 3.0 * (0.2 * y + 0.07 * f as f32).sin() * (0.15 * x + 0.03 * f as f32).cos(),
+            );
+        }
+    }
+    write_f32(&frames, &[40, h as u64, w as u64], v);
+    let basis = dir.path().join("kl.npz");
+    let (frames_s, basis_s) = (frames.to_str().unwrap(), basis.to_str().unwrap());
+    succeeds(&[
+        "train-pca",
+        "--scope",
+        "frame",
+        "--frames-from",
+        frames_s,
+        "--components",
+        "12",
+        "--out",
+        basis_s,
+    ]);
+    let kl = tetrad_bases::learned::FrameKl::load(&basis).unwrap();
+    assert_eq!(kl.dims(), (h, w));
+    assert!(kl.len() <= 12 && !kl.is_empty());
+    let input = dir.path().join("in.npy");
+    write_f32(&input, &[h as u64, w as u64], frame_values(h * w));
+    let denoised = dir.path().join("out.npy");
+    let (input_s, denoised_s) = (input.to_str().unwrap(), denoised.to_str().unwrap());
+    let spec = format!("kl:{}", basis.display());
+    succeeds(&[
+        "denoise", input_s, denoised_s, "--basis", &spec, "--alpha", "1",
+    ]);
+    // the basis's own estimate, through the CLI
+    let got = read_frames(&denoised).unwrap().data;
+    let sigma = tetrad_denoise::Denoiser::new(tetrad_denoise::DenoiseConfig::default())
+        .unwrap()
+        .estimate_sigma(
+            ndarray::Array2::from_shape_vec((h, w), frame_values(h * w))
+                .unwrap()
+                .view(),
+        )
+        .unwrap();
+    let mut want = vec![0f32; h * w];
+    kl.estimate(
+        &frame_values(h * w),
+        tetrad_bases::learned::PixelNoise::Sigma(sigma),
+        1.0,
+        None,
+        &mut want,
+    )
+    .unwrap();
+    assert_eq!(got.as_slice().unwrap(), &want[..]);
+    // bad uses name what is wrong
+    let target = dir.path().join("never.npz");
+    fails(
+        &[
+            "train-pca",
+            "--scope",
+            "frame",
+            "--frames-from",
+            frames_s,
+            "--keep",
+            "3",
+            "--out",
+            target.to_str().unwrap(),
+        ],
+        &target,
+        &["--keep"],
+    );
+    let never = dir.path().join("never.npy");
+    let small = dir.path().join("small.npy");
+    write_f32(&small, &[32, 32], frame_values(32 * 32));
+    fails(
+        &[
+            "denoise",
+            small.to_str().unwrap(),
+            never.to_str().unwrap(),
+            "--basis",
+            &spec,
+        ],
+        &never,
+        &["'basis'", "40x36", "32x32"],
+    );
+    fails(
+        &[
+            "denoise",
+            input_s,
+            never.to_str().unwrap(),
+            "--basis",
+            &spec,
+            "--pupils",
+            "hadamard",
+        ],
+        &never,
+        &["'pupils'"],
+    );
+    // the Wiener stage from a filter config, on a frame of the paper's size
+    let cfg = dir.path().join("wiener.toml");
+    std::fs::write(&cfg, "wiener = true\n").unwrap();
+    let input48 = dir.path().join("in48.npy");
+    write_f32(&input48, &[48, 48], frame_values(48 * 48));
+    let (a, b) = (dir.path().join("w.npy"), dir.path().join("h.npy"));
+    let i48 = input48.to_str().unwrap();
+    succeeds(&[
+        "denoise",
+        i48,
+        a.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    succeeds(&["denoise", i48, b.to_str().unwrap()]);
+    assert_ne!(read_frames(&a).unwrap().data, read_frames(&b).unwrap().data);
+    // the headroom study checks its further filters before any loop
+    let out = dir.path().join("headroom-out");
+    let o = out.to_str().unwrap();
+    fails(
+        &[
+            "experiment",
+            "headroom",
+            "--out",
+            o,
+            "--filter",
+            "no-equals-sign",
+        ],
+        &out,
+        &["--filter no-equals-sign", "NAME=FILE"],
+    );
+    fails(
+        &[
+            "experiment",
+            "headroom",
+            "--out",
+            o,
+            "--filter",
+            "x=/nonexistent/f.toml",
+        ],
+        &out,
+        &["--filter x", "/nonexistent/f.toml"],
+    );
+    std::fs::write(&cfg, "wiener = true\ntemporal = 1\nloop_refresh = 4\n").unwrap();
+    let c = format!("w={}", cfg.display());
+    fails(
+        &["experiment", "headroom", "--out", o, "--filter", &c],
+        &out,
+        &["--filter w", "'wiener'"],
+    );
+}
+
+#[test]
 fn loop_mode_refreshing_every_frame_is_the_per_frame_filter() {
     let dir = tempfile::tempdir().unwrap();
     let src =
