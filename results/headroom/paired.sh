@@ -7,8 +7,10 @@
 #   results/headroom/paired.sh [MAG] [STEPS]     (defaults 15.5, 1000; OUT=DIR for the JSON)
 # SOFT_TUNED=FILE and GARROTE_TUNED=FILE choose the tuned profiles of S and G (GARROTE_TUNED=
 # empty: no G), e.g. SOFT_TUNED=results/headroom/tuned-soft-15-16.toml GARROTE_TUNED= for 15, 16;
-# WIENER_TUNED=FILE that of W (empty: no W). ONLY=W (say) runs B and W only; SEEDS="31 41" other
-# evaluation seeds.
+# WIENER_TUNED=FILE that of W (empty: no W). K, the whole-frame KL basis (kl-lmmse.toml, train
+# the basis first, see README.md) under its own tuned profile, runs only when asked (ONLY=K).
+# L, the Wiener stage in the loop mode (wiener-loop.toml) under its own profile, likewise
+# (ONLY=L). ONLY=W (say) runs B and W only; SEEDS="31 41" other evaluation seeds.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out="${OUT:-/tmp/eval21}"
@@ -39,6 +41,14 @@ for s in ${SEEDS:-1 11 21}; do
   fi
   if has W; then
     run W --tuned "$wiener_tuned" --filter-config results/headroom/wiener.toml --denoise paper
+  fi
+  if [[ "${ONLY:-}" == *L* ]]; then # the Wiener stage in the loop mode, its own profile
+    run L --tuned results/headroom/tuned-wiener-loop-15.5.toml \
+      --filter-config results/headroom/wiener-loop.toml --denoise paper
+  fi
+  if [[ "${ONLY:-}" == *K* ]]; then
+    run K --tuned results/headroom/tuned-kl-15.5.toml --filter-config results/headroom/kl-lmmse.toml \
+      --denoise paper
   fi
   python3 - "$out" "$mag" "$s" "$kinds" <<'PY'
 import json, sys
