@@ -397,18 +397,10 @@ impl FrameKl {
 
     /// Parse `.npz` bytes (`source` names the file in errors).
     pub fn from_npz(bytes: &[u8], source: &str) -> Result<Self, BasisError> {
-        let bad = |why: String| BasisError::File(format!("{source}: {why}"));
-        let arrays = npz::read_npz(bytes).map_err(|e| match e {
-            // the archive's own message, without a second "basis file:"
-            BasisError::File(m) => bad(m),
-            other => bad(other.to_string()),
-        })?;
-        let get = |name: &str| {
-            arrays
-                .get(name)
-                .ok_or_else(|| bad(format!("member '{name}.npy' is missing")))
-        };
-        let probe = super::metadata_json(get("metadata")?).map_err(bad)?;
+        let bad = |why: String| super::file_error(source, why);
+        let archive = super::Archive::open(bytes, source)?;
+        let get = |name: &str| archive.get(name);
+        let probe = archive.metadata()?;
         let kind = probe.get("kind").and_then(|k| k.as_str()).unwrap_or("?");
         if kind != FRAME_KL_KIND {
             return Err(BasisError::Mismatch(format!(

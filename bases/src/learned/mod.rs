@@ -176,18 +176,10 @@ impl LearnedBasis {
 
     /// Parse `.npz` bytes (`source` names the file in errors).
     pub fn from_npz(bytes: &[u8], source: &str) -> Result<Self, BasisError> {
-        let bad = |why: String| BasisError::File(format!("{source}: {why}"));
-        let arrays = npz::read_npz(bytes).map_err(|e| match e {
-            // the archive's own message, without a second "basis file:"
-            BasisError::File(m) => bad(m),
-            other => bad(other.to_string()),
-        })?;
-        let get = |name: &str| {
-            arrays
-                .get(name)
-                .ok_or_else(|| bad(format!("member '{name}.npy' is missing")))
-        };
-        let probe = metadata_json(get("metadata")?).map_err(bad)?;
+        let bad = |why: String| file_error(source, why);
+        let archive = Archive::open(bytes, source)?;
+        let get = |name: &str| archive.get(name);
+        let probe = archive.metadata()?;
         if probe.get("kind").and_then(|k| k.as_str()) == Some(frame::FRAME_KL_KIND) {
             return Err(BasisError::Mismatch(format!(
                 "{source} holds a whole-frame KL basis, not a tile basis; use kl:{source}"
@@ -241,7 +233,7 @@ impl LearnedBasis {
             .chunks(2)
             .map(|k| (k[0] as usize, k[1] as usize))
             .collect();
-        let energy = match arrays.get("energy") {
+        let energy = match archive.member("energy") {
             Some(e) if e.shape == [classes, n_atoms] => {
                 e.to_f32().chunks(n_atoms).map(<[f32]>::to_vec).collect()
             }
@@ -317,9 +309,48 @@ impl LearnedBasis {
     }
 }
 
+/// A basis file's error: `source` (the file) and what is wrong with it.
+pub(crate) fn file_error(source: &str, why: String) -> BasisError {
+    BasisError::File(format!("{source}: {why}"))
+}
+
+/// The members of a basis file's archive, read once, with errors that name the file.
+pub(crate) struct Archive<'a> {
+    arrays: BTreeMap<String, npz::NpyArray>,
+    source: &'a str,
+}
+
+impl<'a> Archive<'a> {
+    /// Read the archive of `bytes` (`source` names the file in errors).
+    pub(crate) fn open(bytes: &[u8], source: &'a str) -> Result<Self, BasisError> {
+        let arrays = npz::read_npz(bytes).map_err(|e| match e {
+            // the archive's own message, without a second "basis file:"
+            BasisError::File(m) => file_error(source, m),
+            other => file_error(source, other.to_string()),
+        })?;
+        Ok(Archive { arrays, source })
+    }
+
+    /// A member, if present.
+    pub(crate) fn member(&self, name: &str) -> Option<&npz::NpyArray> {
+        self.arrays.get(name)
+    }
+
+    /// A member that must be present.
+    pub(crate) fn get(&self, name: &str) -> Result<&npz::NpyArray, BasisError> {
+        self.member(name)
+            .ok_or_else(|| file_error(self.source, format!("member '{name}.npy' is missing")))
+    }
+
+    /// The metadata member as JSON, its format name and version checked.
+    pub(crate) fn metadata(&self) -> Result<serde_json::Value, BasisError> {
+        metadata_json(self.get("metadata")?).map_err(|why| file_error(self.source, why))
+    }
+}
+
 /// The metadata member of a basis file as JSON, its format name and version checked (the
 /// message of the error, without the file's name).
-pub(crate) fn metadata_json(member: &npz::NpyArray) -> Result<serde_json::Value, String> {
+fn metadata_json(member: &npz::NpyArray) -> Result<serde_json::Value, String> {
     let npz::NpyData::U8(bytes) = &member.data else {
         return Err("metadata is not a u8 array".into());
     };
