@@ -238,6 +238,17 @@ impl ScaoConfig {
                 "must be at least telescope.resolution".into(),
             );
         }
+        if let Err((key, reason)) = self.atmosphere.check_boiling() {
+            return bad(&key, reason);
+        }
+        if let Err((key, reason)) = self.atmosphere.check_repeat(
+            self.telescope.diameter,
+            self.telescope.pixel(),
+            self.run.iterations,
+            self.telescope.frequency,
+        ) {
+            return bad(&key, reason);
+        }
         if !(0.0..1.0).contains(&self.dm.coupling) || self.dm.coupling == 0.0 {
             return bad(
                 "dm.coupling",

@@ -14,7 +14,8 @@ use crate::slopes::SlopeNorm;
 
 impl System {
     /// Stage 1: the atmosphere at step `step`, the DM shape of the applied commands, and the
-    /// residual `atmosphere − DM` (buffers: atmosphere, DM, residual OPD).
+    /// residual `atmosphere − DM` (buffers: atmosphere, DM, residual OPD). A boiling `atm` must
+    /// have been advanced to `step` ([`Atmosphere::advance`]).
     pub fn residual_into(
         &self,
         atm: &Atmosphere,

@@ -56,7 +56,13 @@ impl<'s> LoopState<'s> {
         let tel = &cfg.telescope;
         let res = tel.resolution;
         let d = system.pyramid.detector_size();
-        let atm = Atmosphere::new(cfg.atmosphere.clone(), tel.pixel(), cfg.run.atmosphere_seed);
+        let atm = Atmosphere::for_loop(
+            cfg.atmosphere.clone(),
+            tel.pixel(),
+            cfg.run.atmosphere_seed,
+            res,
+            1.0 / tel.frequency,
+        )?;
         let rng = Pcg64Mcg::seed_from_u64(cfg.run.noise_seed);
         let ron = Normal::new(0.0, cfg.detector.ron.max(0.0)).map_err(|e| SimError::Config {
             key: "detector.ron".into(),
@@ -192,6 +198,8 @@ impl<'s> LoopState<'s> {
         self.pending.push_back(self.cmd.clone());
         self.applied = self.pending.pop_front().unwrap_or_default();
         self.step += 1;
+        // the boiling layers' state of the next step
+        self.atm.advance();
         Ok(StepOutcome::Continue)
     }
 }
