@@ -265,6 +265,11 @@ pub struct TunedProfile {
     /// config). Absent: false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub wiener: bool,
+    /// A predictive controller that replaces the OMGI integrator (`tetrad tune
+    /// --predictive-from`; see [`crate::predictive`]); `gains` stay the profile's OMGI gains.
+    /// Absent: the integrator with `gains`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<ControllerConfig>,
 }
 
 /// A tuned file: profiles for the noisy and the denoised loop, and the α table and per-mode
@@ -347,6 +352,21 @@ impl TunedFile {
                         path.display()
                     );
                 }
+                if let Some(c) = &p.controller {
+                    crate::predictive::validate_controller(c).with_context(|| {
+                        format!("tuned file {}: {side}[{i}].controller", path.display())
+                    })?;
+                    if let Some(n) = crate::predictive::controller_modes(c)
+                        && n != p.modes
+                    {
+                        bail!(
+                            "tuned file {}: {side}[{i}].controller (magnitude {}) has {n} modes for {} modes",
+                            path.display(),
+                            p.magnitude,
+                            p.modes
+                        );
+                    }
+                }
             }
         }
         Ok(f)
@@ -390,8 +410,11 @@ fn nearest<T>(list: &[T], magnitude: f64, mag: impl Fn(&T) -> f64) -> Option<&T>
 pub fn apply_profile(cfg: &mut ScaoConfig, denoise: Option<&mut DenoiseConfig>, p: &TunedProfile) {
     cfg.control.modes = Some(p.modes);
     cfg.control.normalisation = p.normalisation;
-    cfg.control.controller = ControllerConfig::Gains {
-        gains: p.gains.clone(),
+    cfg.control.controller = match &p.controller {
+        Some(c) => c.clone(),
+        None => ControllerConfig::Gains {
+            gains: p.gains.clone(),
+        },
     };
     if let Some(d) = denoise {
         // a profile tuned with the Wiener stage turns it on; one from before the key (or
@@ -525,6 +548,7 @@ fn tune_chain(
             modal_gain: second.modal_gain.unwrap_or(f64::NAN),
             method: "omgi".into(),
             wiener: denoise.is_some_and(|d| d.wiener),
+            controller: None,
         },
         modes2,
     ))
@@ -563,6 +587,7 @@ fn scalar_candidate(
         modal_gain: v.modal_gain.unwrap_or(f64::NAN),
         method: format!("scalar {gain}"),
         wiener: denoise.is_some_and(|d| d.wiener),
+        controller: None,
     })
 }
 
@@ -613,6 +638,7 @@ fn hybrid_candidate(
         modal_gain: v.modal_gain.unwrap_or(f64::NAN),
         method: "hybrid".into(),
         wiener: denoise.wiener,
+        controller: None,
     })
 }
 
@@ -944,10 +970,15 @@ pub enum ControllerChoice {
     Config(ControllerConfig),
     /// OMGI: per-mode gains from a training run (seed 1000) of the same loop.
     Omgi,
+    /// A predictive controller fitted from training runs (seed 1000) of the same loop
+    /// ([`crate::predictive::fit_for_loop`]).
+    Fit(crate::predictive::PredictiveKind),
 }
 
-/// `--controller integrator|gains:FILE|omgi|close[:FILE]` (FILE of `close`: its keys, see
-/// [`tetrad_sim::control::CloseConfig`]). Errors name the file, key and value.
+/// `--controller integrator|gains:FILE|omgi|close[:FILE]|polc[:FILE]|kalman[:FILE]|
+/// predictor[-N][:FILE]` (FILE of `close`: its keys, see [`tetrad_sim::control::CloseConfig`];
+/// of the predictive controllers: their keys, see [`crate::predictive::load_controller`];
+/// without a FILE they are fitted from training runs). Errors name the file, key and value.
 pub fn parse_controller(spec: &str) -> Result<ControllerChoice> {
     let (kind, file) = match spec.split_once(':') {
         Some((k, f)) => (k, Some(Path::new(f))),
@@ -973,6 +1004,15 @@ pub fn parse_controller(spec: &str) -> Result<ControllerChoice> {
             ControllerChoice::Config(ControllerConfig::Gains { gains: g.gains })
         }
         ("close", None) => ControllerChoice::Config(ControllerConfig::Close(Default::default())),
+        ("polc" | "kalman" | "predictor", Some(p)) => {
+            ControllerChoice::Config(crate::predictive::load_controller(kind, p)?)
+        }
+        (k, None) if crate::predictive::PredictiveKind::parse(k).is_some() => {
+            ControllerChoice::Fit(
+                crate::predictive::PredictiveKind::parse(k)
+                    .unwrap_or(crate::predictive::PredictiveKind::Kalman),
+            )
+        }
         ("close", Some(p)) => {
             let c: tetrad_sim::control::CloseConfig =
                 toml::from_str(&read(p)?).with_context(|| format!("CLOSE file {}", p.display()))?;
@@ -981,7 +1021,7 @@ pub fn parse_controller(spec: &str) -> Result<ControllerChoice> {
             ControllerChoice::Config(ControllerConfig::Close(c))
         }
         _ => bail!(
-            "--controller: expected integrator, gains:FILE, omgi or close[:FILE], got '{spec}'"
+            "--controller: expected integrator, gains:FILE, omgi, close[:FILE], polc[:FILE], kalman[:FILE] or predictor[-N][:FILE], got '{spec}'"
         ),
     })
 }
@@ -1005,6 +1045,51 @@ pub fn omgi_gains(cfg: &ScaoConfig, denoise: Option<&DenoiseConfig>) -> Result<V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_shipped_predictive_profiles_load_and_apply_their_controller() {
+        let shipped = TunedFile::from_toml_str(
+            include_str!("../../sim/presets/vlt-paper-predictive.toml"),
+            Path::new("vlt-paper-predictive.toml"),
+        )
+        .unwrap();
+        let kalman = shipped
+            .noisy
+            .iter()
+            .find(|p| p.method == "kalman")
+            .expect("a Kalman profile");
+        let mut cfg = crate::loop_run::load_config("vlt-paper", None).unwrap();
+        apply_profile(&mut cfg, None, kalman);
+        match &cfg.control.controller {
+            ControllerConfig::Kalman(k) => assert_eq!(k.gamma.len(), kalman.modes),
+            other => panic!("{other:?}"),
+        }
+        // a profile whose integrator won keeps its gains
+        for p in shipped.noisy.iter().chain(&shipped.paper) {
+            assert_eq!(
+                p.controller.is_none(),
+                !p.method.starts_with("kalman")
+                    && !p.method.starts_with("polc")
+                    && !p.method.starts_with("predictor"),
+                "{}",
+                p.method
+            );
+        }
+        // a controller with the wrong mode count is refused, naming the profile
+        let mut bad = shipped.clone();
+        let i = bad
+            .noisy
+            .iter()
+            .position(|p| p.controller.is_some())
+            .unwrap();
+        bad.noisy[i].modes += 1;
+        bad.noisy[i].gains.push(0.0);
+        let text = toml::to_string(&bad).unwrap();
+        let e = TunedFile::from_toml_str(&text, Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("noisy[{i}].controller")), "{e}");
+    }
 
     #[test]
     fn a_profile_tuned_with_the_wiener_stage_turns_it_on() {

@@ -12,7 +12,10 @@
 //! - H: F's α, modes and normalisation, CLOSE online gains (gain ceiling 3);
 //! - I: F with the per-pixel noise-map model (pilot: the previous denoised frame);
 //! - J: the tuned hybrid: per mode, the noisy or denoised measurement (α_k) whose OMGI-modelled
-//!   residual is lower, with its OMGI gain.
+//!   residual is lower, with its OMGI gain;
+//! - K, L (with a predictive tuned file, [`ControlOptions::predictive`]): the best noisy and
+//!   the best denoised predictive loop (`tetrad tune --predictive-from`: POLC, Kalman or the
+//!   linear predictor on B's and F's profiles, or their integrator where none beat it).
 //!
 //! F is the best denoised profile of the tuning by validation SR (OMGI with a global α, a
 //! scalar gain, or the hybrid); B the best noisy one (OMGI or a scalar gain).
@@ -47,6 +50,20 @@ pub struct ControlOptions {
     pub variance_mag: f64,
     /// Modes recorded for it.
     pub variance_modes: usize,
+    /// Predictive profiles (from `tetrad tune --predictive-from`): adds K and L.
+    pub predictive: Option<TunedFile>,
+}
+
+/// The predictive configurations' labels (with [`ControlOptions::predictive`]).
+pub const PREDICTIVE_CONFIGS: [&str; 2] = ["K noisy predictive", "L paper predictive"];
+
+/// The labels of a run: [`CONFIGS`], then [`PREDICTIVE_CONFIGS`] with a predictive file.
+pub fn labels(opts: &ControlOptions) -> Vec<&'static str> {
+    let mut v = CONFIGS.to_vec();
+    if opts.predictive.is_some() {
+        v.extend(PREDICTIVE_CONFIGS);
+    }
+    v
 }
 
 /// The configurations' labels, in report order.
@@ -67,6 +84,7 @@ pub const CONFIGS: [&str; 10] = [
 fn cases_at(
     base: &ScaoConfig,
     tuned: &TunedFile,
+    predictive: Option<&TunedFile>,
     mag: f64,
     seed: u64,
     kl: Option<usize>,
@@ -141,6 +159,21 @@ fn cases_at(
     let mut jd = den(1.75, &cfg);
     apply_profile(&mut j, Some(&mut jd), ph);
     out.push(case(CONFIGS[9], j, Some(jd)));
+    if let Some(p) = predictive {
+        let kp = p
+            .profile(false, mag)
+            .context("the predictive file has no noisy profile")?;
+        let mut k = cfg.clone();
+        apply_profile(&mut k, None, kp);
+        out.push(case(PREDICTIVE_CONFIGS[0], k, None));
+        let lp = p
+            .profile(true, mag)
+            .context("the predictive file has no denoised profile")?;
+        let mut l = cfg.clone();
+        let mut ld = den(1.75, &cfg);
+        apply_profile(&mut l, Some(&mut ld), lp);
+        out.push(case(PREDICTIVE_CONFIGS[1], l, Some(ld)));
+    }
     if kl.is_some() {
         // the open loop (gain 0): the turbulence's variance per mode
         let mut o = cfg.clone();
@@ -246,7 +279,7 @@ pub fn run_resumable(
     for &m in &opts.mags {
         for &s in &opts.seeds {
             let kl = ((m - opts.variance_mag).abs() < 1e-9).then_some(opts.variance_modes);
-            cases.extend(cases_at(&base, tuned, m, s, kl)?);
+            cases.extend(cases_at(&base, tuned, opts.predictive.as_ref(), m, s, kl)?);
         }
     }
     let t0 = std::time::Instant::now();
@@ -276,7 +309,8 @@ pub fn run_resumable(
             ),
         }
     };
-    let cells: Vec<Cell> = CONFIGS
+    let all = labels(opts);
+    let cells: Vec<Cell> = all
         .iter()
         .flat_map(|c| opts.mags.iter().map(move |&m| (c, m)))
         .map(|(c, m)| cell(c, m))
@@ -340,7 +374,7 @@ pub fn run_resumable(
     grid(
         &mut md,
         "SR (Maréchal, 2.2 µm): seed mean [min, max]",
-        &CONFIGS,
+        &all,
         &|c, m| {
             get(c, m).map_or("–".into(), |x| {
                 let dv = if x.diverged > 0 {
@@ -360,7 +394,7 @@ pub fn run_resumable(
     grid(
         &mut md,
         "Long-exposure K-band SR (on-axis PSF), seed mean, and residual RMS — the SR to read where the residual exceeds ~400 nm",
-        &CONFIGS,
+        &all,
         &|c, m| {
             get(c, m).map_or("–".into(), |x| {
                 format!("{:.3} ({:.0} nm)", mean(&x.sr_le), mean(&x.rms_nm))
@@ -370,7 +404,7 @@ pub fn run_resumable(
     grid(
         &mut md,
         "Modal gain of the loop's measurement (Σ m·e / Σ e², controlled modes), seed mean, and controlled modes",
-        &CONFIGS,
+        &all,
         &|c, m| {
             get(c, m).map_or("–".into(), |x| {
                 format!("{:.2} ({} modes)", mean(&x.modal_gain), x.modes)
@@ -385,7 +419,7 @@ pub fn run_resumable(
         }
     };
     for (r, name) in [(CONFIGS[0], "A"), (CONFIGS[1], "B")] {
-        let others: Vec<&str> = CONFIGS.iter().copied().filter(|c| *c != r).collect();
+        let others: Vec<&str> = all.iter().copied().filter(|c| *c != r).collect();
         grid(
             &mut md,
             &format!("ΔSR against {name} (paired per seed, points): mean [min, max]"),
@@ -397,7 +431,7 @@ pub fn run_resumable(
         );
     }
     md.push_str("\n## Limiting magnitude (seed-mean SR crossing 50 / 30 / 10 %, linear interpolation on the grid)\n\n| config | 50 % | 30 % | 10 % |\n|---|---|---|---|\n");
-    for c in CONFIGS {
+    for c in all.iter().copied() {
         md.push_str(&format!(
             "| {c} | {} | {} | {} |\n",
             fmt_lim(lim(c, 0.5)),
@@ -434,6 +468,27 @@ pub fn run_resumable(
             d.join(", ")
         ));
     }
+    if opts.predictive.is_some() {
+        let (k, l) = (PREDICTIVE_CONFIGS[0], PREDICTIVE_CONFIGS[1]);
+        md.push_str(&format!(
+            "- K over B, limiting magnitude at 30 %: {} (target ≥ +0.5 frozen, ≥ +0.25 at boiling 0.99).\n",
+            diff(lim(k, 0.3), bb)
+        ));
+        if opts.mags.contains(&16.0) {
+            let d: Vec<String> = paired(k, CONFIGS[1], 16.0)
+                .iter()
+                .map(|x| format!("{:+.1}", 100.0 * x))
+                .collect();
+            md.push_str(&format!(
+                "- K − B at mag 16 per seed (points): {} (target ≥ +10 on every seed, frozen flow).\n",
+                d.join(", ")
+            ));
+        }
+        md.push_str(&format!(
+            "- L over K, limiting magnitude at 30 %: {} (target ≥ +0.2).\n",
+            diff(lim(l, 0.3), lim(k, 0.3))
+        ));
+    }
     let mut worst: Option<(f64, f64)> = None;
     for &m in opts.mags.iter().filter(|m| **m >= 15.0) {
         for d in paired(CONFIGS[5], CONFIGS[2], m) {
@@ -447,6 +502,19 @@ pub fn run_resumable(
             "- F − C from mag 15 on, worst seed: {:+.1} points at mag {m} (target ≥ 0 on every seed and magnitude).\n",
             100.0 * d
         ));
+    }
+    if opts.predictive.is_some() {
+        md.push_str("\nPredictive profiles (K: noisy, L: denoised):\n\n| magnitude | K | L |\n|---|---|---|\n");
+        if let Some(p) = &opts.predictive {
+            for &m in &opts.mags {
+                let show = |d: bool| {
+                    p.profile(d, m).map_or("–".to_string(), |q| {
+                        format!("{}, {} modes", q.method, q.modes)
+                    })
+                };
+                md.push_str(&format!("| {m} | {} | {} |\n", show(false), show(true)));
+            }
+        }
     }
     // per-mode residual variance at the variance magnitude
     let var_of = |c: &str| -> Option<Vec<f64>> {
@@ -463,7 +531,40 @@ pub fn run_resumable(
         )
     };
     let mut var_series: Vec<(String, Vec<RangePoint>)> = Vec::new();
-    for c in [CONFIGS[0], CONFIGS[1], CONFIGS[2], CONFIGS[5], "open loop"] {
+    let mut var_configs = vec![CONFIGS[0], CONFIGS[1], CONFIGS[2], CONFIGS[5]];
+    if opts.predictive.is_some() {
+        var_configs.extend(PREDICTIVE_CONFIGS);
+    }
+    var_configs.push("open loop");
+    let bands = [(0usize, 2usize), (2, 10), (10, 40), (40, 100), (100, 200)];
+    let rows: Vec<(&str, Vec<f64>)> = var_configs
+        .iter()
+        .filter_map(|c| var_of(c).map(|v| (*c, v)))
+        .collect();
+    if !rows.is_empty() {
+        md.push_str(&format!(
+            "\n## Residual variance per KL mode band at mag {} (nm², seed mean; the sum over the band)\n\n| config |",
+            opts.variance_mag
+        ));
+        for (a, b) in bands {
+            md.push_str(&format!(" modes {}–{} |", a + 1, b));
+        }
+        md.push_str(" total |\n|---|");
+        for _ in bands {
+            md.push_str("---|");
+        }
+        md.push_str("---|\n");
+        for (c, v) in &rows {
+            md.push_str(&format!("| {c} |"));
+            for (a, b) in bands {
+                let hi = b.min(v.len());
+                let sum: f64 = v[a.min(hi)..hi].iter().sum();
+                md.push_str(&format!(" {:.0} |", sum * 1e18));
+            }
+            md.push_str(&format!(" {:.0} |\n", v.iter().sum::<f64>() * 1e18));
+        }
+    }
+    for c in var_configs {
         if let Some(v) = var_of(c) {
             var_series.push((
                 c.to_string(),
@@ -495,7 +596,7 @@ pub fn run_resumable(
     }
     md.push_str("\nPlots: `sr_vs_mag.png` (seed mean, range bars), `delta_vs_a.png`, `delta_vs_b.png`, `modal_variance.png` (residual variance per KL mode at the variance magnitude, seed mean), `alpha_k.png` (the per-mode α_k of E).\n");
     // plots
-    let sr_series: Vec<(String, Vec<RangePoint>)> = CONFIGS
+    let sr_series: Vec<(String, Vec<RangePoint>)> = all
         .iter()
         .map(|c| {
             (
@@ -523,7 +624,7 @@ pub fn run_resumable(
         (CONFIGS[0], "delta_vs_a.png"),
         (CONFIGS[1], "delta_vs_b.png"),
     ] {
-        let series: Vec<(String, Vec<RangePoint>)> = CONFIGS
+        let series: Vec<(String, Vec<RangePoint>)> = all
             .iter()
             .filter(|c| **c != r)
             .map(|c| {
@@ -602,7 +703,7 @@ pub fn run_resumable(
         "tuned_file": tuned_path.display().to_string(),
         "cells": cells,
         "runs": outcomes,
-        "limiting_magnitude": CONFIGS.iter().map(|c| serde_json::json!({
+        "limiting_magnitude": all.iter().map(|c| serde_json::json!({
             "config": c, "sr50": lim(c, 0.5), "sr30": lim(c, 0.3), "sr10": lim(c, 0.1)
         })).collect::<Vec<_>>(),
         "base_config": base,

@@ -22,6 +22,7 @@ pub mod loop_run;
 pub mod measure;
 pub use tetrad_io::npy;
 pub mod plot;
+pub mod predictive;
 pub mod progress;
 pub mod reference;
 pub mod run;

@@ -25,9 +25,14 @@ kinds=BFS
 [ -n "$wiener_tuned" ] && kinds="${kinds}W"
 [ -n "${ONLY:-}" ] && kinds="B${ONLY}"
 has() { [[ "$kinds" == *"$1"* ]]; }
+# runs past 2160 steps carry the 20 m/s layer past the end of its 51.2 m screen: the loop
+# refuses them unless told the repetition is accepted (the numbers do not change; the reports'
+# 3000-step loops were made so)
+repeat=()
+if [ "$steps" -gt 2160 ]; then repeat=(--config results/headroom/allow-repeat.toml); fi
 run() { # name, then simulate's options
   local name=$1; shift
-  "$bin" simulate --mag "$mag" --seed "$s" --iterations "$steps" --discard 200 "$@" \
+  "$bin" simulate --mag "$mag" --seed "$s" --iterations "$steps" --discard 200 "${repeat[@]}" "$@" \
     --out "$out/${name}_${mag}_${s}.json" 2>/dev/null
 }
 for s in ${SEEDS:-1 11 21}; do

@@ -106,6 +106,14 @@ pub enum ControllerConfig {
     },
     /// CLOSE: per-mode gains driven online by the lag autocorrelation of the measurements.
     Close(crate::control::CloseConfig),
+    /// Pseudo-open-loop control with the modal MMSE reconstructor and leaky gains
+    /// ([`crate::control::predictive`]).
+    Polc(crate::control::PolcConfig),
+    /// Per-mode Kalman filter on AR(2) disturbance models ([`crate::control::predictive`]).
+    Kalman(crate::control::KalmanConfig),
+    /// Per-mode linear predictor of the pseudo-open-loop disturbance
+    /// ([`crate::control::predictive`]).
+    Predictor(crate::control::PredictorConfig),
 }
 
 impl ControllerConfig {
@@ -122,6 +130,15 @@ impl ControllerConfig {
             }
             ControllerConfig::Close(c) => {
                 Box::new(crate::control::Close::new(c.clone()).map_err(ctl)?)
+            }
+            ControllerConfig::Polc(c) => {
+                Box::new(crate::control::Predictive::polc(c).map_err(ctl)?)
+            }
+            ControllerConfig::Kalman(c) => {
+                Box::new(crate::control::Predictive::kalman(c).map_err(ctl)?)
+            }
+            ControllerConfig::Predictor(c) => {
+                Box::new(crate::control::Predictive::predictor(c).map_err(ctl)?)
             }
         })
     }

@@ -68,7 +68,7 @@ enum ExperimentCommand {
     /// (trained on our loop's frames) on the OOPAO frames and on our loop's frames.
     CompareBases(cmd::learned::CompareBasesArgs),
     /// Paired closed loops of noisy and denoised loops with fixed and tuned modal control,
-    /// α tables and per-mode α (configurations A–I), on evaluation seeds.
+    /// α tables and per-mode α (configurations A–J; K and L with --predictive), on evaluation seeds.
     Control(cmd::control::Args),
     /// The estimation limit of each mode at the operating points of the tuned noisy loop:
     /// Cramér–Rao and Bayesian bounds, every estimator's error and modal SNR on the same

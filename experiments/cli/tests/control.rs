@@ -342,6 +342,48 @@ fn bad_control_files_are_errors_naming_file_key_and_value() {
         &[&modes3, "alpha"],
     );
     check(&["--controller", "pid"], &["--controller", "pid"]);
+    // predictive controller files: shape, values, stability and the mode count, naming the
+    // file, the key and the value
+    let unstable = put(
+        "unstable.toml",
+        "delay = 2\ngamma = [1.0, 1.0]\nnoise_var = [0.1, 0.1]\nar = [[0.5, 0.0], [1.5, 0.0]]\ndrive_var = [1.0, 1.0]\n",
+    );
+    check(
+        &["--controller", &format!("kalman:{unstable}")],
+        &[&unstable, "ar[1]", "1.5", "outside the unit circle"],
+    );
+    let shape = put(
+        "shape.toml",
+        "delay = 2\ngamma = [1.0, 1.0]\nnoise_var = [0.1]\nar = [[0.5, 0.0], [0.5, 0.0]]\ndrive_var = [1.0, 1.0]\n",
+    );
+    check(
+        &["--controller", &format!("kalman:{shape}")],
+        &[&shape, "noise_var", "expected length 2, got 1"],
+    );
+    let nan_fir = put(
+        "nanfir.toml",
+        "delay = 2\ngamma = [1.0]\ncoefficients = [[0.5, nan]]\n",
+    );
+    check(
+        &["--controller", &format!("predictor:{nan_fir}")],
+        &[&nan_fir, "coefficients[0][1]", "NaN"],
+    );
+    let wrong_kind = put(
+        "kind.toml",
+        "kind = \"polc\"\ndelay = 2\ngamma = [1.0]\nweights = [1.0]\ngains = [0.5]\n",
+    );
+    check(
+        &["--controller", &format!("kalman:{wrong_kind}")],
+        &[&wrong_kind, "'kind'", "kalman"],
+    );
+    let two = put(
+        "two.toml",
+        "delay = 2\ngamma = [1.0, 1.0]\nweights = [1.0, 1.0]\ngains = [0.5, 0.5]\n",
+    );
+    check(
+        &["--controller", &format!("polc:{two}")],
+        &["--controller", "2 modes", "70 modes"],
+    );
     check(
         &["--alpha-scheme", "global"],
         &["--alpha-scheme", "--denoise paper"],
@@ -353,5 +395,56 @@ fn bad_control_files_are_errors_naming_file_key_and_value() {
     check(
         &["--tuned", &tuned],
         &[&tuned, "noisy[0]", "2 gains for 3 modes"],
+    );
+}
+
+#[test]
+fn a_fitted_predictive_controller_is_saved_and_reloaded_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).display().to_string();
+    let (saved, a, b) = (p("kalman.toml"), p("a.json"), p("b.json"));
+    let base = [
+        "simulate",
+        "--mag",
+        "14",
+        "--modes",
+        "20",
+        "--iterations",
+        "150",
+        "--discard",
+        "50",
+    ];
+    let run = |extra: &[&str], out: &str| {
+        let o = tetrad()
+            .args(base)
+            .args(extra)
+            .args(["--out", out])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+        v
+    };
+    let fitted = run(&["--controller", "kalman", "--save-controller", &saved], &a);
+    let text = std::fs::read_to_string(&saved).unwrap();
+    assert!(
+        text.starts_with("kind = \"kalman\"") && text.contains("ar = "),
+        "{text}"
+    );
+    let reloaded = run(&["--controller", &format!("kalman:{saved}")], &b);
+    for key in ["sr_marechal_2200nm", "residual_rms_nm", "controller"] {
+        assert_eq!(fitted[key], reloaded[key], "{key}");
+        assert!(!fitted[key].is_null(), "{key}: {fitted}");
+    }
+    assert!(
+        fitted["sr_marechal_2200nm"].as_f64().unwrap() > 0.3,
+        "{fitted}"
+    );
+    assert!(
+        fitted["controller"]
+            .as_str()
+            .unwrap()
+            .starts_with("kalman(20 modes")
     );
 }

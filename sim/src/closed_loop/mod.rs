@@ -201,6 +201,16 @@ impl System {
             key: "control.controller".into(),
             reason: e.to_string(),
         })?;
+        if let Some(d) = controller.delay().filter(|&d| d != cfg.control.delay) {
+            return Err(SimError::Config {
+                key: "control.controller.delay".into(),
+                reason: format!(
+                    "{} was made for a delay of {d} frames, the loop's control.delay is {}",
+                    controller.name(),
+                    cfg.control.delay
+                ),
+            });
+        }
         let start = RunStart {
             magnitude: cfg.run.magnitude,
             n_modes: nm,

@@ -8,8 +8,10 @@
 //! E = 1/(1 + γH) and noise transfer N = H/(1 + γH): the residual is E·φ − N·n. It is stable
 //! for 0 < γ·g < 2·sin(π/(2(2d−1))) ([`max_stable_gain`]).
 //!
-//! Controllers: [`Integrator`] (one gain), [`ModalGains`] (one integrator gain per mode) and
-//! [`Close`], which drives per-mode gains online from the measurements' autocorrelation.
+//! Controllers: [`Integrator`] (one gain), [`ModalGains`] (one integrator gain per mode),
+//! [`Close`], which drives per-mode gains online from the measurements' autocorrelation, and the
+//! pseudo-open-loop predictive controllers of [`predictive`] ([`Predictive`]: POLC with the
+//! modal MMSE reconstructor, a per-mode Kalman filter on AR(2) models, a linear predictor).
 //! OMGI computes optimised modal gains off line from training telemetry: [`OmgiParams`] →
 //! [`OmgiParams::check`] → [`Omgi::fit`] on a [`ModalTelemetry`] (or the kernels [`omgi_gain`] /
 //! [`omgi_from_telemetry`]).
@@ -42,11 +44,15 @@
 
 mod close;
 mod omgi;
+pub mod predictive;
 
 pub use close::{Close, CloseConfig};
 pub use omgi::{
     MAX_MODEL_DELAY, ModalTelemetry, ModeQuality, Omgi, OmgiMode, OmgiParams, max_stable_gain,
     mode_quality, modelled_residual, omgi_from_telemetry, omgi_gain, periodogram,
+};
+pub use predictive::{
+    Ar2, KalmanConfig, PolcConfig, Predictive, PredictorConfig, fit_kalman, fit_polc, fit_predictor,
 };
 
 /// Errors of the controllers and the gain optimisation.
@@ -99,6 +105,12 @@ pub trait Controller: Send {
     fn update(&mut self, m: &[f64], increment: &mut [f64]) -> f64;
     /// Current per-mode gains (effective gain applied to each mode), for reports.
     fn gains(&self) -> Vec<f64>;
+    /// The loop delay (frames) the controller was made for, when it models the loop
+    /// (the pseudo-open-loop controllers of [`predictive`]); the loop refuses a controller whose
+    /// delay is not `control.delay`. None: any delay.
+    fn delay(&self) -> Option<usize> {
+        None
+    }
 }
 
 /// The plain integrator u(t) = u(t−1) + gain·m(t): the increment is m itself and the factor

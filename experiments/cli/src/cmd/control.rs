@@ -35,6 +35,14 @@ pub struct Args {
     /// Magnitude of the residual variance per mode plot.
     #[arg(long, default_value_t = 15.0)]
     variance_mag: f64,
+    /// Predictive profiles (from `tetrad tune --predictive-from`, e.g.
+    /// sim/presets/vlt-paper-predictive.toml): adds K (noisy) and L (denoised).
+    #[arg(long)]
+    predictive: Option<PathBuf>,
+    /// Loop configuration overrides (TOML, any subset of the preset's keys), e.g. boiling
+    /// turbulence (`[atmosphere] boiling = 0.99`).
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -53,7 +61,19 @@ pub fn run(args: &Args) -> Result<()> {
         discard: args.discard,
         variance_mag: args.variance_mag,
         variance_modes: 200,
+        predictive: None,
     };
+    let mut opts = opts;
+    let find = |p: &std::path::Path| {
+        if p.exists() {
+            p.to_path_buf()
+        } else {
+            tetrad_experiments::loop_run::repo_root().join(p)
+        }
+    };
+    if let Some(p) = &args.predictive {
+        opts.predictive = Some(tetrad_experiments::control::TunedFile::load(&find(p))?);
+    }
     let (tuned_path, threads, out) = (args.tuned.as_path(), args.threads, args.out.as_path());
     if opts.discard >= opts.iterations {
         bail!("--discard must be smaller than --iterations");
@@ -67,8 +87,15 @@ pub fn run(args: &Args) -> Result<()> {
         tetrad_experiments::loop_run::repo_root().join(tuned_path)
     };
     let tuned = tetrad_experiments::control::TunedFile::load(&path)?;
-    let base = load_config("vlt-paper", None)?;
-    let per_point = tetrad_experiments::control_experiment::CONFIGS.len();
+    let overrides = match &args.config {
+        Some(p) => Some(
+            std::fs::read_to_string(p)
+                .map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))?,
+        ),
+        None => None,
+    };
+    let base = load_config("vlt-paper", overrides.as_deref())?;
+    let per_point = tetrad_experiments::control_experiment::labels(&opts).len();
     let n = opts.mags.len() * opts.seeds.len() * per_point
         + opts.seeds.len() * usize::from(opts.mags.contains(&opts.variance_mag));
     let runs = args.runs.clone().unwrap_or_else(|| out.join("runs"));

@@ -82,9 +82,16 @@ pub struct Args {
     #[arg(long)]
     filter_config: Option<PathBuf>,
     /// Controller: integrator (control.gain), gains:FILE (gains = [...] per mode), omgi
-    /// (per-mode gains from a training run on seed 1000), `close[:FILE]` (CLOSE online gains).
+    /// (per-mode gains from a training run on seed 1000), `close[:FILE]` (CLOSE online gains),
+    /// and the pseudo-open-loop predictive controllers `polc`, `kalman`, `predictor[-N]`
+    /// (fitted from two training runs on seed 1000 under the loop's own controller: use them
+    /// with --tuned) or `polc:FILE`, `kalman:FILE`, `predictor:FILE` (a saved fit).
     #[arg(long)]
     controller: Option<String>,
+    /// Save the controller the run used (TOML; e.g. a fitted predictive controller, for
+    /// `--controller kalman:FILE`), written atomically.
+    #[arg(long)]
+    save_controller: Option<PathBuf>,
     /// Slope normalisation: frame (default), mean (running mean flux), calibrated.
     #[arg(long)]
     normalisation: Option<String>,
@@ -116,9 +123,16 @@ pub struct Args {
     out: PathBuf,
 }
 
+/// What must be trained before the run.
+enum Training {
+    None,
+    Omgi,
+    Fit(tetrad_experiments::predictive::PredictiveKind),
+}
+
 /// The frame processor, controller, normalisation and tuned profile of `simulate`; returns the
-/// denoiser config (None: noisy) and whether OMGI gains must be trained first.
-fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, bool)> {
+/// denoiser config (None: noisy) and what must be trained first.
+fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, Training)> {
     use tetrad_experiments::control::{
         ControllerChoice, TunedFile, apply_profile, loop_filter, parse_alpha_scheme,
         parse_controller,
@@ -220,7 +234,7 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
     if let Some(n) = &a.normalisation {
         cfg.control.normalisation = parse_normalisation(n)?;
     }
-    let mut omgi = false;
+    let mut training = Training::None;
     if let Some(c) = &a.controller {
         match parse_controller(c)? {
             ControllerChoice::Config(cc) => {
@@ -235,12 +249,25 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
                         );
                     }
                 }
+                if let Some(n) = tetrad_experiments::predictive::controller_modes(&cc)
+                    .filter(|_| !matches!(cc, tetrad_sim::ControllerConfig::Gains { .. }))
+                {
+                    let modes = cfg.control.modes.unwrap_or_else(|| {
+                        tetrad_sim::paper_modes(cfg.run.magnitude, cfg.telescope.frequency)
+                    });
+                    if n != modes {
+                        bail!(
+                            "--controller {c}: the controller has {n} modes but the loop controls {modes} modes (set --modes {n} or use the --tuned profile it was fitted on)"
+                        );
+                    }
+                }
                 cfg.control.controller = cc;
             }
-            ControllerChoice::Omgi => omgi = true,
+            ControllerChoice::Omgi => training = Training::Omgi,
+            ControllerChoice::Fit(k) => training = Training::Fit(k),
         }
     }
-    Ok((denoise, omgi))
+    Ok((denoise, training))
 }
 
 /// `tetrad simulate`: writes the result file (JSON) and prints a summary on stderr.
@@ -299,13 +326,32 @@ pub fn run(a: &Args) -> Result<()> {
             cfg.run.iterations
         );
     }
-    let (denoise, omgi) = loop_setup(a, &mut cfg)?;
+    let (denoise, training) = loop_setup(a, &mut cfg)?;
     let pool = pool(a.threads)?;
-    if omgi {
-        let gains = pool
-            .install(|| tetrad_experiments::control::omgi_gains(&cfg, denoise.as_ref()))
-            .context("--controller omgi: training run on seed 1000")?;
-        cfg.control.controller = tetrad_sim::ControllerConfig::Gains { gains };
+    match training {
+        Training::None => {}
+        Training::Omgi => {
+            let gains = pool
+                .install(|| tetrad_experiments::control::omgi_gains(&cfg, denoise.as_ref()))
+                .context("--controller omgi: training run on seed 1000")?;
+            cfg.control.controller = tetrad_sim::ControllerConfig::Gains { gains };
+        }
+        Training::Fit(kind) => {
+            eprintln!(
+                "fitting {} on the training seed 1000 (two runs)",
+                kind.name()
+            );
+            cfg.control.controller = pool
+                .install(|| {
+                    tetrad_experiments::predictive::fit_for_loop(&cfg, denoise.as_ref(), kind)
+                })
+                .with_context(|| format!("--controller {}: training", kind.name()))?;
+        }
+    }
+    if let Some(path) = &a.save_controller {
+        let text = tetrad_experiments::predictive::controller_toml(&cfg.control.controller)?;
+        write_bytes_atomic(path, text.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     let options = RunOptions {
         psf_padding: a.psf.as_ref().map(|_| 4),

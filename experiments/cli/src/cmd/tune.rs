@@ -10,6 +10,87 @@ use tetrad_experiments::npy::write_bytes_atomic;
 
 use super::common::{parse_normalisation, pool, progress_bar};
 
+/// `tetrad tune --predictive-from FILE`.
+fn tune_predictive(
+    args: &Args,
+    from: &std::path::Path,
+    filter: &DenoiseConfig,
+    command: String,
+) -> Result<()> {
+    use tetrad_experiments::predictive::{PredictiveKind, PredictiveTuneOptions};
+    let kinds = args
+        .predictive
+        .iter()
+        .map(|k| {
+            PredictiveKind::parse(k).with_context(|| {
+                format!("--predictive: unknown controller '{k}' (polc, kalman, predictor-N)")
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let path = if from.exists() {
+        from.to_path_buf()
+    } else {
+        tetrad_experiments::loop_run::repo_root().join(from)
+    };
+    let mut tuned = tetrad_experiments::control::TunedFile::load(&path)?;
+    // the profiles of the magnitudes asked for (--mags; the default keeps the whole file's)
+    let keep = |m: f64| args.mags.iter().any(|x| (x - m).abs() < 1e-9);
+    tuned.noisy.retain(|p| keep(p.magnitude));
+    tuned.paper.retain(|p| keep(p.magnitude));
+    if tuned.noisy.is_empty() && tuned.paper.is_empty() {
+        bail!(
+            "--predictive-from {}: no profile at --mags {:?}",
+            from.display(),
+            args.mags
+        );
+    }
+    let overrides = match &args.config {
+        Some(p) => {
+            Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
+        }
+        None => None,
+    };
+    let base = load_config(&args.preset, overrides.as_deref())?;
+    let opts = PredictiveTuneOptions {
+        iterations: args.iterations,
+        discard: args.discard,
+        kinds,
+    };
+    let n = (tuned.noisy.len() + tuned.paper.len()) as u64;
+    let pb = progress_bar(n, "tuning predictive", "profiles");
+    let t0 = Instant::now();
+    let out = pool(args.threads)?.install(|| {
+        tetrad_experiments::predictive::tune_predictive(
+            &base,
+            filter,
+            &tuned,
+            &opts,
+            command,
+            &|| pb.inc(1),
+        )
+    })?;
+    pb.finish_and_clear();
+    let text = format!(
+        "# Predictive controllers tuned on the profiles of {} (training seeds 1000 and 1010 only), made by:\n#   {}\n# in {:.0} s. Apply with `tetrad simulate --tuned FILE`.\n{}",
+        from.display(),
+        out.command,
+        t0.elapsed().as_secs_f64(),
+        toml::to_string(&out)?
+    );
+    write_bytes_atomic(&args.out, text.as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    for (side, list) in [("noisy", &out.noisy), ("paper", &out.paper)] {
+        for p in list {
+            eprintln!(
+                "{side} mag {}: {}, {} modes, validation SR {:.3}",
+                p.magnitude, p.method, p.modes, p.validation_sr
+            );
+        }
+    }
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
 /// Options of `tetrad tune`.
 #[derive(clap::Args)]
 pub struct Args {
@@ -59,6 +140,24 @@ pub struct Args {
     /// Loop-mode options of the denoised loop's filter (override the filter config).
     #[command(flatten)]
     loop_opts: super::common::LoopOpts,
+    /// Tune predictive controllers on top of this tuned file instead (e.g.
+    /// sim/presets/vlt-paper-tuned.toml): for every profile, its OMGI integrator against the
+    /// fitted controllers of --predictive, validated on the training seed 1010; --mags (the
+    /// profiles kept), --iterations, --discard, --filter-config and the loop-mode options
+    /// apply, the other options do not.
+    #[arg(long)]
+    predictive_from: Option<PathBuf>,
+    /// Candidate predictive controllers of --predictive-from: polc, kalman, predictor-N.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "polc,kalman,predictor-32"
+    )]
+    predictive: Vec<String>,
+    /// Loop configuration overrides (TOML, any subset of the preset's keys), e.g. boiling
+    /// turbulence; with --predictive-from.
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -120,6 +219,12 @@ pub fn run(args: &Args) -> Result<()> {
             .context("the denoised loop's filter (loop mode)")?;
     }
     let command = std::env::args().collect::<Vec<_>>().join(" ");
+    if let Some(from) = &args.predictive_from {
+        return tune_predictive(args, from, &filter, command);
+    }
+    if args.config.is_some() {
+        bail!("--config goes with --predictive-from");
+    }
     let chains = opts.mags.len()
         * (opts.normalisations.len()
             + opts.alphas.len() * opts.wiener.len().max(1)

@@ -1,0 +1,304 @@
+//! Predictive control in the closed loop: fitting the pseudo-open-loop controllers of
+//! [`tetrad_sim::control::predictive`] from training telemetry, reading and writing their
+//! files, and tuning them on top of the tuned OMGI profiles (`tetrad tune --predictive-from`,
+//! `sim/presets/vlt-paper-predictive.toml`).
+//!
+//! **Fitting.** A telemetry run of the loop as configured (its controller, modes, denoiser) on
+//! the training seed 1000 gives, per mode, the measurement's sensitivity γ_k and noise σ_k and
+//! the disturbance; the controller is fitted from it; a second telemetry run **under the fitted
+//! controller** refits it, since the PyWFS's optical gain (part of γ_k) grows as the residual
+//! shrinks. Evaluation seeds (< 1000) are never used.
+//!
+//! **Tuning.** For every profile of a tuned file (noisy and denoised sides), the candidates are
+//! the profile's own OMGI integrator and the fitted POLC, Kalman and linear predictors (orders
+//! in [`PredictiveTuneOptions::orders`]); each is validated on the training seed 1010, and the
+//! best validation SR is kept (a predictive controller only where it beats the integrator).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::de::DeserializeOwned;
+use tetrad_denoise::DenoiseConfig;
+use tetrad_sim::control::{
+    KalmanConfig, ModalTelemetry, PolcConfig, PredictorConfig, fit_kalman, fit_polc, fit_predictor,
+};
+use tetrad_sim::{ControllerConfig, ScaoConfig};
+
+use crate::control::{
+    LoopCase, TUNE_SEED, TunedFile, TunedProfile, VALIDATION_SEED, apply_profile, loop_filter,
+    run_case, with_seed,
+};
+
+/// Which predictive controller to fit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PredictiveKind {
+    /// POLC with the modal MMSE reconstructor.
+    Polc,
+    /// Per-mode Kalman filter on AR(2) models.
+    Kalman,
+    /// Per-mode linear predictor of this order.
+    Predictor(usize),
+}
+
+/// Training runs last at least this many steps (2 s at 1 kHz: the screens of the vlt-paper
+/// preset do not repeat within them).
+pub const TRAINING_STEPS: usize = 2000;
+
+/// Default order of the linear predictor.
+pub const DEFAULT_ORDER: usize = 32;
+/// Ridge regularisation of the linear predictor's fit (relative to the normal matrix's mean
+/// diagonal).
+pub const RIDGE: f64 = 1e-3;
+
+impl PredictiveKind {
+    /// `polc`, `kalman`, `predictor` or `predictor-N` (order N).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "polc" => Some(Self::Polc),
+            "kalman" => Some(Self::Kalman),
+            "predictor" => Some(Self::Predictor(DEFAULT_ORDER)),
+            _ => s
+                .strip_prefix("predictor-")
+                .and_then(|n| n.parse().ok())
+                .filter(|&n| n > 0)
+                .map(Self::Predictor),
+        }
+    }
+
+    /// Its name (`predictor-N` with the order).
+    pub fn name(&self) -> String {
+        match self {
+            Self::Polc => "polc".into(),
+            Self::Kalman => "kalman".into(),
+            Self::Predictor(n) => format!("predictor-{n}"),
+        }
+    }
+
+    /// Fit the controller from telemetry (after the discarded steps) of a loop with `delay`.
+    pub fn fit(&self, t: &ModalTelemetry, delay: usize) -> Result<ControllerConfig> {
+        Ok(match self {
+            Self::Polc => ControllerConfig::Polc(fit_polc(t, delay)?),
+            Self::Kalman => ControllerConfig::Kalman(fit_kalman(t, delay)?),
+            Self::Predictor(n) => ControllerConfig::Predictor(fit_predictor(t, delay, *n, RIDGE)?),
+        })
+    }
+}
+
+/// The number of modes a controller config handles (None: any, the integrator).
+pub fn controller_modes(c: &ControllerConfig) -> Option<usize> {
+    match c {
+        ControllerConfig::Integrator | ControllerConfig::Close(_) => None,
+        ControllerConfig::Gains { gains } => Some(gains.len()),
+        ControllerConfig::Polc(p) => Some(p.gamma.len()),
+        ControllerConfig::Kalman(k) => Some(k.gamma.len()),
+        ControllerConfig::Predictor(p) => Some(p.gamma.len()),
+    }
+}
+
+/// Check a predictive controller config (the errors name the key, element and value).
+pub fn validate_controller(c: &ControllerConfig) -> Result<()> {
+    match c {
+        ControllerConfig::Polc(p) => p.validate()?,
+        ControllerConfig::Kalman(k) => k.validate()?,
+        ControllerConfig::Predictor(p) => p.validate()?,
+        _ => {}
+    }
+    Ok(())
+}
+
+fn read_file<T: DeserializeOwned>(what: &str, path: &Path) -> Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("{what} file {}", path.display()))
+}
+
+/// A controller file of `kind` (its keys, see [`PolcConfig`], [`KalmanConfig`],
+/// [`PredictorConfig`]; a `kind` key is accepted and must match). Errors name the file, the
+/// key and the value.
+pub fn load_controller(kind: &str, path: &Path) -> Result<ControllerConfig> {
+    let table: toml::Table = read_file(kind, path)?;
+    if let Some(k) = table.get("kind")
+        && k.as_str() != Some(kind)
+    {
+        bail!(
+            "{kind} file {}: key 'kind' is {k}, expected \"{kind}\"",
+            path.display()
+        );
+    }
+    let mut table = table;
+    table.remove("kind");
+    let value = toml::Value::Table(table);
+    let parse_err = |e: toml::de::Error| anyhow::anyhow!("{kind} file {}: {e}", path.display());
+    let c = match kind {
+        "polc" => ControllerConfig::Polc(PolcConfig::deserialize(value).map_err(parse_err)?),
+        "kalman" => ControllerConfig::Kalman(KalmanConfig::deserialize(value).map_err(parse_err)?),
+        "predictor" => {
+            ControllerConfig::Predictor(PredictorConfig::deserialize(value).map_err(parse_err)?)
+        }
+        other => bail!("unknown predictive controller '{other}' (polc, kalman, predictor)"),
+    };
+    validate_controller(&c).with_context(|| format!("{kind} file {}", path.display()))?;
+    Ok(c)
+}
+
+use serde::Deserialize;
+
+/// The TOML text of a predictive controller config (with its `kind`), for `--save-controller`.
+pub fn controller_toml(c: &ControllerConfig) -> Result<String> {
+    Ok(toml::to_string(c)?)
+}
+
+/// Fit a predictive controller for a loop: telemetry on the training seed 1000 under the loop's
+/// controller, fit, telemetry under the fitted controller, refit. Returns the controller.
+pub fn fit_for_loop(
+    cfg: &ScaoConfig,
+    denoise: Option<&DenoiseConfig>,
+    kind: PredictiveKind,
+) -> Result<ControllerConfig> {
+    let delay = cfg.control.delay;
+    let mut train = with_seed(cfg, TUNE_SEED);
+    train.run.iterations = train.run.iterations.max(TRAINING_STEPS);
+    let mut fitted = None;
+    for pass in 1..=2 {
+        if let Some(c) = fitted.take() {
+            train.control.controller = c;
+        }
+        let out = run_case(&LoopCase {
+            label: format!("{} training pass {pass}", kind.name()),
+            config: train.clone(),
+            denoise: denoise.cloned(),
+            telemetry: true,
+            kl_modes: None,
+        })?;
+        if out.result.diverged {
+            match pass {
+                1 => bail!(
+                    "{}: the training loop diverged (train under a stable controller, e.g. --tuned)",
+                    kind.name()
+                ),
+                // the refit under the first fit diverged: keep the first fit
+                _ => return Ok(train.control.controller),
+            }
+        }
+        let tel = out
+            .telemetry
+            .with_context(|| format!("{}: no telemetry", kind.name()))?;
+        fitted = Some(
+            kind.fit(&tel, delay)
+                .with_context(|| format!("fitting {} from telemetry pass {pass}", kind.name()))?,
+        );
+    }
+    fitted.context("no fit")
+}
+
+/// Options of [`tune_predictive`].
+#[derive(Clone, Debug)]
+pub struct PredictiveTuneOptions {
+    /// Loop steps of every training and validation run.
+    pub iterations: usize,
+    /// Steps discarded.
+    pub discard: usize,
+    /// Candidate controllers.
+    pub kinds: Vec<PredictiveKind>,
+}
+
+/// Tune predictive controllers on top of every profile of `from` (both sides): the candidates
+/// are the profile's OMGI integrator and each fitted kind, validated on the training seed 1010;
+/// the best validation SR wins. The profiles keep their modes, normalisation, α and gains;
+/// a predictive winner adds its `controller` and names itself in `method`.
+pub fn tune_predictive(
+    base: &ScaoConfig,
+    denoise: &DenoiseConfig,
+    from: &TunedFile,
+    opts: &PredictiveTuneOptions,
+    command: String,
+    tick: &(dyn Fn() + Sync),
+) -> Result<TunedFile> {
+    use rayon::prelude::*;
+    let jobs: Vec<(bool, &TunedProfile)> = from
+        .noisy
+        .iter()
+        .map(|p| (false, p))
+        .chain(from.paper.iter().map(|p| (true, p)))
+        .collect();
+    let tuned: Vec<(bool, TunedProfile)> = jobs
+        .par_iter()
+        .map(|&(denoised, p)| {
+            let r = tune_profile(base, denoise, denoised, p, opts).map(|t| (denoised, t));
+            tick();
+            r
+        })
+        .collect::<Result<_>>()?;
+    let mut out = from.clone();
+    out.command = command;
+    out.noisy = tuned.iter().filter(|t| !t.0).map(|t| t.1.clone()).collect();
+    out.paper = tuned.iter().filter(|t| t.0).map(|t| t.1.clone()).collect();
+    Ok(out)
+}
+
+fn tune_profile(
+    base: &ScaoConfig,
+    denoise: &DenoiseConfig,
+    denoised: bool,
+    p: &TunedProfile,
+    opts: &PredictiveTuneOptions,
+) -> Result<TunedProfile> {
+    let mut cfg = base.clone();
+    cfg.run.magnitude = p.magnitude;
+    cfg.run.iterations = opts.iterations;
+    cfg.run.discard = opts.discard;
+    let mut den = denoised.then(|| loop_filter(&cfg, denoise.clone()));
+    // the profile's own controller (OMGI gains), not any predictive one it may carry
+    let omgi = TunedProfile {
+        controller: None,
+        ..p.clone()
+    };
+    apply_profile(&mut cfg, den.as_mut(), &omgi);
+    let side = if denoised { "paper" } else { "noisy" };
+    let validate = |c: &ControllerConfig, label: &str| -> Result<(f64, f64)> {
+        let mut v = with_seed(&cfg, VALIDATION_SEED);
+        v.control.controller = c.clone();
+        let o = run_case(&LoopCase {
+            label: format!("predictive {side} mag {} {label} validation", p.magnitude),
+            config: v,
+            denoise: den.clone(),
+            telemetry: true,
+            kl_modes: None,
+        })?;
+        Ok((
+            o.result.sr_marechal_2200nm,
+            o.modal_gain.unwrap_or(f64::NAN),
+        ))
+    };
+    let (sr0, g0) = validate(&cfg.control.controller, "omgi")?;
+    let mut best = TunedProfile {
+        validation_sr: sr0,
+        modal_gain: g0,
+        controller: None,
+        ..p.clone()
+    };
+    for kind in &opts.kinds {
+        let c = match fit_for_loop(&cfg, den.as_ref(), *kind) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!(
+                    "predictive {side} mag {}: {} not fitted: {e:#}",
+                    p.magnitude,
+                    kind.name()
+                );
+                continue;
+            }
+        };
+        let (sr, g) = validate(&c, &kind.name())?;
+        if sr > best.validation_sr {
+            best = TunedProfile {
+                validation_sr: sr,
+                modal_gain: g,
+                method: kind.name(),
+                controller: Some(c),
+                ..p.clone()
+            };
+        }
+    }
+    Ok(best)
+}
