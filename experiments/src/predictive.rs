@@ -10,9 +10,10 @@
 //! shrinks. Evaluation seeds (< 1000) are never used.
 //!
 //! **Tuning.** For every profile of a tuned file (noisy and denoised sides), the candidates are
-//! the profile's own OMGI integrator and the fitted POLC, Kalman and linear predictors (orders
-//! in [`PredictiveTuneOptions::orders`]); each is validated on the training seed 1010, and the
-//! best validation SR is kept (a predictive controller only where it beats the integrator).
+//! the profile's own OMGI integrator and the fitted controllers of
+//! [`PredictiveTuneOptions::kinds`] (POLC, Kalman, linear predictors of given orders); each is
+//! validated on the training seed 1010, and the best validation SR is kept (a predictive
+//! controller only where it beats the integrator).
 
 use std::path::Path;
 
@@ -233,6 +234,8 @@ pub fn tune_predictive(
     out.command = command;
     out.noisy = tuned.iter().filter(|t| !t.0).map(|t| t.1.clone()).collect();
     out.paper = tuned.iter().filter(|t| t.0).map(|t| t.1.clone()).collect();
+    // the source's hybrid profiles were not re-validated here: leave them out
+    out.hybrid = Vec::new();
     Ok(out)
 }
 
