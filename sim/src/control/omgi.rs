@@ -340,13 +340,9 @@ impl ModalTelemetry {
     }
 }
 
-/// OMGI gains of every mode from telemetry: γ_k = Σm·e/Σe² (least squares; 1 if Σe² = 0),
-/// noise n = m − γ_k·e, noise_var = var(n), then [`omgi_gain`] on φ_k.
-pub fn omgi_from_telemetry(
-    t: &ModalTelemetry,
-    delay: usize,
-    segment: usize,
-) -> Result<Vec<OmgiMode>, ControlError> {
+/// Check a telemetry record: a non-empty whole number of steps, the three series of one length,
+/// every sample finite (errors name the series, mode and step).
+pub(crate) fn check_telemetry(t: &ModalTelemetry) -> Result<(), ControlError> {
     let (nm, len) = (t.n_modes, t.pol.len());
     if nm == 0 || len == 0 || !len.is_multiple_of(nm) {
         let msg = format!("telemetry: {len} pol values are not a non-empty multiple of {nm} modes");
@@ -373,6 +369,18 @@ pub fn omgi_from_telemetry(
             return Err(ControlError::Data(msg));
         }
     }
+    Ok(())
+}
+
+/// OMGI gains of every mode from telemetry: γ_k = Σm·e/Σe² (least squares; 1 if Σe² = 0),
+/// noise n = m − γ_k·e, noise_var = var(n), then [`omgi_gain`] on φ_k.
+pub fn omgi_from_telemetry(
+    t: &ModalTelemetry,
+    delay: usize,
+    segment: usize,
+) -> Result<Vec<OmgiMode>, ControlError> {
+    check_telemetry(t)?;
+    let nm = t.n_modes;
     let quality = mode_quality(&t.measurement, &t.residual, nm);
     (0..nm)
         .map(|k| {

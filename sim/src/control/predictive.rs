@@ -697,29 +697,8 @@ impl PolSeries {
     /// From telemetry (after the discarded steps); errors on an empty or inconsistent record or
     /// non-finite samples.
     pub fn from_telemetry(t: &ModalTelemetry) -> Result<Self, ControlError> {
+        super::omgi::check_telemetry(t)?;
         let (nm, len) = (t.n_modes, t.pol.len());
-        if nm == 0 || len == 0 || !len.is_multiple_of(nm) {
-            return Err(ControlError::Data(format!(
-                "telemetry: {len} pol values are not a non-empty multiple of {nm} modes"
-            )));
-        }
-        for (what, v) in [("residual", &t.residual), ("measurement", &t.measurement)] {
-            check_len(&format!("telemetry {what}"), v.len(), len)?;
-        }
-        for (what, v) in [
-            ("pol", &t.pol),
-            ("residual", &t.residual),
-            ("measurement", &t.measurement),
-        ] {
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(ControlError::Data(format!(
-                    "telemetry {what}: non-finite value {} at mode {}, step {}",
-                    v[i],
-                    i % nm,
-                    i / nm
-                )));
-            }
-        }
         let q = mode_quality(&t.measurement, &t.residual, nm);
         let steps = len / nm;
         let mut gamma = Vec::with_capacity(nm);

@@ -333,3 +333,19 @@ impl tetrad_experiments::progress::Progress for Bars {
         }
     }
 }
+
+/// The text of a loop-configuration override file (`--config`), if one is given.
+pub(crate) fn read_overrides(path: Option<&Path>) -> Result<Option<String>> {
+    path.map(|p| std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display())))
+        .transpose()
+}
+
+/// A path as given if it exists, else relative to the repository root (the shipped presets
+/// work from any folder).
+pub(crate) fn repo_path(p: &Path) -> PathBuf {
+    if p.exists() {
+        p.to_path_buf()
+    } else {
+        tetrad_experiments::loop_run::repo_root().join(p)
+    }
+}

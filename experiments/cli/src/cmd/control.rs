@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use tetrad_experiments::loop_run::load_config;
 
-use super::common::{pool, progress_bar};
+use super::common::{pool, progress_bar, read_overrides, repo_path};
 
 /// Options of `tetrad experiment control`.
 #[derive(clap::Args)]
@@ -64,15 +64,8 @@ pub fn run(args: &Args) -> Result<()> {
         predictive: None,
     };
     let mut opts = opts;
-    let find = |p: &std::path::Path| {
-        if p.exists() {
-            p.to_path_buf()
-        } else {
-            tetrad_experiments::loop_run::repo_root().join(p)
-        }
-    };
     if let Some(p) = &args.predictive {
-        opts.predictive = Some(tetrad_experiments::control::TunedFile::load(&find(p))?);
+        opts.predictive = Some(tetrad_experiments::control::TunedFile::load(&repo_path(p))?);
     }
     let (tuned_path, threads, out) = (args.tuned.as_path(), args.threads, args.out.as_path());
     if opts.discard >= opts.iterations {
@@ -81,19 +74,8 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(s) = opts.seeds.iter().find(|s| **s >= 1000) {
         bail!("--seeds: {s} is a training seed (≥ 1000); evaluation seeds must be < 1000");
     }
-    let path = if tuned_path.exists() {
-        tuned_path.to_path_buf()
-    } else {
-        tetrad_experiments::loop_run::repo_root().join(tuned_path)
-    };
-    let tuned = tetrad_experiments::control::TunedFile::load(&path)?;
-    let overrides = match &args.config {
-        Some(p) => Some(
-            std::fs::read_to_string(p)
-                .map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))?,
-        ),
-        None => None,
-    };
+    let tuned = tetrad_experiments::control::TunedFile::load(&repo_path(tuned_path))?;
+    let overrides = read_overrides(args.config.as_deref())?;
     let base = load_config("vlt-paper", overrides.as_deref())?;
     let per_point = tetrad_experiments::control_experiment::labels(&opts).len();
     let n = opts.mags.len() * opts.seeds.len() * per_point

@@ -238,26 +238,13 @@ fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, 
     if let Some(c) = &a.controller {
         match parse_controller(c)? {
             ControllerChoice::Config(cc) => {
-                if let tetrad_sim::ControllerConfig::Gains { gains } = &cc {
-                    let modes = cfg.control.modes.unwrap_or_else(|| {
-                        tetrad_sim::paper_modes(cfg.run.magnitude, cfg.telescope.frequency)
-                    });
-                    if gains.len() != modes {
-                        bail!(
-                            "--controller {c}: key 'gains' has {} values but the loop controls {modes} modes",
-                            gains.len()
-                        );
-                    }
-                }
-                if let Some(n) = tetrad_experiments::predictive::controller_modes(&cc)
-                    .filter(|_| !matches!(cc, tetrad_sim::ControllerConfig::Gains { .. }))
-                {
+                if let Some(n) = tetrad_experiments::predictive::controller_modes(&cc) {
                     let modes = cfg.control.modes.unwrap_or_else(|| {
                         tetrad_sim::paper_modes(cfg.run.magnitude, cfg.telescope.frequency)
                     });
                     if n != modes {
                         bail!(
-                            "--controller {c}: the controller has {n} modes but the loop controls {modes} modes (set --modes {n} or use the --tuned profile it was fitted on)"
+                            "--controller {c}: the controller has {n} modes but the loop controls {modes} modes (set --modes {n} or use the --tuned profile it was made for)"
                         );
                     }
                 }
@@ -276,12 +263,7 @@ pub fn run(a: &Args) -> Result<()> {
     for p in [&a.psf, &a.kl_coefficients].into_iter().flatten() {
         tetrad_io::Format::require(p)?;
     }
-    let overrides = match &a.config {
-        Some(p) => {
-            Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
-        }
-        None => None,
-    };
+    let overrides = super::common::read_overrides(a.config.as_deref())?;
     let mut cfg = load_config(&a.preset, overrides.as_deref()).with_context(|| {
         a.config
             .as_ref()

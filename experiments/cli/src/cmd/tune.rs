@@ -8,7 +8,7 @@ use tetrad_denoise::DenoiseConfig;
 use tetrad_experiments::loop_run::load_config;
 use tetrad_experiments::npy::write_bytes_atomic;
 
-use super::common::{parse_normalisation, pool, progress_bar};
+use super::common::{parse_normalisation, pool, progress_bar, read_overrides, repo_path};
 
 /// `tetrad tune --predictive-from FILE`.
 fn tune_predictive(
@@ -27,12 +27,7 @@ fn tune_predictive(
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    let path = if from.exists() {
-        from.to_path_buf()
-    } else {
-        tetrad_experiments::loop_run::repo_root().join(from)
-    };
-    let mut tuned = tetrad_experiments::control::TunedFile::load(&path)?;
+    let mut tuned = tetrad_experiments::control::TunedFile::load(&repo_path(from))?;
     // the profiles of the magnitudes asked for (--mags; the default keeps the whole file's)
     let keep = |m: f64| args.mags.iter().any(|x| (x - m).abs() < 1e-9);
     tuned.noisy.retain(|p| keep(p.magnitude));
@@ -44,12 +39,7 @@ fn tune_predictive(
             args.mags
         );
     }
-    let overrides = match &args.config {
-        Some(p) => {
-            Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
-        }
-        None => None,
-    };
+    let overrides = read_overrides(args.config.as_deref())?;
     let base = load_config(&args.preset, overrides.as_deref())?;
     let opts = PredictiveTuneOptions {
         iterations: args.iterations,
