@@ -772,7 +772,7 @@ fn basis_file_reader_survives_mutated_and_random_inputs() {
         );
     }
     report.finish(t0.elapsed());
-    assert!(report.cases >= 100_000);
+    report.require_accepted(4_500);
     // the hand-made inputs are errors that say what is wrong
     let err = |b: &[u8]| LearnedBasis::from_npz(b, "c").unwrap_err().to_string();
     assert!(err(&fixed[0]).contains("overlaps"), "{}", err(&fixed[0]));

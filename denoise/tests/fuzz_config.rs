@@ -252,5 +252,9 @@ fn filter_config_reader_survives_mutated_and_random_texts() {
     }
     eprintln!("[denoise config] {built} denoisers built");
     report.finish(t0.elapsed());
-    assert!(report.cases >= 100_000);
+    report.require_accepted(5_000);
+    assert!(
+        built >= 5_000,
+        "{built} denoisers built, at least 5000 expected"
+    );
 }

@@ -189,5 +189,9 @@ fn grid_reader_survives_mutated_and_random_texts() {
     }
     eprintln!("[grid] {expanded} grids expanded ({points_total} points)");
     report.finish(t0.elapsed());
-    assert!(report.cases >= 100_000);
+    report.require_accepted(6_000);
+    assert!(
+        expanded >= 1_500,
+        "{expanded} grids expanded, at least 1500 expected"
+    );
 }

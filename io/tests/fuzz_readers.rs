@@ -482,7 +482,10 @@ impl Tally {
         }
     }
 
-    fn check(&self, what: &str, min: usize) {
+    /// No panic, no allocation over its bound, and a floor on the inputs that read (`min_ok`,
+    /// about half of what the fixed seed gives today): mutations that stop reaching a valid
+    /// file would make the fuzzing vacuous.
+    fn check(&self, what: &str, min_ok: usize) {
         eprintln!(
             "{what}: {} inputs, {} read, {} errors, {} panics, {} over the allocation bound",
             self.inputs,
@@ -501,10 +504,11 @@ impl Tally {
             "{what}: {:#?}",
             &self.over[..self.over.len().min(10)]
         );
-        assert!(self.inputs >= min);
         assert!(
-            self.ok > 0 && self.err > 0,
-            "{what}: degenerate fuzzing {self:?}"
+            self.ok >= min_ok && self.err > 0,
+            "{what}: degenerate fuzzing ({} read, at least {min_ok} expected; {} errors)",
+            self.ok,
+            self.err
         );
     }
 }
@@ -550,8 +554,8 @@ fn npy_readers_never_panic_nor_overallocate() {
         let m = measured(|| npy::read_any_f64_from_bytes(&b, src));
         any.record("npy-any", i, &b, m, bound, any_ok);
     }
-    frames.check("npy read_frames_from_bytes", 100_000);
-    any.check("npy read_any_f64_from_bytes", 100_000);
+    frames.check("npy read_frames_from_bytes", 3_000);
+    any.check("npy read_any_f64_from_bytes", 3_000);
 }
 
 fn fits_seeds() -> Vec<Vec<u8>> {
@@ -588,8 +592,8 @@ fn fits_readers_never_panic_nor_overallocate() {
         let m = measured(|| fits::read_any_f64_from_bytes(&b, src));
         any.record("fits-any", i, &b, m, bound, any_ok);
     }
-    frames.check("fits read_frames_from_bytes", 100_000);
-    any.check("fits read_any_f64_from_bytes", 100_000);
+    frames.check("fits read_frames_from_bytes", 12_000);
+    any.check("fits read_any_f64_from_bytes", 12_000);
 }
 
 #[test]
@@ -629,5 +633,5 @@ fn fits_gz_reader_never_panics_nor_overallocates() {
         }
         t.record("fits-gz", i, &b, (r, peak), bound, |(f, _)| frames_ok(f));
     }
-    t.check("fits read_frames_from_gz_bytes", 100_000);
+    t.check("fits read_frames_from_gz_bytes", 7_000);
 }

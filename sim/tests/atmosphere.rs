@@ -36,6 +36,6 @@ fn structure_function_matches_von_karman_from_0_2_to_4_m() {
             "r = {r:.1} m: D = {measured:.3} rad², von Kármán {theory:.3} ({:+.1} %)",
             100.0 * rel
         );
-        assert!(rel.abs() < 0.10, "r = {r} m: {measured} vs {theory}");
+        assert!(rel.abs() < 0.03, "r = {r} m: {measured} vs {theory}");
     }
 }

@@ -149,5 +149,9 @@ fn loop_config_reader_survives_mutated_and_random_texts() {
     }
     eprintln!("[loop config] {valid} parsed configs validated");
     report.finish(t0.elapsed());
-    assert!(report.cases >= 100_000);
+    report.require_accepted(3_500);
+    assert!(
+        valid >= 3_000,
+        "{valid} configs validated, at least 3000 expected"
+    );
 }

@@ -49,7 +49,16 @@ fn flat_frame_matches_oopao() {
     let va: f64 = frame.iter().map(|a| (a - ma).powi(2)).sum();
     let vb: f64 = r.iter().map(|b| (b - mb).powi(2)).sum();
     let corr = cov / (va * vb).sqrt();
-    eprintln!("correlation with OOPAO's flat frame: {corr:.4}");
+    let peak = r.iter().copied().fold(0.0, f64::max);
+    let max_diff = frame
+        .iter()
+        .zip(&r)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "correlation with OOPAO's flat frame: {corr:.6}, largest pixel difference {:.3} % of the peak",
+        100.0 * max_diff / peak
+    );
     for row in [2usize, 10, 21, 24] {
         let ours: Vec<String> = (0..24)
             .map(|c| format!("{:.1}", frame[row * 48 + c]))
@@ -61,5 +70,9 @@ fn flat_frame_matches_oopao() {
             theirs.join(" ")
         );
     }
-    assert!(corr > 0.98, "correlation {corr}");
+    assert!(corr > 0.9999, "correlation {corr}");
+    assert!(
+        max_diff < 0.01 * peak,
+        "largest pixel difference {max_diff} e- (peak {peak})"
+    );
 }

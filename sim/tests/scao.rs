@@ -46,6 +46,7 @@ fn interaction_matrix_matches_oopao_on_the_first_20_modes() {
         .filter(|&k| ours[[k / 20, k % 20]] != (mask[(2 + k / 20) * 48 + 2 + k % 20] != 0))
         .count();
     eprintln!("valid pixels differing from OOPAO's (one pupil): {differ}");
+    assert_eq!(differ, 0, "valid pixels differing from OOPAO's");
     assert_eq!(
         sys.geometry.reference.len(),
         rows,
@@ -61,20 +62,14 @@ fn interaction_matrix_matches_oopao_on_the_first_20_modes() {
         let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
         let corr = dot / (na * nb);
         eprintln!("mode {k}: correlation {corr:.4}, norm ratio {:.3}", na / nb);
-        assert!(corr > 0.9, "mode {k}: {corr}");
+        assert!(corr > 0.998, "mode {k}: correlation {corr}");
+        let ratio = na / nb;
+        assert!(
+            (ratio - 1.0).abs() < 0.02,
+            "mode {k}: norm ratio {ratio} (OOPAO's push-pull ±1 nm)"
+        );
     }
     eprintln!("calibration {:.2} s", sys.calibration_s);
-}
-
-#[test]
-#[ignore = "long: a 1200-step loop"]
-fn mag10_loop() {
-    let sys = System::new(vlt(10.0)).unwrap();
-    let r = sys.run(&mut NoProcessing, |_| {}).unwrap();
-    eprintln!(
-        "SR {:.3} RMS {:.1} nm, {:.2} ms/it",
-        r.sr_marechal_2200nm, r.residual_rms_nm, r.ms_per_iteration_median
-    );
 }
 
 #[test]
@@ -274,4 +269,105 @@ fn bad_configurations_are_errors_naming_the_key() {
     }
     let bad = tetrad_sim::ScaoConfig::from_toml_str("[telescope]\ndiamter = 8.0\n");
     assert!(bad.is_err());
+}
+
+/// The vlt-paper loop on OOPAO's KL basis at OOPAO's operating points (1200 steps, the first 200
+/// discarded; `data/oopao-vlt/README.md`): OOPAO measured 98–101 nm at mag 10 (340 modes) and
+/// 182–186 nm at mag 14 (125 modes) on two seeds, with a seed-to-seed scatter of 3–4 nm. Our
+/// three-seed mean must lie within the scatter of a difference of means (2·s·√(1/3 + 1/2) with
+/// s = 4 nm: 7.3 nm) of OOPAO's two-seed mean, every seed within 2·s of OOPAO's range, and the
+/// long-exposure K-band peak within 0.3 points of the Maréchal SR (as OOPAO's own runs).
+#[test]
+fn the_loop_matches_oopao_at_mag_10_and_14() {
+    let s = 4.0;
+    for (mag, modes, oopao) in [(10.0, 340usize, (98.0, 101.0)), (14.0, 125, (182.0, 186.0))] {
+        let mut rms = Vec::new();
+        for seed in [1u64, 11, 21] {
+            let mut cfg = vlt(mag);
+            cfg.control.modes = Some(modes);
+            cfg.run.iterations = 1200;
+            cfg.run.discard = 200;
+            cfg.run.atmosphere_seed = seed;
+            cfg.run.noise_seed = seed + 500;
+            let r = System::new(cfg)
+                .unwrap()
+                .run(&mut NoProcessing, |_| {})
+                .unwrap();
+            eprintln!(
+                "mag {mag}, {modes} modes, seed {seed}: RMS {:.1} nm, SR {:.4}, long-exposure {:.4}",
+                r.residual_rms_nm, r.sr_marechal_2200nm, r.sr_long_exposure_k
+            );
+            assert!(
+                r.residual_rms_nm > oopao.0 - 2.0 * s && r.residual_rms_nm < oopao.1 + 2.0 * s,
+                "mag {mag} seed {seed}: {} nm against OOPAO's {oopao:?}",
+                r.residual_rms_nm
+            );
+            assert!(
+                (r.sr_long_exposure_k - r.sr_marechal_2200nm).abs() < 0.003,
+                "mag {mag} seed {seed}: long-exposure {} vs Maréchal {}",
+                r.sr_long_exposure_k,
+                r.sr_marechal_2200nm
+            );
+            rms.push(r.residual_rms_nm);
+        }
+        let ours = rms.iter().sum::<f64>() / 3.0;
+        let theirs = 0.5 * (oopao.0 + oopao.1);
+        let tol = 2.0 * s * (1.0f64 / 3.0 + 0.5).sqrt();
+        eprintln!("mag {mag}: mean {ours:.1} nm, OOPAO {theirs:.1} nm (tolerance {tol:.1})");
+        assert!(
+            (ours - theirs).abs() < tol,
+            "mag {mag}: mean {ours} nm vs OOPAO {theirs} nm"
+        );
+    }
+}
+
+/// Science metrics against theory in the real loop: with no turbulence and no noise the residual
+/// is zero and both Strehl ratios are 1; with a weak atmosphere (r0 = 1 m) the long-exposure peak
+/// and the Maréchal approximation agree to the order of the neglected term, σ⁴/2 (σ the residual
+/// phase RMS at 2.2 µm).
+#[test]
+fn strehl_is_one_at_zero_residual_and_marechal_holds_at_small_residual() {
+    let mut cfg = vlt(10.0);
+    cfg.control.modes = Some(50);
+    cfg.atmosphere.r0 = 1.0e4;
+    cfg.detector.ron = 0.0;
+    cfg.detector.photon_noise = false;
+    cfg.run.iterations = 60;
+    cfg.run.discard = 10;
+    let r = System::new(cfg)
+        .unwrap()
+        .run(&mut NoProcessing, |_| {})
+        .unwrap();
+    eprintln!(
+        "r0 = 10 km, no noise: RMS {:.2e} nm, SR {:.9}, long-exposure {:.9}",
+        r.residual_rms_nm, r.sr_marechal_2200nm, r.sr_long_exposure_k
+    );
+    assert!(r.residual_rms_nm < 0.5, "{}", r.residual_rms_nm);
+    assert!((r.sr_marechal_2200nm - 1.0).abs() < 1e-6);
+    assert!((r.sr_long_exposure_k - 1.0).abs() < 1e-6);
+
+    let mut cfg = vlt(8.0);
+    cfg.control.modes = Some(125);
+    cfg.atmosphere.r0 = 1.0;
+    cfg.run.iterations = 300;
+    cfg.run.discard = 100;
+    let r = System::new(cfg)
+        .unwrap()
+        .run(&mut NoProcessing, |_| {})
+        .unwrap();
+    let sigma = 2.0 * std::f64::consts::PI * r.residual_rms_nm * 1e-9 / 2.2e-6;
+    eprintln!(
+        "r0 = 1 m: RMS {:.1} nm (σ = {sigma:.3} rad), SR {:.5}, long-exposure {:.5}, bound {:.5}",
+        r.residual_rms_nm,
+        r.sr_marechal_2200nm,
+        r.sr_long_exposure_k,
+        sigma.powi(4) / 2.0
+    );
+    assert!(sigma < 0.3, "not a small residual: σ = {sigma}");
+    assert!(
+        (r.sr_long_exposure_k - r.sr_marechal_2200nm).abs() < sigma.powi(4) / 2.0,
+        "long-exposure {} vs Maréchal {}",
+        r.sr_long_exposure_k,
+        r.sr_marechal_2200nm
+    );
 }

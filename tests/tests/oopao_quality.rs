@@ -1,6 +1,8 @@
 //! The denoiser on frames from an independent simulator (OOPAO, the paper's VLT system):
-//! our slopes agree with OOPAO's, and the modal error ratio with the defaults and α = 1.75
-//! beats the bounds of the denoiser issue (≤ 0.72 at mag 14, ≤ 0.28 at mag 16).
+//! our slopes agree with OOPAO's, and the modal error ratio and modal gain with the defaults
+//! and α = 1.75 agree with an independent numpy implementation of the paper's method on the
+//! same frames (mean-square ratio 0.49 / 0.067, gain 0.67 / 0.17 at mag 14 / 16; see
+//! `data/oopao-vlt/README.md`).
 
 use tetrad_denoise::{DenoiseConfig, Denoiser};
 use tetrad_experiments::reference::{
@@ -54,25 +56,45 @@ fn modal_projection_inverts_the_interaction_matrix() {
 }
 
 #[test]
-fn modal_error_ratio_meets_the_paper_bounds() {
+fn modal_error_ratio_and_gain_match_the_independent_numpy_filter() {
     let r = reference();
     let d = Denoiser::new(DenoiseConfig::default()).unwrap();
     assert_eq!(d.config().alpha, 1.75);
-    for (mag, bound) in [(14, 0.72), (16, 0.28)] {
+    // numpy's figures are quoted as RMS ratios to two digits (0.70, 0.26): their squares'
+    // rounding intervals, widened by 0.005 for the two codes' different σ estimates; gains
+    // quoted to two digits, allowed ±0.015.
+    for (mag, ratio_range, gain) in [(14, (0.478, 0.502), 0.67), (16, (0.061, 0.074), 0.17)] {
         let set = r.magnitude(mag).unwrap();
         let s = &score_denoiser(&r, &set, &d, &[1.75]).unwrap()[0];
         eprintln!(
-            "mag {mag}: modal error ratio {:.3}, modal gain {:.3} (noisy {:.3}), flux change {:+.1} e-, sigma {:.3}",
-            s.modal_error_ratio, s.modal_gain, s.modal_gain_noisy, s.flux_change_mean, s.sigma_mean
+            "mag {mag}: modal error ratio {:.4}, modal gain {:.4} (noisy {:.3}), zero-signal floor {:.4}, flux change {:+.1} e-, sigma {:.3}",
+            s.modal_error_ratio,
+            s.modal_gain,
+            s.modal_gain_noisy,
+            s.zero_signal_ratio,
+            s.flux_change_mean,
+            s.sigma_mean
         );
         assert_eq!(s.frames, 200);
         assert!(
-            s.modal_error_ratio <= bound,
-            "mag {mag}: ratio {} > {bound}",
+            s.modal_error_ratio >= ratio_range.0 && s.modal_error_ratio <= ratio_range.1,
+            "mag {mag}: ratio {} outside numpy's {ratio_range:?}",
             s.modal_error_ratio
         );
-        // a denoiser that returned zeros would score ratio ≈ 1/SNR but gain 0
-        assert!(s.modal_gain > 0.1, "mag {mag}: modal gain {}", s.modal_gain);
+        assert!(
+            (s.modal_gain - gain).abs() <= 0.015,
+            "mag {mag}: modal gain {} vs numpy {gain}",
+            s.modal_gain
+        );
+        // at mag 16 an output with no signal at all scores the zero-signal floor (0.074): the
+        // filter must beat it (at mag 14 the floor, 0.18, is below the filter's 0.49: the
+        // filter is not meant to beat it there)
+        assert!(
+            mag != 16 || s.modal_error_ratio < s.zero_signal_ratio,
+            "mag {mag}: ratio {} not below the zero-signal floor {}",
+            s.modal_error_ratio,
+            s.zero_signal_ratio
+        );
         assert!(
             (s.modal_gain_noisy - 1.0).abs() < 0.1,
             "noisy slopes are unbiased"

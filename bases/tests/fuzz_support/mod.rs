@@ -270,6 +270,19 @@ impl Report {
     }
 
     /// Print the statistics; panic with the failures if any.
+    /// Fail unless at least `floor` of the inputs were accepted (about half of what the fixed
+    /// seed gives today): mutations that no longer reach valid inputs would fuzz only the
+    /// first check of the reader.
+    pub fn require_accepted(&self, floor: u64) {
+        assert!(
+            self.accepted >= floor,
+            "[{}] {} of {} inputs accepted, at least {floor} expected",
+            self.reader,
+            self.accepted,
+            self.cases
+        );
+    }
+
     pub fn finish(&self, elapsed: std::time::Duration) {
         eprintln!(
             "[{}] {} inputs ({} accepted) in {:.1} s; largest single allocation {} B (case {}, input {} B), \

@@ -90,6 +90,19 @@ impl Kernels {
             select_avx512: has_avx512(),
         }
     }
+
+    /// The portable kernels, whatever the CPU (tests compare them with the planned ones).
+    #[cfg(test)]
+    fn portable(block: usize) -> Self {
+        Kernels {
+            inner: if block == 8 {
+                InnerKernel::Block8
+            } else {
+                InnerKernel::Generic
+            },
+            select_avx512: false,
+        }
+    }
 }
 
 /// Whether this CPU runs the AVX-512F kernels of this module (detected once, then cached by
@@ -536,5 +549,54 @@ fn cyclic_copy(src: &[f32], start: usize, dst: &mut [f32]) {
         dst[pos..pos + len].copy_from_slice(&src[from..from + len]);
         pos += len;
         from = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The whole matcher with the kernels planned for this CPU (AVX-512F where it has it) against
+    /// the same matcher forced onto the portable kernels: the same matches, bit for bit, on
+    /// pyramid-like frames with ties (integer electrons) and without, on both paths and several
+    /// block sizes. Without AVX-512F both are the portable code and the test says `SKIPPED`.
+    #[test]
+    fn planned_kernels_match_exactly_as_the_portable_ones() {
+        if !has_avx512() {
+            eprintln!(
+                "SKIPPED: this CPU has no AVX-512F; planned and portable kernels are the same code"
+            );
+        }
+        let mut state = 12345u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for (side, block, k, window, method) in [
+            (48usize, 8usize, 16usize, 39usize, MatchingMethod::Direct),
+            (48, 8, 16, 39, MatchingMethod::Fft),
+            (40, 4, 8, 21, MatchingMethod::Direct),
+            (64, 8, 32, 25, MatchingMethod::Direct),
+        ] {
+            for integer in [false, true] {
+                let frame: Vec<f32> = (0..side * side)
+                    .map(|p| {
+                        let (i, j) = ((p / side) as f32, (p % side) as f32);
+                        let v = 20.0 * ((i * 0.3).sin() * (j * 0.2).cos()).abs() + 5.0 * rnd();
+                        if integer { v.round() } else { v }
+                    })
+                    .collect();
+                let planned = Matcher::new(side, side, block, k, window, method);
+                let mut portable = planned.clone();
+                portable.kernels = Kernels::portable(block);
+                assert_eq!(
+                    planned.match_frame(&frame),
+                    portable.match_frame(&frame),
+                    "{side}² block {block} k {k} {method:?} integer {integer}"
+                );
+            }
+        }
     }
 }

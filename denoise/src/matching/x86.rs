@@ -297,6 +297,7 @@ mod tests {
     #[test]
     fn avx512_lane_bound_equals_the_portable_one() {
         if !super::super::has_avx512() {
+            eprintln!("SKIPPED: this CPU has no AVX-512F; the AVX-512 lane bound cannot run");
             return;
         }
         let mut state = 777u64;

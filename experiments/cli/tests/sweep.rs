@@ -78,8 +78,11 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
     assert_eq!(s["planned"], 12);
     assert_eq!(s["ran"], 12);
 
-    // Interrupted: SIGKILL once some runs are finished and others are under way.
+    // Interrupted: SIGKILL once 3 runs are finished (and the other worker's run may be under
+    // way). The hold hook keeps the sweep from starting more runs after 3, so it cannot finish
+    // before the kill however fast the machine (the kill follows progress, not a time).
     let mut child = tetrad()
+        .env("TETRAD_TEST_HOLD_AFTER", "3")
         .args(["sweep", "run"])
         .arg(&grid)
         .arg("--out")
@@ -100,14 +103,16 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
             child.try_wait().unwrap().is_none(),
             "the sweep ended before it could be killed"
         );
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let before = finished(&runs);
+    // 3 finished, plus at most the run the other worker had started (jobs = 2)
     assert!(
-        before.len() < 12,
-        "the sweep finished before the kill: nothing to resume"
+        (3..=4).contains(&before.len()),
+        "{} runs finished before the kill",
+        before.len()
     );
     // Whatever the kill left is either a finished result or a temporary file, never a
     // `<hash>.json` that does not parse.

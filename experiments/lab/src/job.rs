@@ -122,11 +122,22 @@ pub fn run_jobs<J: Job>(
         .filter(|j| !finished(runs, j.hash()))
         .collect();
     on_plan(mine.len(), todo.len());
+    let hold = hold_after();
+    let done = std::sync::atomic::AtomicUsize::new(0);
     let ran = crate::runs::run_parallel(
         &todo,
         opts.jobs,
         opts.inner_threads,
-        &|j: &J| run_one(j, runs),
+        &|j: &J| {
+            if let Some(n) = hold {
+                while done.load(std::sync::atomic::Ordering::SeqCst) >= n {
+                    std::thread::sleep(std::time::Duration::from_millis(100));
+                }
+            }
+            let r = run_one(j, runs);
+            done.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            r
+        },
         &|e: &LabError| matches!(e, LabError::Io { .. }),
         &|j: &J| tick(j, finished(runs, j.hash())),
     )
@@ -143,6 +154,16 @@ pub fn run_jobs<J: Job>(
         ran: ran.ok,
         failed: ran.failed,
     })
+}
+
+/// The environment variable of the interrupted-run test hook: with `TETRAD_TEST_HOLD_AFTER=N`,
+/// once N runs of a [`run_jobs`] call have ended, its workers start no other run and wait until
+/// the process is killed (the runs under way finish). The kill-and-resume test kills a sweep
+/// there, so that it can never finish first. Unset (or not a number): no effect.
+pub const HOLD_AFTER_ENV: &str = "TETRAD_TEST_HOLD_AFTER";
+
+fn hold_after() -> Option<usize> {
+    std::env::var(HOLD_AFTER_ENV).ok()?.trim().parse().ok()
 }
 
 /// Run one job and record its result or its failure.

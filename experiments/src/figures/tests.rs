@@ -211,24 +211,6 @@ fn grids_fit_the_time_budget() {
     );
 }
 
-#[test]
-fn incremental_costs_of_the_aligned_grids() {
-    for scale in ["quick", "paper"] {
-        let mut have = BTreeSet::new();
-        for name in ["fig4", "fig3", "fig13", "fig5", "fig11-12"] {
-            let (_, p) = points(name, scale);
-            let (n, t) = cost(&p, &have);
-            println!(
-                "{scale}: {name} after the ones before it: {n} new runs, {:.1} min",
-                t / 60.0
-            );
-            if name == "fig4" || name == "fig5" {
-                have.extend(p.iter().map(|x| x.hash.clone()));
-            }
-        }
-    }
-}
-
 /// Every experiment end to end on real (tiny) loops: a cut-down quick grid (two values per
 /// axis but α, 40 steps), the sweep, the merge and the report. Slow (a few minutes): run with
 /// `--ignored`; `TETRAD_FIGURE_TEST_OUT` keeps the outputs.

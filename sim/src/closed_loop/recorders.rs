@@ -283,3 +283,67 @@ impl PsfAccumulator {
         (n, out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::PsfAccumulator;
+
+    fn disc(res: usize) -> Vec<f64> {
+        let c = (res as f64 - 1.0) / 2.0;
+        (0..res * res)
+            .map(|p| {
+                let (i, j) = ((p / res) as f64 - c, (p % res) as f64 - c);
+                if (i * i + j * j).sqrt() <= res as f64 / 2.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+
+    /// Zero residual: the PSF peaks at the centre at exactly the diffraction limit (1); a pure
+    /// tilt of s λ/(pad·D) over the pupil moves the whole PSF by s pixels along the tilt and keeps
+    /// its peak at 1 (a tilt is a shift of the far field); a piston changes nothing.
+    #[test]
+    fn a_pure_tilt_shifts_the_psf_and_keeps_its_peak() {
+        let (res, pad, lambda) = (32usize, 4usize, 2.2e-6);
+        let k = 2.0 * std::f64::consts::PI / lambda;
+        let pupil = disc(res);
+        let run = |opd: &[f64], mean: f64| {
+            let mut acc = PsfAccumulator::new(res, pad, &pupil);
+            acc.add(opd, mean, k);
+            acc.add(opd, mean, k);
+            acc.finish()
+        };
+        let (n, flat) = run(&vec![0.0; res * res], 0.0);
+        assert_eq!(n, res * pad);
+        let centre = flat[(n / 2) * n + n / 2];
+        assert!((centre - 1.0).abs() < 1e-12, "{centre}");
+        assert!(flat.iter().all(|&v| v <= 1.0 + 1e-12));
+        for (shift_x, shift_y) in [(3i64, 0i64), (0, -5), (2, 7)] {
+            // OPD = λ·(sx·j + sy·i)/(pad·res) + a piston of 1 µm removed as the mean
+            let opd: Vec<f64> = (0..res * res)
+                .map(|p| {
+                    let (i, j) = ((p / res) as f64, (p % res) as f64);
+                    lambda * (shift_x as f64 * j + shift_y as f64 * i) / n as f64 + 1e-6
+                })
+                .collect();
+            let (_, tilted) = run(&opd, 1e-6);
+            let mut worst = 0.0f64;
+            for i in 0..n {
+                for j in 0..n {
+                    let (ti, tj) = (
+                        (i as i64 + shift_y).rem_euclid(n as i64) as usize,
+                        (j as i64 + shift_x).rem_euclid(n as i64) as usize,
+                    );
+                    worst = worst.max((tilted[ti * n + tj] - flat[i * n + j]).abs());
+                }
+            }
+            assert!(worst < 1e-9, "shift ({shift_x}, {shift_y}): {worst}");
+            let peak =
+                tilted[((n as i64 / 2 + shift_y) as usize) * n + (n as i64 / 2 + shift_x) as usize];
+            assert!((peak - 1.0).abs() < 1e-9, "{peak}");
+        }
+    }
+}
