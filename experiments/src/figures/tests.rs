@@ -211,6 +211,64 @@ fn grids_fit_the_time_budget() {
     );
 }
 
+/// Every figure experiment end to end on the smallest real loops that still make a report: the
+/// quick grid cut to the first and last value of every axis but α (α: first and last too), one
+/// seed, 20 steps; the sweep, the merge and the report, each report with its sections. Runs in
+/// CI (the longer variant below is `--ignored`).
+#[test]
+fn smallest_real_sweeps_make_every_report() {
+    use crate::sweep::{SweepOptions, merge, run_sweep};
+    let (_keep, root) = super::common::testing::out_dir("smallest");
+    let runs = root.join("runs");
+    for e in EXPERIMENTS {
+        let mut g = Grid::from_toml_str(e.grid, e.name, "quick").unwrap();
+        g.set
+            .insert("run.iterations".into(), toml::Value::Integer(20));
+        g.set.insert("run.discard".into(), toml::Value::Integer(5));
+        g.seeds.truncate(1);
+        for a in g.axes.iter_mut() {
+            let n = a.values.len();
+            a.values = vec![a.values[0].clone(), a.values[n - 1].clone()];
+            a.values.dedup();
+        }
+        let out = root.join(e.name);
+        let opts = SweepOptions {
+            out: out.clone(),
+            runs: Some(runs.clone()),
+            jobs: 2,
+            inner_threads: 1,
+            shard: None,
+        };
+        let t0 = std::time::Instant::now();
+        let s = run_sweep(&g, &opts, &|_, _| {}, &|_, _| {}).unwrap();
+        assert_eq!(s.failed, 0, "{}", e.name);
+        let m = merge(&out, Some(&runs)).unwrap();
+        assert!(m.missing.is_empty() && m.failed.is_empty(), "{}", e.name);
+        assert!(!m.rows.is_empty(), "{}", e.name);
+        assert!(
+            m.rows.iter().all(|r| r.sr.is_finite() && r.residual_nm > 0.0),
+            "{}",
+            e.name
+        );
+        let md = (e.report)(&super::ReportInput {
+            merged: &m,
+            out: &out,
+            runs: &runs,
+            scale: "quick",
+            measured: &crate::measure::for_experiment(e.name, &g).unwrap(),
+        })
+        .unwrap();
+        eprintln!(
+            "{}: {} runs in {:.1} s",
+            e.name,
+            s.ran,
+            t0.elapsed().as_secs_f64()
+        );
+        assert!(md.contains("## Agreement with the paper"), "{}", e.name);
+        assert!(md.contains('|'), "{}: no table", e.name);
+    }
+}
+
 /// Every experiment end to end on real (tiny) loops: a cut-down quick grid (two values per
 /// axis but α, 40 steps), the sweep, the merge and the report. Slow (a few minutes): run with
 /// `--ignored`; `TETRAD_FIGURE_TEST_OUT` keeps the outputs.
