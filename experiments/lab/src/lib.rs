@@ -14,7 +14,9 @@
 //! - [`runs`]: the run folder of a sweep (`RUNS/<hash>.json`, `.error.json`), what counts as
 //!   finished, the shards of a run list, and the parallel runner (workers, each with its own
 //!   thread pool);
-//! - [`slurm`]: SLURM job-array scripts that run the shards of a sweep on a cluster.
+//! - [`slurm`]: SLURM job-array scripts that run the shards of a sweep on a cluster;
+//! - [`claims`]: the claim checker — numbers in a report's prose recomputed from the committed
+//!   raw data (`results/claims.toml`, checked by this crate's `tests/claims.rs`).
 //!
 //! The studies (`tetrad-experiments`) say what a run is (a closed loop of a resolved grid
 //! point) and how its result is read; the lab runs, names, resumes and spreads them.
@@ -25,6 +27,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+pub mod claims;
 pub mod grid;
 pub mod job;
 pub mod runs;
