@@ -1,0 +1,45 @@
+//! Committed results and the grids said to have made them: every run of a results CSV is named
+//! by the hash of its resolved run spec (steps, seeds, processor, preset values), so a grid that
+//! expands to exactly the CSV's hashes is the provenance of its data.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use tetrad_experiments::sweep::Grid;
+
+fn root() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+/// The hash column of a merged CSV (the second field; the first, the point name, is quoted).
+fn csv_hashes(path: &Path) -> BTreeSet<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let rest = l.rsplit_once('"').map_or(l, |(_, r)| r);
+            rest.trim_start_matches(',')
+                .split(',')
+                .next()
+                .unwrap()
+                .to_string()
+        })
+        .collect()
+}
+
+#[test]
+fn the_long_loop_grid_makes_exactly_the_runs_of_long_csv() {
+    let grid = Grid::load(&root().join("results/loop-mode/long-grid.toml"), "paper").unwrap();
+    let points = grid.expand().unwrap();
+    let ours: BTreeSet<String> = points.iter().map(|p| p.hash.clone()).collect();
+    let theirs = csv_hashes(&root().join("results/loop-mode/long.csv"));
+    assert_eq!(theirs.len(), 27);
+    assert_eq!(ours, theirs);
+    // and the step count the report states
+    for p in &points {
+        let spec = serde_json::to_value(p.spec.as_ref().unwrap()).unwrap();
+        let text = spec.to_string();
+        assert!(text.contains("\"iterations\":3000"), "{}", p.name);
+        assert!(text.contains("\"discard\":200"), "{}", p.name);
+    }
+}
