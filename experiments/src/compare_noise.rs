@@ -442,7 +442,7 @@ impl CompareNoise {
             })?);
             progress.set_position(rows.len() as u64);
             if mag == 14 {
-                // 5 hot pixels (+300 e-) inside the valid pupils, the map model, 50 frames
+                // 5 hot pixels (+300 e-) inside the valid pupils, the map model, up to 50 frames
                 let positions = [(8, 8), (12, 35), (30, 30), (36, 10), (15, 14)];
                 let cfg = specs[1].config.clone();
                 let k = nf.min(50);
@@ -526,7 +526,8 @@ impl NoiseReport {
         md.push_str(&markdown(rows));
         if let Some((clean, with_map, without, finite)) = hot {
             md.push_str(&format!(
-                "\nHot pixels (OOPAO mag 14, 50 frames, 5 pixels +300 e-, map model): modal error ratio clean {clean:.3}, hot with the bad-pixel map {with_map:.3} ({:+.1} %), hot without the map {without:.3}; output finite: {finite}\n",
+                "\nHot pixels (OOPAO mag 14, {} frames, 5 pixels +300 e-, map model): modal error ratio clean {clean:.3}, hot with the bad-pixel map {with_map:.3} ({:+.1} %), hot without the map {without:.3}; output finite: {finite}\n",
+                n_frames.min(50),
                 100.0 * (with_map / clean - 1.0)
             ));
         }
