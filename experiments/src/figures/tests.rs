@@ -246,7 +246,9 @@ fn smallest_real_sweeps_make_every_report() {
         assert!(m.missing.is_empty() && m.failed.is_empty(), "{}", e.name);
         assert!(!m.rows.is_empty(), "{}", e.name);
         assert!(
-            m.rows.iter().all(|r| r.sr.is_finite() && r.residual_nm > 0.0),
+            m.rows
+                .iter()
+                .all(|r| r.sr.is_finite() && r.residual_nm > 0.0),
             "{}",
             e.name
         );
