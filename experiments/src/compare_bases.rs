@@ -410,13 +410,16 @@ impl BasesReport {
         md
     }
 
-    /// Write `compare-bases.md`, `.json` (the rows) and `.png` (modal error ratio by basis and
-    /// data set) into `out`, atomically.
+    /// Write `compare-bases.md`, `.json` (`{"rows": [...], "tetrad": {...}}`) and `.png` (modal
+    /// error ratio by basis and data set) into `out`, atomically.
     pub fn write(&self, out: &Path) -> Result<()> {
         write_bytes_atomic(&out.join("compare-bases.md"), self.markdown().as_bytes())?;
         write_bytes_atomic(
             &out.join("compare-bases.json"),
-            serde_json::to_string_pretty(&self.rows)?.as_bytes(),
+            serde_json::to_string_pretty(&crate::provenance::stamp(
+                serde_json::json!({ "rows": self.rows }),
+            ))?
+            .as_bytes(),
         )?;
         let series: Vec<(String, Vec<f64>)> = self
             .bases

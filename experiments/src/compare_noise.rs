@@ -546,7 +546,7 @@ impl NoiseReport {
         let doc = serde_json::json!({"rows": rows, "hot_pixels": hot.map(|h| serde_json::json!({"clean": h.0, "with_map": h.1, "without_map": h.2, "finite": h.3})), "config": base, "iterations": iterations, "oopao_frames": n_frames});
         write_bytes_atomic(
             &out.join("compare_noise.json"),
-            serde_json::to_string_pretty(&doc)?.as_bytes(),
+            serde_json::to_string_pretty(&crate::provenance::stamp(doc))?.as_bytes(),
         )?;
         // PNG: modal error ratio per case (x = case index), one line per model
         let cases: Vec<String> = rows.iter().fold(Vec::new(), |mut v, r| {

@@ -710,7 +710,7 @@ pub fn run_resumable(
     });
     write_bytes_atomic(
         &out.join("control.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
+        serde_json::to_string_pretty(&crate::provenance::stamp(doc))?.as_bytes(),
     )?;
     write_bytes_atomic(&out.join("control.md"), md.as_bytes())?;
     Ok(md)

@@ -769,7 +769,8 @@ impl HeadroomReport {
         write_bytes_atomic(&out.join("headroom.md"), self.markdown().as_bytes())?;
         write_bytes_atomic(
             &out.join("headroom.json"),
-            serde_json::to_string_pretty(self)?.as_bytes(),
+            serde_json::to_string_pretty(&crate::provenance::stamp(serde_json::to_value(self)?))?
+                .as_bytes(),
         )?;
         for m in &self.magnitudes {
             let pts = |v: &[f64]| -> Vec<crate::plot::RangePoint> {

@@ -24,6 +24,7 @@ pub use tetrad_io::npy;
 pub mod plot;
 pub mod predictive;
 pub mod progress;
+pub mod provenance;
 pub mod reference;
 pub mod run;
 pub mod sweep;

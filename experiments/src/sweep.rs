@@ -657,7 +657,7 @@ pub fn execute(spec: &RunSpec) -> anyhow::Result<(serde_json::Value, Option<PsfI
         doc["sr_long_exposure_k_peak"] = serde_json::json!(psf.iter().copied().fold(0.0, f64::max));
     }
     doc["record"] = serde_json::to_value(&spec.record)?;
-    Ok((doc, full.psf))
+    Ok((crate::provenance::stamp(doc), full.psf))
 }
 
 /// Options of [`run_sweep`].
@@ -1050,7 +1050,13 @@ pub fn summary_md(m: &Merged) -> String {
 
 /// Write `merged.csv`, `merged.json`, `summary.md` and `timings.csv` into `dir`, atomically.
 pub fn write_merged(dir: &Path, m: &Merged) -> Result<(), SweepError> {
-    let json = serde_json::to_string_pretty(m).map_err(|e| SweepError::Invalid {
+    let doc = serde_json::to_value(m)
+        .map(crate::provenance::stamp)
+        .map_err(|e| SweepError::Invalid {
+            path: dir.join("merged.json"),
+            message: e.to_string(),
+        })?;
+    let json = serde_json::to_string_pretty(&doc).map_err(|e| SweepError::Invalid {
         path: dir.join("merged.json"),
         message: e.to_string(),
     })?;

@@ -145,13 +145,93 @@ pub fn write_f32_atomic(
     Ok(())
 }
 
-/// Write bytes atomically (JSON results, PNG plots).
+/// Write bytes atomically (JSON results, PNG plots) with [`AtomicFile`].
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let mut tmp = tempfile::NamedTempFile::new_in(parent_dir(path))?;
-    tmp.write_all(bytes)?;
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    Ok(())
+    let mut f = AtomicFile::create(path)?;
+    f.file().write_all(bytes)?;
+    f.commit()
+}
+
+/// A file written under a temporary name (`.tmp-NAME-PID-N`) in its target folder and renamed
+/// onto its path by [`AtomicFile::commit`], so that readers see the previous file or the complete
+/// new one, never a part; dropped uncommitted (an error on the way), the temporary file is
+/// removed. It is created as any new file is (on Unix mode 0666 less the process's umask: 0644
+/// with the usual umask 022), so results in a shared folder are readable by the group as the
+/// user's other files are.
+#[derive(Debug)]
+pub struct AtomicFile {
+    file: Option<std::fs::File>,
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+impl AtomicFile {
+    /// Create the temporary file for `path`. A missing folder is an error that names it (not
+    /// the temporary name).
+    pub fn create(path: &Path) -> std::io::Result<AtomicFile> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let dir = parent_dir(path);
+        if !dir.is_dir() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("the folder {} does not exist", dir.display()),
+            ));
+        }
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        loop {
+            let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+            let tmp = dir.join(format!(".tmp-{name}-{}-{n}", std::process::id()));
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&tmp)
+            {
+                Ok(file) => {
+                    return Ok(AtomicFile {
+                        file: Some(file),
+                        tmp,
+                        path: path.to_path_buf(),
+                    });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// The open temporary file, to write into.
+    pub fn file(&mut self) -> &mut std::fs::File {
+        self.file
+            .as_mut()
+            .expect("an uncommitted AtomicFile holds its file")
+    }
+
+    /// Flush the data to disk and rename the temporary file onto the target path.
+    pub fn commit(mut self) -> std::io::Result<()> {
+        let file = self
+            .file
+            .take()
+            .expect("an uncommitted AtomicFile holds its file");
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&self.tmp, &self.path)?;
+        // committed: nothing for Drop to remove
+        self.tmp = PathBuf::new();
+        Ok(())
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if !self.tmp.as_os_str().is_empty() {
+            self.file = None;
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// The folder a file is written in (`.` for a bare name).
@@ -189,4 +269,51 @@ pub(crate) fn into_2d<E>(
         return Err(bad(format!("expected {e:?}")));
     }
     ndarray::Array2::from_shape_vec((shape[0], shape[1]), v).map_err(|e| bad(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Atomic writes create files as `std::fs::write` does (the umask applies: no 0600), leave
+    /// no temporary file, replace the previous file, and a missing folder is an error naming
+    /// the folder, not a temporary name.
+    #[test]
+    fn atomic_files_have_the_usual_mode_and_clear_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let plain = dir.path().join("plain.json");
+        std::fs::write(&plain, b"x").unwrap();
+        let atomic = dir.path().join("atomic.json");
+        write_bytes_atomic(&atomic, b"first").unwrap();
+        write_bytes_atomic(&atomic, b"second").unwrap();
+        assert_eq!(std::fs::read(&atomic).unwrap(), b"second");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode(&atomic), mode(&plain));
+            let npy = dir.path().join("a.npy");
+            npy::write_f32_atomic(&npy, &[2], [1.0f32, 2.0].into_iter()).unwrap();
+            assert_eq!(mode(&npy), mode(&plain));
+        }
+        let names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.iter().all(|n| !n.starts_with(".tmp")), "{names:?}");
+        {
+            // dropped uncommitted: nothing left
+            let mut f = AtomicFile::create(&dir.path().join("never.json")).unwrap();
+            f.file().write_all(b"partial").unwrap();
+        }
+        assert!(!dir.path().join("never.json").exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+        let missing = dir.path().join("no-such-folder/out.json");
+        let err = write_bytes_atomic(&missing, b"x").unwrap_err().to_string();
+        assert!(
+            err.contains("no-such-folder") && err.contains("does not exist"),
+            "{err}"
+        );
+        assert!(!err.contains("no-such-folder/.tmp"), "{err}");
+    }
 }

@@ -84,6 +84,12 @@ enum Kind {
     I1,
     U1,
     B1,
+    I2,
+    I4,
+    I8,
+    U2,
+    U4,
+    U8,
 }
 
 impl Kind {
@@ -92,6 +98,9 @@ impl Kind {
             Kind::F4 => 4,
             Kind::F8 => 8,
             Kind::I1 | Kind::U1 | Kind::B1 => 1,
+            Kind::I2 | Kind::U2 => 2,
+            Kind::I4 | Kind::U4 => 4,
+            Kind::I8 | Kind::U8 => 8,
         }
     }
 }
@@ -301,6 +310,12 @@ fn parse_descr(d: &str) -> (Option<Kind>, bool) {
         "i1" => Some(Kind::I1),
         "u1" => Some(Kind::U1),
         "b1" | "?" => Some(Kind::B1),
+        "i2" => Some(Kind::I2),
+        "i4" => Some(Kind::I4),
+        "i8" => Some(Kind::I8),
+        "u2" => Some(Kind::U2),
+        "u4" => Some(Kind::U4),
+        "u8" => Some(Kind::U8),
         _ => None,
     };
     (kind, little)
@@ -481,22 +496,57 @@ where
             }
             out.extend(data.iter().map(|&b| T::from(f32::from(b))))
         }
+        Kind::I2 | Kind::I4 | Kind::I8 | Kind::U2 | Kind::U4 | Kind::U8 => {
+            let size = kind.size();
+            let signed = matches!(kind, Kind::I2 | Kind::I4 | Kind::I8);
+            out.extend(data.chunks_exact(size).map(|c| {
+                // the bytes in little-endian order, sign-extended for the signed types
+                let mut b = [0u8; 8];
+                for (k, &x) in c.iter().enumerate() {
+                    b[if little { k } else { size - 1 - k }] = x;
+                }
+                if signed && b[size - 1] & 0x80 != 0 {
+                    b[size..].fill(0xff);
+                }
+                if signed {
+                    T::from_i64(i64::from_le_bytes(b))
+                } else {
+                    T::from_u64(u64::from_le_bytes(b))
+                }
+            }))
+        }
     }
     Ok(out)
 }
 
-/// Conversion from f64 (a cast for f32, the identity for f64).
+/// Conversion from f64 (a cast for f32, the identity for f64) and from integers (one rounding
+/// to the nearest value, as numpy's `astype`: integer frames convert as the Python module and
+/// the C API convert them).
 trait FromF64 {
     fn from_f64(v: f64) -> Self;
+    fn from_i64(v: i64) -> Self;
+    fn from_u64(v: u64) -> Self;
 }
 impl FromF64 for f32 {
     fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    fn from_i64(v: i64) -> Self {
+        v as f32
+    }
+    fn from_u64(v: u64) -> Self {
         v as f32
     }
 }
 impl FromF64 for f64 {
     fn from_f64(v: f64) -> Self {
         v
+    }
+    fn from_i64(v: i64) -> Self {
+        v as f64
+    }
+    fn from_u64(v: u64) -> Self {
+        v as f64
     }
 }
 
@@ -507,7 +557,8 @@ fn read_file(path: &Path) -> Result<Vec<u8>, NpyError> {
     })
 }
 
-/// Read frames (f32 or f64, `[H, W]` or `[N, H, W]`, C order).
+/// Read frames (f32, f64 or integers of any width, converted to f32 as numpy's `astype`;
+/// `[H, W]` or `[N, H, W]`, C order).
 pub fn read_frames(path: &Path) -> Result<Frames, NpyError> {
     read_frames_from_bytes(&read_file(path)?, path)
 }
@@ -547,11 +598,22 @@ pub fn read_frames_from_bytes(bytes: &[u8], source: &Path) -> Result<Frames, Npy
     }
     let kind = match h.kind {
         Some(k @ (Kind::F4 | Kind::F8)) => k,
+        // detector counts: integers of any width (converted to f32)
+        Some(
+            k @ (Kind::I1
+            | Kind::U1
+            | Kind::I2
+            | Kind::U2
+            | Kind::I4
+            | Kind::U4
+            | Kind::I8
+            | Kind::U8),
+        ) => k,
         _ => {
             return Err(NpyError::DType {
                 path: path.into(),
                 dtype: h.descr,
-                expected: "float32 or float64 (<f4, <f8)",
+                expected: "float32, float64 or integers (<f4, <f8, i1, u1, <i2, <u2, <i4, <u4, <i8, <u8)",
             });
         }
     };
@@ -566,7 +628,7 @@ pub fn read_frames_from_bytes(bytes: &[u8], source: &Path) -> Result<Frames, Npy
     })
 }
 
-/// Read any numeric array as f64 with its shape (fixtures: int8, uint8, bool, f32, f64).
+/// Read any numeric array as f64 with its shape (f32, f64, integers of any width, bool).
 pub fn read_any_f64(path: &Path) -> Result<(Vec<usize>, Vec<f64>), NpyError> {
     read_any_f64_from_bytes(&read_file(path)?, path)
 }
@@ -585,7 +647,7 @@ pub fn read_any_f64_from_bytes(
         return Err(NpyError::DType {
             path: path.into(),
             dtype: h.descr,
-            expected: "float32, float64, int8, uint8 or bool",
+            expected: "float32, float64, an integer type or bool",
         });
     };
     let (data, count) = data_bytes(bytes, &h, kind, path)?;
@@ -634,9 +696,9 @@ pub fn write_f32_atomic(
         path: path.into(),
         source,
     };
-    let tmp = tempfile::NamedTempFile::new_in(crate::parent_dir(path)).map_err(io)?;
+    let mut tmp = crate::AtomicFile::create(path).map_err(io)?;
     {
-        let mut bw = BufWriter::new(tmp.as_file());
+        let mut bw = BufWriter::new(tmp.file());
         let mut writer = npyz::WriteOptions::new()
             .default_dtype()
             .shape(shape)
@@ -647,7 +709,84 @@ pub fn write_f32_atomic(
         writer.finish().map_err(io)?;
         bw.flush().map_err(io)?;
     }
-    tmp.as_file().sync_all().map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
-    Ok(())
+    tmp.commit().map_err(io)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn npy(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
+        let mut h = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+        while (10 + h.len() + 1) % 64 != 0 {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        out.extend_from_slice(h.as_bytes());
+        out.extend_from_slice(data);
+        out
+    }
+
+    /// Integer frames of every width and both byte orders read as the values they hold,
+    /// converted to f32 with one rounding (as numpy's `astype(float32)`): detector counts
+    /// (uint16, int16, int32) and the shipped int8 stacks go through the CLI as through Python
+    /// and C.
+    #[test]
+    fn integer_frames_of_every_width_read_as_their_values() {
+        let values: [i64; 4] = [-3, 0, 1000, 40_000];
+        let src = Path::new("t.npy");
+        for (descr, size, signed) in [
+            ("<i2", 2usize, true),
+            (">i2", 2, true),
+            ("<i4", 4, true),
+            (">i4", 4, true),
+            ("<i8", 8, true),
+            ("<u2", 2, false),
+            (">u2", 2, false),
+            ("<u4", 4, false),
+            ("<u8", 8, false),
+        ] {
+            let mut data = Vec::new();
+            let mut expect = Vec::new();
+            for &v in &values {
+                // what the type holds of v (wrapping as numpy's astype would)
+                let bits = (v as u64)
+                    & if size == 8 {
+                        u64::MAX
+                    } else {
+                        (1u64 << (8 * size)) - 1
+                    };
+                let held: f64 = if !signed {
+                    bits as f64
+                } else if size < 8 && bits >> (8 * size - 1) == 1 {
+                    (bits as i64 - (1i64 << (8 * size))) as f64
+                } else {
+                    bits as i64 as f64
+                };
+                // every value here is exact in f64, and f32 rounds it once
+                expect.push(held);
+                let le = bits.to_le_bytes();
+                if descr.starts_with('>') {
+                    data.extend(le[..size].iter().rev());
+                } else {
+                    data.extend(&le[..size]);
+                }
+            }
+            let f = read_frames_from_bytes(&npy(descr, "(2, 2)", &data), src).unwrap();
+            assert!(f.single);
+            let e32: Vec<f32> = expect.iter().map(|&x| x as f32).collect();
+            assert_eq!(f.data.iter().copied().collect::<Vec<_>>(), e32, "{descr}");
+            let (shape, any) = read_any_f64_from_bytes(&npy(descr, "(2, 2)", &data), src).unwrap();
+            assert_eq!(shape, vec![2, 2]);
+            assert_eq!(any, expect, "{descr}");
+        }
+        // one rounding to f32: 2^24 + 1 is not an f32 and rounds to even, as numpy
+        let v: i64 = (1 << 24) + 1;
+        let f = read_frames_from_bytes(&npy("<i8", "(1, 1)", &v.to_le_bytes()), src).unwrap();
+        assert_eq!(f.data[[0, 0, 0]], 16_777_216.0);
+        // bool is not a frame type
+        assert!(read_frames_from_bytes(&npy("|b1", "(1, 1)", &[1]), src).is_err());
+    }
 }

@@ -535,6 +535,10 @@ fn npy_readers_never_panic_nor_overallocate() {
         ("|u1", vec![1u8; 12]),
         ("|b1", vec![1u8; 12]),
         ("|i1", vec![0xffu8; 12]),
+        ("<i2", vec![0x81u8; 24]),
+        (">u2", vec![0x7fu8; 24]),
+        ("<i4", vec![0xfeu8; 48]),
+        ("<u8", vec![0x03u8; 96]),
     ] {
         let h = format!("{{'descr': '{d}', 'fortran_order': False, 'shape': (3, 4), }}\n");
         seeds.push(npy_bytes(1, &h, &data));

@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(
     name = "tetrad",
-    version,
+    version = tetrad_experiments::provenance::LONG_VERSION,
     about = "Full-frame denoising of pyramid WFS frames"
 )]
 struct Cli {
@@ -91,15 +91,48 @@ fn main() -> std::process::ExitCode {
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             std::process::ExitCode::FAILURE
         }
     }
 }
 
+/// The error and its causes joined by ": ", leaving out a cause whose text already ends the
+/// message (errors such as "FILE: CAUSE" that also report CAUSE as their source).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.ends_with(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
+}
+
+/// Let every option that takes a value accept a negative number (`--alpha -1` reaches the
+/// option's own check and its message, instead of clap's advice to write `-- -1`).
+fn negative_numbers(cmd: clap::Command) -> clap::Command {
+    cmd.mut_args(|a| {
+        if a.get_action().takes_values() {
+            a.allow_negative_numbers(true)
+        } else {
+            a
+        }
+    })
+    .mut_subcommands(negative_numbers)
+}
+
 /// Parses the command line and runs the command.
 fn run() -> Result<()> {
-    match Cli::parse().command {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = negative_numbers(Cli::command()).get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
+    match cli.command {
         Command::Denoise(a) => cmd::denoise::run(&a),
         Command::Bench {
             what: BenchCommand::Denoise(a),

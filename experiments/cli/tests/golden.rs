@@ -30,8 +30,14 @@ const TIMING_KEYS: &[&str] = &[
 
 /// Keys added to JSON outputs after the digests were taken, removed before digesting so that
 /// every key the digests cover still guards its bytes: the modal SNR medians of `evaluate`'s
-/// scores (issue 21; tested in `tetrad_experiments::reference`).
-const ADDED_KEYS: &[&str] = &["modal_snr_median", "modal_snr_median_noisy"];
+/// scores (issue 21; tested in `tetrad_experiments::reference`) and the `tetrad` key (version
+/// and commit) of every result file.
+const ADDED_KEYS: &[&str] = &[
+    "modal_snr_median",
+    "modal_snr_median_noisy",
+    // the tool's version and commit (issue 24; tetrad_experiments::provenance)
+    "tetrad",
+];
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")

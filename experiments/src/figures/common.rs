@@ -542,6 +542,7 @@ pub(crate) fn write_report(
     json["missing"] = serde_json::json!(input.merged.missing);
     json["failed"] = serde_json::json!(input.merged.failed);
     json["plots"] = serde_json::json!(plots.files());
+    let json = crate::provenance::stamp(json);
     let p = input.out.join(format!("{name}.json"));
     write_bytes_atomic(&p, serde_json::to_string_pretty(&json)?.as_bytes())
         .with_context(|| format!("writing {}", p.display()))?;

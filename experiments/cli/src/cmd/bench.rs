@@ -104,6 +104,7 @@ pub fn run(args: &Args) -> Result<()> {
         "includes": "noise estimation (sigma or variance map) + full filter (all translations and cycle spins), as Denoiser::denoise; median_ms_sigma_estimate times the estimate alone",
         "config": cfg,
     });
+    let report = tetrad_experiments::provenance::stamp(report);
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
@@ -142,6 +143,7 @@ fn bench_loop_mode(
         "includes": "LoopDenoiser::denoise_into over the frames in order (on the calling thread: the loop mode uses one thread whatever --threads says): block matches reused while younger than `refresh` frames, sigma re-estimated every `sigma_refresh` frames, the rest of the filter on every frame (one translation per frame with `rotate`)",
         "config": cfg,
     });
+    let report = tetrad_experiments::provenance::stamp(report);
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }

@@ -71,6 +71,11 @@ pub(crate) struct FilterOpts {
 }
 
 impl FilterOpts {
+    /// The `--alpha` given, if any (for commands that score their own α values).
+    pub(crate) fn alpha(&self) -> Option<f64> {
+        self.alpha
+    }
+
     /// The filter config: the `--config` file (or the defaults) with the options applied.
     pub(crate) fn config(&self) -> Result<DenoiseConfig> {
         let mut cfg = match &self.config {

@@ -43,6 +43,7 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     let sequential = cfg.pilot != tetrad_denoise::PilotKind::Smooth;
+    let cfg_noise = cfg.noise;
     let mut denoiser = Denoiser::new(cfg)?;
     if let Some(path) = &opts.bad_pixels {
         denoiser = denoiser.with_bad_pixels(read_bad_pixels(path, (h, w))?);
@@ -100,9 +101,18 @@ pub fn run(args: &Args) -> Result<()> {
             (a.min(s), b.max(s))
         });
     let smean = sig.iter().sum::<f32>() / n as f32;
+    let noise = match cfg_noise {
+        // the GAT filters the stabilised frame, whose noise is 1 by construction
+        tetrad_denoise::NoiseKind::Gat => {
+            "noise: gat (variance-stabilised, σ = 1 there)".to_string()
+        }
+        tetrad_denoise::NoiseKind::Global => {
+            format!("sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-")
+        }
+        _ => format!("RMS sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-"),
+    };
     eprintln!(
-        "tetrad denoise: {n} frame(s) {h}x{w}, sigma mean {smean:.4} (min {smin:.4}, max {smax:.4}) e-, \
-         {:.3} ms per frame ({}), wrote {}",
+        "tetrad denoise: {n} frame(s) {h}x{w}, {noise}, {:.3} ms per frame ({}), wrote {}",
         1e3 * elapsed / n as f64,
         match loop_mode {
             Some(c) => format!("loop mode, {c}, 1 thread"),

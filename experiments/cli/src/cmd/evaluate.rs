@@ -38,6 +38,11 @@ pub fn run(args: &Args) -> Result<()> {
         args.out.as_deref(),
         &args.opts,
     );
+    if let Some(a) = opts.alpha() {
+        anyhow::bail!(
+            "--alpha {a}: evaluate scores every α of --alphas (default 1,1.75,2.5,3); use --alphas {a}"
+        );
+    }
     let cfg = opts.config()?;
     let dir = data.unwrap_or_else(default_data_dir);
     let reference =
@@ -96,6 +101,7 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(path) = out {
         let doc =
             serde_json::json!({ "scores": all, "config": cfg, "data": dir.display().to_string() });
+        let doc = tetrad_experiments::provenance::stamp(doc);
         write_bytes_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }

@@ -54,7 +54,17 @@ pub fn run(args: &[String]) -> Result<()> {
             list()
         );
     };
-    let a = match FigureArgs::try_parse_from(&args[1..]) {
+    let command = {
+        use clap::CommandFactory;
+        FigureArgs::command()
+            .name("tetrad experiment")
+            .bin_name(format!("tetrad experiment {name}"))
+    };
+    let parsed = command.try_get_matches_from(&args[1..]).and_then(|m| {
+        use clap::FromArgMatches;
+        FigureArgs::from_arg_matches(&m)
+    });
+    let a = match parsed {
         Ok(a) => a,
         Err(e) if e.kind() == clap::error::ErrorKind::DisplayHelp => {
             println!("tetrad experiment {name}: {}\n\n{e}", exp.about);

@@ -89,7 +89,7 @@ pub fn run(args: &Args) -> Result<()> {
         serde_json::json!({"runs": rows, "config": base, "denoise": den, "iterations": iterations});
     write_bytes_atomic(
         &out.join("quickstart.json"),
-        serde_json::to_string_pretty(&doc)?.as_bytes(),
+        serde_json::to_string_pretty(&tetrad_experiments::provenance::stamp(doc))?.as_bytes(),
     )?;
     eprintln!(
         "wrote {} and {}",

@@ -366,6 +366,7 @@ pub fn run(a: &Args) -> Result<()> {
     if let Some(p) = psf_peak {
         doc["sr_long_exposure_k_peak"] = serde_json::json!(p);
     }
+    let doc = tetrad_experiments::provenance::stamp(doc);
     write_bytes_atomic(&a.out, serde_json::to_string_pretty(&doc)?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(step) = r.diverged_step {
