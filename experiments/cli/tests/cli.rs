@@ -189,12 +189,13 @@ fn bad_input_gives_clear_errors_and_no_output() {
         &["garbage.npy"],
     );
 
-    let ints = dir.path().join("ints.npy");
-    write_npy(&ints, &[48, 48], 1i32);
+    // integers are detector counts (read as float32); bool is not a frame
+    let bools = dir.path().join("bools.npy");
+    write_npy(&bools, &[48, 48], true);
     fails(
-        &["denoise", ints.to_str().unwrap(), o],
+        &["denoise", bools.to_str().unwrap(), o],
         &out,
-        &["dtype <i4", "float32 or float64"],
+        &["dtype |b1", "float32, float64 or integers"],
     );
 
     let good = dir.path().join("good.npy");
