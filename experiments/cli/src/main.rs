@@ -21,7 +21,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Denoise one frame [H, W] or a stack [N, H, W] (.npy f32 or f64, or FITS; electrons).
+    /// Denoise one frame [H, W] or a stack [N, H, W] (.npy float32, float64 or integer counts,
+    /// or FITS; electrons).
     Denoise(cmd::denoise::Args),
     /// Benchmarks (print JSON on stdout).
     Bench {
