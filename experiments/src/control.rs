@@ -302,7 +302,20 @@ pub struct AlphaModes {
     pub alphas: Vec<f64>,
 }
 
+/// The shipped tuned profiles of the `vlt-paper` preset (`sim/presets/vlt-paper-tuned.toml`,
+/// made by `tetrad tune` on training seeds), compiled in so that the binary finds them from any
+/// folder.
+pub const VLT_PAPER_TUNED: &str = include_str!("../../sim/presets/vlt-paper-tuned.toml");
+
 impl TunedFile {
+    /// The shipped tuned profiles of the `vlt-paper` preset ([`VLT_PAPER_TUNED`]).
+    pub fn vlt_paper() -> Result<Self> {
+        Self::from_toml_str(
+            VLT_PAPER_TUNED,
+            Path::new("sim/presets/vlt-paper-tuned.toml"),
+        )
+    }
+
     /// Read and check a tuned file (the errors name the file and the key).
     pub fn load(path: &Path) -> Result<Self> {
         let text =

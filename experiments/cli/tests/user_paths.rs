@@ -69,14 +69,49 @@ fn quickstart_writes_the_sr_table_json_and_plot() {
         }
         // the denoiser ran: same seeds, a different loop
         assert_ne!(run["noisy"], run["denoised"], "mag {mag}");
+        // the tuned loops ran on their profiles (the shipped vlt-paper ones)
+        for side in ["tuned_noisy", "tuned_denoised"] {
+            let v = &run[side];
+            assert_eq!(num(&v["profile_magnitude"]), mag, "{side}");
+            let c = v["controller"].as_str().unwrap();
+            assert!(c.starts_with("modal-gains"), "{side}: per-mode OMGI gains, got {c}");
+            assert_marechal(
+                num(&v["sr_marechal_2200nm"]),
+                num(&v["residual_rms_nm"]),
+                side,
+            );
+        }
         // the printed table has the row, with the JSON's numbers
         let row = format!(
-            "| {mag} | {modes} | {:.3} | {:.3} |",
+            "| {mag} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
             num(&run["noisy"]["sr_marechal_2200nm"]),
-            num(&run["denoised"]["sr_marechal_2200nm"])
+            num(&run["denoised"]["sr_marechal_2200nm"]),
+            num(&run["tuned_noisy"]["sr_marechal_2200nm"]),
+            num(&run["tuned_denoised"]["sr_marechal_2200nm"]),
+            run["best"].as_str().unwrap()
         );
         assert!(stdout.contains(&row), "no row '{row}' in:\n{stdout}");
     }
+    // the tuned noisy loop is `simulate --tuned` on the same seeds, bit for bit
+    let sim = dir.path().join("sim.json");
+    run_ok(&[
+        "simulate",
+        "--mag",
+        "15",
+        "--iterations",
+        "40",
+        "--discard",
+        "10",
+        "--tuned",
+        "sim/presets/vlt-paper-tuned.toml",
+        "--out",
+        s(&sim),
+    ]);
+    let sim = json(&sim);
+    assert_eq!(
+        sim["sr_marechal_2200nm"], runs[0]["tuned_noisy"]["sr_marechal_2200nm"],
+        "tuned noisy at mag 15"
+    );
     assert!(is_png(&out.join("sr_vs_mag.png")));
     // the atomic writes leave no temporary file behind
     let names: Vec<String> = std::fs::read_dir(&out)
