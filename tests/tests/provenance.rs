@@ -43,3 +43,36 @@ fn the_long_loop_grid_makes_exactly_the_runs_of_long_csv() {
         assert!(text.contains("\"discard\":200"), "{}", p.name);
     }
 }
+
+/// The cluster recipe of docs/cli.md: `tetrad sweep slurm experiments/grids/NAME.toml`, then
+/// `tetrad experiment NAME --runs RUNS` finds every run in the cache. It does when the grid
+/// file and the grid compiled into the binary expand to the same run hashes, at both scales.
+#[test]
+fn every_figure_grid_file_makes_the_runs_of_its_experiment() {
+    for e in tetrad_experiments::figures::EXPERIMENTS {
+        // fig6-8 is fig6_8.toml, loop-mode is loop-mode.toml
+        let file = [e.name.replace('-', "_"), e.name.to_string()]
+            .iter()
+            .map(|n| root().join(format!("experiments/grids/{n}.toml")))
+            .find(|p| p.exists())
+            .unwrap_or_else(|| panic!("no grid file for {}", e.name));
+        for scale in ["quick", "paper"] {
+            let from_file: BTreeSet<String> = Grid::load(&file, scale)
+                .unwrap()
+                .expand()
+                .unwrap()
+                .into_iter()
+                .map(|p| p.hash)
+                .collect();
+            let built_in: BTreeSet<String> = Grid::from_toml_str(e.grid, e.name, scale)
+                .unwrap()
+                .expand()
+                .unwrap()
+                .into_iter()
+                .map(|p| p.hash)
+                .collect();
+            assert!(!from_file.is_empty());
+            assert_eq!(from_file, built_in, "{} at {scale} scale", e.name);
+        }
+    }
+}

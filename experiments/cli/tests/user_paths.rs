@@ -74,7 +74,10 @@ fn quickstart_writes_the_sr_table_json_and_plot() {
             let v = &run[side];
             assert_eq!(num(&v["profile_magnitude"]), mag, "{side}");
             let c = v["controller"].as_str().unwrap();
-            assert!(c.starts_with("modal-gains"), "{side}: per-mode OMGI gains, got {c}");
+            assert!(
+                c.starts_with("modal-gains"),
+                "{side}: per-mode OMGI gains, got {c}"
+            );
             assert_marechal(
                 num(&v["sr_marechal_2200nm"]),
                 num(&v["residual_rms_nm"]),

@@ -103,7 +103,10 @@ pub fn run(args: &Args) -> Result<()> {
             Some(p) => {
                 let mut c = cfg.clone();
                 apply_profile(&mut c, None, p);
-                Some((p.magnitude, run_loop(&c, None, &format!("mag {m} tuned noisy"))?.0))
+                Some((
+                    p.magnitude,
+                    run_loop(&c, None, &format!("mag {m} tuned noisy"))?.0,
+                ))
             }
             None => None,
         };
@@ -121,7 +124,9 @@ pub fn run(args: &Args) -> Result<()> {
             None => None,
         };
         tuned_used |= tn.is_some() || td.is_some();
-        let sr = |r: &Option<(f64, tetrad_sim::RunResult)>| r.as_ref().map(|(_, r)| r.sr_marechal_2200nm);
+        let sr = |r: &Option<(f64, tetrad_sim::RunResult)>| {
+            r.as_ref().map(|(_, r)| r.sr_marechal_2200nm)
+        };
         let cells = [
             ("noisy, gain 0.4", Some(rn.sr_marechal_2200nm)),
             ("denoised, gain 0.4", Some(rd.sr_marechal_2200nm)),
@@ -177,7 +182,11 @@ pub fn run(args: &Args) -> Result<()> {
         eprintln!(
             "no tuned profile within {TUNED_REACH} mag of these magnitudes: the tuned columns are empty"
         );
-    } else if mags.iter().any(|&m| tuned.profile(false, m).is_none_or(|p| (p.magnitude - m).abs() > TUNED_REACH)) {
+    } else if mags.iter().any(|&m| {
+        tuned
+            .profile(false, m)
+            .is_none_or(|p| (p.magnitude - m).abs() > TUNED_REACH)
+    }) {
         eprintln!(
             "–: no tuned profile within {TUNED_REACH} mag (the shipped profiles cover 14–17)"
         );
@@ -194,8 +203,10 @@ pub fn run(args: &Args) -> Result<()> {
     if !td_pts.is_empty() {
         series.push(("tuned denoised".into(), td_pts));
     }
-    let series: Vec<(&str, Vec<(f64, f64)>)> =
-        series.iter().map(|(n, p)| (n.as_str(), p.clone())).collect();
+    let series: Vec<(&str, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|(n, p)| (n.as_str(), p.clone()))
+        .collect();
     tetrad_experiments::plot::lines(
         &tmp,
         "vlt-paper closed loop: Strehl ratio (Maréchal, 2.2 µm)",
