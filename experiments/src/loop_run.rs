@@ -233,6 +233,24 @@ pub fn load_config(
             toml::from_str(o).map_err(|e| LoopConfigError::Toml(e.to_string()))?;
         merge(&mut value, ov);
     }
+    // the top-level keys of a loop config are its tables: a filter key there was meant for the
+    // filter config
+    if let Some(t) = value.as_table() {
+        let filter_keys = toml::Value::try_from(tetrad_denoise::DenoiseConfig::default())
+            .ok()
+            .and_then(|v| v.as_table().map(|t| t.keys().cloned().collect::<Vec<_>>()))
+            .unwrap_or_default();
+        if let Some(k) = t
+            .keys()
+            .find(|k| filter_keys.contains(k) && !is_loop_table(k))
+        {
+            return Err(LoopConfigError::Toml(format!(
+                "`{k}` is a key of the filter, not of the loop: put it in a filter config file, \
+                 `tetrad simulate --denoise paper --filter-config FILE` (the keys of `tetrad \
+                 denoise --config`)"
+            )));
+        }
+    }
     let mut cfg: ScaoConfig = value
         .try_into()
         .map_err(|e: toml::de::Error| LoopConfigError::Toml(e.to_string()))?;
@@ -244,6 +262,22 @@ pub fn load_config(
         cfg.control.modal_basis = ModalBasisConfig::File { path: alt };
     }
     Ok(cfg)
+}
+
+/// The tables of a loop config (a filter key of the same name, e.g. `detector`, is the loop's).
+fn is_loop_table(k: &str) -> bool {
+    [
+        "telescope",
+        "atmosphere",
+        "photometry",
+        "pyramid",
+        "dm",
+        "detector",
+        "control",
+        "science",
+        "run",
+    ]
+    .contains(&k)
 }
 
 /// The repository root (where `data/` lives).

@@ -200,3 +200,36 @@ fn results_name_the_version_and_commit() {
     let commit = doc["tetrad"]["commit"].as_str().unwrap();
     assert!(v.contains(commit), "{v} vs {commit}");
 }
+
+/// Before: `alpha = 2` in a `simulate --config` file gave "unknown field `alpha`, expected one
+/// of `telescope`, …" with no hint that filter keys go to `--filter-config`.
+#[test]
+fn a_filter_key_in_a_loop_config_points_at_the_filter_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("loop.toml");
+    std::fs::write(&cfg, "alpha = 2\n").unwrap();
+    let err = fails(&[
+        "simulate",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&dir.path().join("r.json")),
+    ]);
+    assert!(
+        err.contains("`alpha`") && err.contains("--filter-config"),
+        "{err}"
+    );
+    // a key that is neither keeps the parser's list of the loop's tables
+    std::fs::write(&cfg, "alfa = 2\n").unwrap();
+    let err = fails(&[
+        "simulate",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&dir.path().join("r.json")),
+    ]);
+    assert!(
+        err.contains("unknown field `alfa`") && err.contains("telescope"),
+        "{err}"
+    );
+}
