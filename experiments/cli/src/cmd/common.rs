@@ -208,7 +208,19 @@ pub(crate) fn run_loop_with(
     options: &RunOptions,
 ) -> Result<(tetrad_sim::RunResult, (f64, f64), Recordings)> {
     let pb = progress_bar(cfg.run.iterations as u64, label, "steps");
-    let mut tick = |_: usize| pb.inc(1);
+    // the calibration (interaction matrix) comes before the first step: say so, and start the
+    // clock of the estimate at the first step
+    pb.set_message(format!("{label} (calibrating)"));
+    pb.tick();
+    let mut first = true;
+    let mut tick = |_: usize| {
+        if first {
+            first = false;
+            pb.set_message(label.to_string());
+            pb.reset_eta();
+        }
+        pb.inc(1)
+    };
     let out = tetrad_experiments::run::run_loop(cfg, denoise, options, label, &mut [&mut tick])?;
     pb.finish_and_clear();
     Ok((out.result, out.calibration_s, out.recordings))
