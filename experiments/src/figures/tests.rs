@@ -212,8 +212,8 @@ fn grids_fit_the_time_budget() {
 }
 
 /// Every figure experiment end to end on the smallest real loops that still make a report: the
-/// quick grid cut to the first and last value of every axis but α (α: first and last too), one
-/// seed, 20 steps; the sweep, the merge and the report, each report with its sections. Runs in
+/// quick grid cut to its faintest magnitude and the first and last value of every other axis,
+/// one seed, 20 steps; the sweep, the merge and the report, each report with its sections. Runs in
 /// CI (the longer variant below is `--ignored`).
 #[test]
 fn smallest_real_sweeps_make_every_report() {
@@ -228,7 +228,12 @@ fn smallest_real_sweeps_make_every_report() {
         g.seeds.truncate(1);
         for a in g.axes.iter_mut() {
             let n = a.values.len();
-            a.values = vec![a.values[0].clone(), a.values[n - 1].clone()];
+            a.values = if a.key == "run.magnitude" {
+                // one magnitude: the faintest, where every processor differs
+                vec![a.values[n - 1].clone()]
+            } else {
+                vec![a.values[0].clone(), a.values[n - 1].clone()]
+            };
             a.values.dedup();
         }
         let out = root.join(e.name);
