@@ -24,7 +24,11 @@ noise seeds (paired):
 
 * ``noisy``: OOPAO's own slopes of the noisy detector frame;
 * ``denoised``: the same noisy frame -> ``tetrad.Denoiser.denoise`` ->
-  ``wfs.signalProcessing(denoised_frame)``.
+  ``wfs.signalProcessing(denoised_frame)``;
+* with ``--loop-mode``, a third loop ``loop mode``: the frame -> ``tetrad.LoopDenoiser.denoise``
+  (the fast loop mode: ``temporal=7, loop_rotate=True, loop_refresh=6,
+  loop_sigma_refresh=20``, one frame of the series per iteration; ``reset()`` before each
+  loop) -> ``wfs.signalProcessing``.
 
 Before each loop the atmosphere is regenerated with ``atm.generateNewPhaseScreen(seed)``,
 numpy's global RNG is reseeded and the detector's photon- and read-noise generators are
@@ -51,6 +55,7 @@ installed package)::
     python python/examples/oopao_loop.py --mag 15
     python python/examples/oopao_loop.py --mag 15 --seed 1 2 --iterations 1200
     python python/examples/oopao_loop.py --mag 14 --quick          # 300 iterations, sanity check
+    python python/examples/oopao_loop.py --mag 15 --seed 1 2 3 --loop-mode   # + the loop mode
 
 Dependencies: numpy, OOPAO, tetrad (OOPAO itself imports matplotlib and scipy; the Agg backend
 is selected so that no display is needed). Not run in CI.
@@ -189,6 +194,8 @@ class System:
         cam.random_state_photon_noise = np.random.RandomState(seed + 1_000_003)
         cam.random_state_readout_noise = np.random.RandomState(seed + 2_000_003)
         dm.coefs = np.zeros(dm.nValidAct)
+        if denoiser is not None and hasattr(denoiser, "reset"):
+            denoiser.reset()  # a LoopDenoiser: a new loop is a new series
         s_prev = np.zeros(wfs.nSignal)
         residual = np.zeros(n_iter)
         times = []
@@ -238,7 +245,11 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1, help="denoiser threads (default 1)")
     p.add_argument("--wfs-jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="OOPAO pyramid FFT threads (default min(2, cores))")
-    p.add_argument("--no-denoised", action="store_true", help="run only the noisy loop")
+    p.add_argument("--no-denoised", action="store_true",
+                   help="no loop with the per-frame denoiser")
+    p.add_argument("--loop-mode", action="store_true",
+                   help="also a loop with tetrad.LoopDenoiser, the fast loop mode (temporal 7, "
+                        "rotation, matches every 6 frames, sigma every 20)")
     args = p.parse_args(argv)
     if args.quick:
         args.iterations, args.discard = 300, 100
@@ -262,6 +273,10 @@ def main(argv=None):
           f"gain {LOOP_GAIN}, 2-frame delay, RON {RON:g} e-; {args.iterations} iterations, "
           f"first {args.discard} discarded; tetrad {tetrad.__version__} alpha {args.alpha:g}")
     cases = [("noisy", None)] + ([] if args.no_denoised else [("denoised", denoiser)])
+    if args.loop_mode:
+        lm = tetrad.LoopDenoiser(alpha=args.alpha, temporal=7, loop_rotate=True,
+                                 loop_refresh=6, loop_sigma_refresh=20)
+        cases.append(("loop mode", lm))
     summary = {}
     for seed in args.seed:
         rows = []
@@ -276,22 +291,22 @@ def main(argv=None):
             rows.append((name, rms, sr, sr_mean, ms, wall, guarded))
             summary.setdefault(name, []).append((rms, sr))
         print(f"\nseed {seed}")
-        print(f"| case     | residual RMS (nm) | SR (%) | mean per-frame SR (%) | denoiser ms/frame | loop wall (s) |")
-        print(f"|----------|-------------------|--------|-----------------------|-------------------|---------------|")
+        print(f"| case      | residual RMS (nm) | SR (%) | mean per-frame SR (%) | denoiser ms/frame | loop wall (s) |")
+        print(f"|-----------|-------------------|--------|-----------------------|-------------------|---------------|")
         for name, rms, sr, sr_mean, ms, wall, guarded in rows:
             ms_s = "-" if np.isnan(ms) else f"{ms:.2f}"
             g = f" ({guarded} guarded)" if guarded else ""
-            print(f"| {name:<8} | {rms * 1e9:17.1f} | {sr * 100:6.1f} | {sr_mean * 100:21.1f} | "
+            print(f"| {name:<9} | {rms * 1e9:17.1f} | {sr * 100:6.1f} | {sr_mean * 100:21.1f} | "
                   f"{ms_s:>17} | {wall:13.0f} |{g}")
-        if len(rows) == 2:
-            print(f"paired: denoised - noisy = {(rows[1][2] - rows[0][2]) * 100:+.1f} SR points, "
-                  f"{(rows[1][1] - rows[0][1]) * 1e9:+.1f} nm")
+        for row in rows[1:]:
+            print(f"paired: {row[0]} - noisy = {(row[2] - rows[0][2]) * 100:+.1f} SR points, "
+                  f"{(row[1] - rows[0][1]) * 1e9:+.1f} nm")
         sys.stdout.flush()
     if len(args.seed) > 1:
         print(f"\nmean over seeds {args.seed}")
         for name, vals in summary.items():
             v = np.asarray(vals)
-            print(f"  {name:<8}: residual {np.mean(v[:, 0]) * 1e9:.1f} nm, SR {np.mean(v[:, 1]) * 100:.1f} % "
+            print(f"  {name:<9}: residual {np.mean(v[:, 0]) * 1e9:.1f} nm, SR {np.mean(v[:, 1]) * 100:.1f} % "
                   f"(range {np.min(v[:, 1]) * 100:.1f}-{np.max(v[:, 1]) * 100:.1f})")
 
 

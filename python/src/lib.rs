@@ -32,6 +32,55 @@ use tetrad_bases::learned::TileClasses;
 use tetrad_denoise::{BasisSpec, DenoiseConfig, DenoiseError, Denoiser, PilotKind};
 use tetrad_experiments::reference::{FrameSet, ModalProjector, ModalTally};
 
+mod loop_denoiser;
+
+// ---------------------------------------------------------------------------------------------
+// allocations
+
+/// The system allocator, counting the heap allocations (and reallocations) of each thread:
+/// the measurement behind `LoopDenoiser`'s "no allocation per frame once warm"
+/// (`_rust_allocations`). One thread-local increment per allocation.
+struct CountingAllocator;
+
+thread_local! {
+    static ALLOCATIONS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+fn count_allocation() {
+    // `try_with`: the thread's counter may be gone while the thread exits
+    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
+// SAFETY: every call is forwarded to the system allocator unchanged.
+unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        count_allocation();
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        count_allocation();
+        unsafe { std::alloc::System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, size: usize) -> *mut u8 {
+        count_allocation();
+        unsafe { std::alloc::System.realloc(ptr, layout, size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+/// _rust_allocations(): the heap allocations made by the module's Rust code on the calling
+/// thread so far (numpy's and Python's own allocations are not counted). A measurement
+/// helper: the difference around a call is what the call allocated in Rust.
+#[pyfunction]
+fn _rust_allocations() -> u64 {
+    ALLOCATIONS.with(|c| c.get())
+}
+
 // ---------------------------------------------------------------------------------------------
 // errors
 
@@ -237,15 +286,40 @@ fn toml_table(d: &Bound<'_, PyDict>, parent: Option<&str>) -> PyResult<toml::Tab
     Ok(t)
 }
 
-/// The filter config of keyword arguments (every key of the TOML config).
-fn config_of(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<DenoiseConfig> {
+/// The filter config of keyword arguments (every key of the TOML config), not yet validated.
+fn parsed_config(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<DenoiseConfig> {
     let table = match kwargs {
         Some(d) => toml_table(d, None)?,
         None => toml::Table::new(),
     };
-    let cfg: DenoiseConfig = toml::Value::Table(table)
+    toml::Value::Table(table)
         .try_into()
-        .map_err(|e: toml::de::Error| denoise_error(DenoiseError::Config(e.to_string())))?;
+        .map_err(|e: toml::de::Error| denoise_error(DenoiseError::Config(e.to_string())))
+}
+
+/// The per-frame `Denoiser` filters every frame alone: a loop key (the loop mode, a time
+/// series) is refused, naming the key and pointing at `LoopDenoiser`.
+fn refuse_loop_keys(cfg: &DenoiseConfig) -> Result<(), String> {
+    let set = [
+        ("loop_refresh", cfg.loop_refresh.is_some()),
+        ("loop_sigma_refresh", cfg.loop_sigma_refresh.is_some()),
+        ("loop_rotate", cfg.loop_rotate),
+        ("temporal", cfg.temporal.is_some()),
+        ("temporal_positions", cfg.temporal_positions.is_some()),
+    ];
+    match set.iter().find(|(_, on)| *on) {
+        Some((key, _)) => Err(format!(
+            "config key '{key}' is a loop-mode key: the per-frame Denoiser filters each frame \
+             alone; use tetrad.LoopDenoiser(**config) for the loop mode (a time series, one \
+             frame per call)"
+        )),
+        None => Ok(()),
+    }
+}
+
+/// The per-frame filter config: parsed, loop keys refused, validated.
+fn per_frame_config(cfg: DenoiseConfig) -> PyResult<DenoiseConfig> {
+    refuse_loop_keys(&cfg).map_err(value_error)?;
     cfg.validate().map_err(denoise_error)?;
     Ok(cfg)
 }
@@ -326,11 +400,6 @@ impl PyDenoiser {
                         .map(|r| vec![r])
                         .map_err(denoise_error);
                 }
-                if let (Some(_), None, None) = (d.config().loop_config(), pilots, alphas)
-                    && n > 1
-                {
-                    return loop_series(d, frames);
-                }
                 if sequential {
                     return sequence(d, frames, alphas);
                 }
@@ -391,22 +460,6 @@ fn sequence(d: &Denoiser, frames: &Array3<f32>, alphas: Option<&[f64]>) -> PyRes
     }
 }
 
-/// A stack as a time series in the loop mode (any loop key), as `tetrad denoise` does.
-fn loop_series(d: &Denoiser, frames: &Array3<f32>) -> PyResult<StackOut> {
-    let mut fresh = Denoiser::new(d.config().clone()).map_err(denoise_error)?;
-    if let Some(b) = d.bad_pixels() {
-        // refused by the loop mode, with its message
-        fresh = fresh.with_bad_pixels(b.clone());
-    }
-    let mut lm = tetrad_denoise::LoopDenoiser::from_denoiser(fresh).map_err(denoise_error)?;
-    let mut out = Vec::with_capacity(frames.dim().0);
-    for (i, f) in frames.axis_iter(Axis(0)).enumerate() {
-        let r = lm.denoise(f).map_err(|e| frame_error(i, e))?;
-        out.push((vec![r.frame], r.sigma));
-    }
-    Ok(out)
-}
-
 /// Stack the per-frame outputs: `[N, H, W]` per α.
 fn stack_alpha(out: &StackOut, a: usize, dims: (usize, usize, usize)) -> Array3<f32> {
     let mut s = Array3::<f32>::zeros(dims);
@@ -431,8 +484,10 @@ impl PyDenoiser {
     ///
     /// Every key of the filter's TOML config is a keyword argument (`alpha`, `block`, `basis`
     /// incl. "pca:FILE.npz" / "dict:FILE.npz" / "kl:FILE.npz", `wiener`, `noise`, `detector={...}`, `alpha_scheme={...}`,
-    /// `pupils`, `pilot`, `sigma`, ...); `threads` is the size of the denoiser's thread pool
-    /// (default: all cores) and `bad_pixels` a 2-D map (non-zero = bad).
+    /// `pupils`, `pilot`, `sigma`, ...) but the loop keys (`loop_refresh`, `loop_sigma_refresh`,
+    /// `loop_rotate`, `temporal`, `temporal_positions`: refused, they are `LoopDenoiser`'s);
+    /// `threads` is the size of the denoiser's thread pool (default: all cores) and
+    /// `bad_pixels` a 2-D map (non-zero = bad).
     #[new]
     #[pyo3(signature = (threads=None, bad_pixels=None, **config))]
     fn new(
@@ -440,7 +495,7 @@ impl PyDenoiser {
         bad_pixels: Option<&Bound<'_, PyAny>>,
         config: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
-        let cfg = config_of(config)?;
+        let cfg = per_frame_config(parsed_config(config)?)?;
         Self::build(cfg, threads, bad_pixels)
     }
 
@@ -454,7 +509,12 @@ impl PyDenoiser {
     ) -> PyResult<Self> {
         let text = std::fs::read_to_string(&path)
             .map_err(|e| os_error(e.kind(), format!("reading config {}: {e}", path.display())))?;
-        let cfg = DenoiseConfig::from_toml_str(&text)
+        let cfg = toml::from_str::<DenoiseConfig>(&text)
+            .map_err(|e| DenoiseError::Config(e.to_string()).to_string())
+            .and_then(|c| {
+                refuse_loop_keys(&c)?;
+                c.validate().map(|_| c).map_err(|e| e.to_string())
+            })
             .map_err(|e| value_error(format!("config file {}: {e}", path.display())))?;
         Self::build(cfg, threads, bad_pixels)
     }
@@ -945,6 +1005,8 @@ fn train_pca<'py>(
 #[pymodule]
 fn _tetrad(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDenoiser>()?;
+    m.add_class::<loop_denoiser::PyLoopDenoiser>()?;
+    m.add_function(wrap_pyfunction!(_rust_allocations, m)?)?;
     m.add_class::<PySlopeGeometry>()?;
     m.add_function(wrap_pyfunction!(modal_scores, m)?)?;
     m.add_function(wrap_pyfunction!(score_frames, m)?)?;

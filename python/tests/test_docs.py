@@ -1,6 +1,6 @@
 """The Python examples of the documentation run as written.
 
-Every ```python block of README.md and docs/library.md is executed, each in a fresh namespace,
+Every ```python block of README.md, docs/library.md and python/README.md is executed, each in a fresh namespace,
 from the repository root (the examples read the shipped data in data/oopao-vlt/ and
 data/loop-vlt/). A block fenced as ```python-norun is shown but not run. Run with
     python -m pytest python/tests/test_docs.py
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-DOCS = ["README.md", "docs/library.md"]
+DOCS = ["README.md", "docs/library.md", "python/README.md"]
 FENCE = re.compile(r"^```python[ \t]*\n(.*?)^```[ \t]*$", re.DOTALL | re.MULTILINE)
 
 
@@ -29,6 +29,7 @@ def test_the_documents_have_python_examples():
     found = {doc: len(python_blocks(doc)) for doc in DOCS}
     assert found["README.md"] >= 1, found
     assert found["docs/library.md"] >= 3, found
+    assert found["python/README.md"] >= 1, found
 
 
 @pytest.mark.parametrize(

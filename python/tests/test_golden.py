@@ -75,6 +75,15 @@ def outputs():
         out[f"{name}_sigma"] = sigma
         return frames_out
 
+    def loop_case(name, frames=f, threads=1, **config):
+        # the loop mode: LoopDenoiser since the per-frame Denoiser refuses loop keys (the same
+        # bits as the Denoiser's stack path of commit a5ed3f8)
+        d = tetrad.LoopDenoiser(threads=threads, **config)
+        frames_out, sigma = d.denoise(frames, return_sigma=True)
+        out[f"{name}_frames"] = frames_out
+        out[f"{name}_sigma"] = sigma
+        return frames_out
+
     default = stack_case("default")
     stack_case("default_threads2", threads=2)
     stack_case("default_int8_input", frames=frames_i8)
@@ -102,10 +111,10 @@ def outputs():
     bad = np.zeros((48, 48), dtype=bool)
     bad[10, 12] = bad[30, 40] = True
     stack_case("bad_pixels", bad_pixels=bad)
-    stack_case("loop_fast", **FAST_LOOP)
-    stack_case("loop_fast_threads2", threads=2, **FAST_LOOP)
-    stack_case("loop_fast_stack20", frames=stack, **FAST_LOOP)
-    stack_case("loop_refresh5_stack20", frames=stack, loop_refresh=5)
+    loop_case("loop_fast", **FAST_LOOP)
+    loop_case("loop_fast_threads2", threads=2, **FAST_LOOP)
+    loop_case("loop_fast_stack20", frames=stack, **FAST_LOOP)
+    loop_case("loop_refresh5_stack20", frames=stack, loop_refresh=5)
     stack_case("default_stack20", frames=stack)
 
     alphas = [1.0, 1.75, 2.5, 3.0]
@@ -124,7 +133,7 @@ def outputs():
     out["estimate_sigma_chen"] = tetrad.Denoiser(estimator="chen").estimate_sigma(f)
 
     out["config_toml_default"] = d.config_toml()
-    out["config_toml_fast_loop"] = tetrad.Denoiser(**FAST_LOOP).config_toml()
+    out["config_toml_fast_loop"] = tetrad.LoopDenoiser(**FAST_LOOP).config_toml()
     out["config_dict_map_ron"] = tetrad.config_dict(
         tetrad.Denoiser(noise="map", alpha=2.0, detector={"ron": 1.04})
     )

@@ -102,33 +102,36 @@ def test_previous_pilot_time_series_equals_cli(tmp_path, mag16):
 
 
 def test_loop_mode_equals_cli(tmp_path, sample):
+    # the loop mode is LoopDenoiser's (test_loop.py); a stack given to it is a time series
     per_frame = tetrad.Denoiser().denoise(sample)
-    one = tetrad.Denoiser(loop_refresh=1).denoise(sample)
+    one = tetrad.LoopDenoiser(loop_refresh=1).denoise(sample)
     assert np.array_equal(bits(one), bits(per_frame))
-    five = tetrad.Denoiser(loop_refresh=5, threads=2).denoise(sample)
+    five = tetrad.LoopDenoiser(loop_refresh=5, threads=2).denoise(sample)
     ref = run_cli(tmp_path, sample, "--loop-mode", "5")
     assert np.array_equal(bits(five), bits(ref))
     same = [np.array_equal(bits(five[i]), bits(per_frame[i])) for i in range(len(sample))]
     assert same == [i % 5 == 0 for i in range(len(sample))]
     with pytest.raises(ValueError, match="loop_refresh"):
-        tetrad.Denoiser(loop_refresh=0)
+        tetrad.LoopDenoiser(loop_refresh=0)
     with pytest.raises(ValueError, match="'noise'"):
-        tetrad.Denoiser(loop_refresh=3, noise="map").denoise(sample[:3])
+        tetrad.LoopDenoiser(loop_refresh=3, noise="map")
+    with pytest.raises(ValueError, match="'loop_refresh' is a loop-mode key"):
+        tetrad.Denoiser(loop_refresh=3)
 
 
 def test_temporal_groups_and_rotation_equal_cli(tmp_path, sample):
     kw = dict(temporal=3, loop_rotate=True, loop_refresh=6, loop_sigma_refresh=20)
-    one = tetrad.Denoiser(**kw, threads=1).denoise(sample)
-    two = tetrad.Denoiser(**kw, threads=2).denoise(sample)
+    one = tetrad.LoopDenoiser(**kw, threads=1).denoise(sample)
+    two = tetrad.LoopDenoiser(**kw, threads=2).denoise(sample)
     assert np.array_equal(bits(one), bits(two))
     ref = run_cli(
         tmp_path, sample, "--temporal", "3", "--loop-rotate", "--loop-mode", "6",
         "--loop-sigma-refresh", "20",
     )
     assert np.array_equal(bits(one), bits(ref))
-    assert "temporal = 3" in tetrad.Denoiser(**kw).config_toml()
+    assert "temporal = 3" in tetrad.LoopDenoiser(**kw).config_toml()
     with pytest.raises(ValueError, match="temporal_positions"):
-        tetrad.Denoiser(temporal=1, temporal_positions=9)
+        tetrad.LoopDenoiser(temporal=1, temporal_positions=9)
 
 
 def test_soft_shrinkage_equals_cli(tmp_path, sample):
@@ -153,7 +156,7 @@ def test_wiener_stage_equals_cli(tmp_path, sample):
     assert not np.array_equal(bits(out), bits(hard))
     assert "wiener = true" in tetrad.Denoiser(wiener=True).config_toml()
     with pytest.raises(ValueError, match="wiener"):
-        tetrad.Denoiser(wiener=True, temporal=1, loop_refresh=4)
+        tetrad.LoopDenoiser(wiener=True, temporal=1, loop_refresh=4)
 
 
 def test_frame_kl_basis_written_by_numpy_equals_cli(tmp_path, sample):

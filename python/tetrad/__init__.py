@@ -11,7 +11,17 @@ Quick start::
     clean = d.denoise(frame)                           # [H, W] or [N, H, W] -> float32
     clean, sigma = d.denoise(frame, return_sigma=True)
 
+Inside a closed loop, one frame per call (the fast loop mode)::
+
+    lm = tetrad.LoopDenoiser(temporal=7, loop_rotate=True, loop_refresh=6, loop_sigma_refresh=20)
+    for k in range(n_steps):
+        clean = lm.denoise(frame_k)                    # the next frame of the series
+    lm.reset()                                         # after a loop reset: a new series
+
 * ``Denoiser(**config, threads=None, bad_pixels=None)`` / ``Denoiser.from_toml(path)``
+  (the per-frame filter; loop keys are refused)
+* ``LoopDenoiser(**config)`` / ``LoopDenoiser.from_toml(path)``: ``denoise(frame, out=None,
+  return_sigma=False)``, ``reset()``, ``frames`` (the loop mode, stateful)
 * ``Denoiser.denoise(frame, pilot=None, return_sigma=False)``
 * ``Denoiser.denoise_at_alphas(frame, alphas, pilot=None, return_sigma=False)``
 * ``Denoiser.estimate_sigma(frame)``
@@ -30,6 +40,7 @@ import tomllib as _tomllib
 
 from ._tetrad import (  # noqa: F401
     Denoiser,
+    LoopDenoiser,
     SlopeGeometry,
     __version__,
     modal_scores,
@@ -39,6 +50,7 @@ from ._tetrad import (  # noqa: F401
 
 __all__ = [
     "Denoiser",
+    "LoopDenoiser",
     "SlopeGeometry",
     "modal_scores",
     "score_frames",
@@ -48,6 +60,6 @@ __all__ = [
 ]
 
 
-def config_dict(denoiser: "Denoiser") -> dict:
+def config_dict(denoiser) -> dict:
     """The denoiser's full filter config (every key, defaults filled in) as a dict."""
     return _tomllib.loads(denoiser.config_toml())

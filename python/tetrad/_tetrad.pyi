@@ -21,14 +21,14 @@ class Denoiser:
     ``depth_levels``, ``alpha_scheme`` (dict), ``cycle_spin``, ``clip_negative``,
     ``translations``, ``tv_epsilon``, ``sine_window``, ``matching``, ``estimator``, ``sigma``,
     ``noise`` ("global", "map", "gat", "fit"), ``pilot`` ("smooth", "previous", "mean"),
-    ``pilot_smoothing``, the loop keys ``loop_refresh``, ``loop_sigma_refresh``,
-    ``loop_rotate``, ``temporal``, ``temporal_positions`` (any of them: a stack is a time
-    series filtered in order by the loop mode — reused block matches and σ̂, one translation
-    per frame in turn, spatio-temporal groups with the previous L frames), ``detector`` (dict:
+    ``pilot_smoothing``, ``detector`` (dict:
     gain, excess_factor, ron, dark, background, quantization_step), ``pupils`` ("frame",
     "hadamard")). ``threads``: workers of the
     denoiser's own pool (default: all cores; results do not depend on it). ``bad_pixels``: a
     2-D map, non-zero = bad.
+
+    The loop keys (``loop_refresh``, ``loop_sigma_refresh``, ``loop_rotate``, ``temporal``,
+    ``temporal_positions``) are refused: they belong to :class:`LoopDenoiser`.
 
     Raises ValueError for an unknown key or a value out of range (the message names the key),
     TypeError for a value of an unsupported type, OSError (FileNotFoundError, ...) for a basis
@@ -84,6 +84,66 @@ class Denoiser:
         """Workers of the denoiser's thread pool."""
     def _rust_call_seconds(self, frame: ArrayLike, repeats: int) -> list[float]:
         """Benchmark helper: seconds per Rust filter call, timed in Rust."""
+
+class LoopDenoiser:
+    """The loop mode: a time series of frames, one call per frame (stateful).
+
+    ``LoopDenoiser(**config, threads=None, bad_pixels=None)``: the keys of :class:`Denoiser`
+    plus the loop keys ``loop_refresh`` (R: a translation's block matches reused while
+    younger than R frames), ``loop_sigma_refresh`` (σ̂ re-estimated every S frames),
+    ``loop_rotate`` (one translation per frame, in turn), ``temporal`` (L: spatio-temporal
+    groups with the previous L frames) and ``temporal_positions`` (P). The fast configuration:
+    ``LoopDenoiser(temporal=7, loop_rotate=True, loop_refresh=6, loop_sigma_refresh=20)``.
+    Successive ``denoise`` calls are one series, bit for bit ``tetrad denoise`` with the same
+    keys on the stack of those frames. The filter runs on the calling thread (``threads`` is
+    accepted and changes nothing), with the GIL released; no Rust heap allocation per frame
+    once warm. Outside the loop mode's scope (noise models other than global and gat,
+    Hadamard pupils, a bad-pixel map) is a ValueError naming the key.
+    """
+
+    def __init__(
+        self,
+        threads: int | None = None,
+        bad_pixels: ArrayLike | None = None,
+        **config: Any,
+    ) -> None: ...
+    @staticmethod
+    def from_toml(
+        path: str | PathLike[str],
+        threads: int | None = None,
+        bad_pixels: ArrayLike | None = None,
+    ) -> LoopDenoiser:
+        """The config from a TOML file (the CLI's --config format)."""
+    @overload
+    def denoise(
+        self, frame: ArrayLike, out: F32 | None = None, return_sigma: Literal[False] = False
+    ) -> F32: ...
+    @overload
+    def denoise(
+        self, frame: ArrayLike, out: F32 | None = None, *, return_sigma: Literal[True]
+    ) -> tuple[F32, float | F32]: ...
+    def denoise(
+        self, frame: ArrayLike, out: F32 | None = None, return_sigma: bool = False
+    ) -> F32 | tuple[F32, float | F32]:
+        """Denoise the next frame [H, W] of the series (or the next N frames of [N, H, W]).
+
+        Returns float32 of the same shape (written into ``out`` when given: a writeable
+        float32 array of that shape), with ``return_sigma`` also σ̂ (a float, or float32 [N]).
+        A frame with a non-finite pixel is refused and leaves the series as it was.
+        """
+    def reset(self) -> None:
+        """Start a new series (drop the kept matches, σ̂ and history), e.g. after a loop reset."""
+    @property
+    def frames(self) -> int:
+        """Frames filtered since construction or the last reset()."""
+    @property
+    def loop_config(self) -> dict[str, Any]:
+        """refresh, sigma_refresh, rotate, temporal, temporal_positions."""
+    @property
+    def threads(self) -> int: ...
+    def config_toml(self) -> str:
+        """The filter config as TOML text."""
+    def _rust_call_seconds(self, frames: ArrayLike) -> list[float]: ...
 
 class SlopeGeometry:
     """Slopes of a 4-pupil frame in OOPAO's slopes-maps convention.
