@@ -27,4 +27,5 @@ pub mod progress;
 pub mod provenance;
 pub mod reference;
 pub mod run;
+pub mod simulate;
 pub mod sweep;

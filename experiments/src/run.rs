@@ -58,10 +58,28 @@ pub fn run_loop(
     label: &str,
     observers: &mut [&mut dyn Observer],
 ) -> Result<LoopOutput> {
+    run_loop_with_processor(
+        config,
+        |sys| loop_processor(sys, denoise),
+        options,
+        label,
+        observers,
+    )
+}
+
+/// [`run_loop`] with the frame processor that `processor` makes for the calibrated system
+/// (e.g. one of the caller's own, such as a Python callable).
+pub fn run_loop_with_processor<'p>(
+    config: &ScaoConfig,
+    processor: impl FnOnce(&System) -> Result<Box<dyn FrameProcessor + 'p>>,
+    options: &RunOptions,
+    label: &str,
+    observers: &mut [&mut dyn Observer],
+) -> Result<LoopOutput> {
     let system = System::new(config.clone())
         .with_context(|| format!("{label}: building and calibrating the loop"))?;
-    let mut processor = loop_processor(&system, denoise)
-        .with_context(|| format!("{label}: building the denoiser"))?;
+    let mut processor =
+        processor(&system).with_context(|| format!("{label}: building the denoiser"))?;
     let mut controller = system
         .config
         .control

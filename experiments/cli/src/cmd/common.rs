@@ -226,12 +226,7 @@ pub(crate) fn run_loop(
 
 /// A slope normalisation by name: frame, mean, calibrated.
 pub(crate) fn parse_normalisation(n: &str) -> Result<tetrad_sim::Normalisation> {
-    Ok(match n {
-        "frame" => tetrad_sim::Normalisation::Frame,
-        "mean" => tetrad_sim::Normalisation::Mean,
-        "calibrated" => tetrad_sim::Normalisation::Calibrated,
-        other => bail!("--normalisation: unknown '{other}' (frame, mean, calibrated)"),
-    })
+    tetrad_experiments::simulate::parse_normalisation(n)
 }
 
 /// The loop-mode options of `denoise`, `bench denoise` and `simulate` (the filter config's
@@ -260,34 +255,16 @@ pub(crate) struct LoopOpts {
 }
 
 impl LoopOpts {
-    /// Whether any option is given (then the command needs a denoiser).
-    pub(crate) fn any(&self) -> bool {
-        self.loop_mode.is_some()
-            || self.loop_sigma_refresh.is_some()
-            || self.loop_rotate
-            || self.temporal.is_some()
-            || self.temporal_positions.is_some()
-    }
-
     /// Apply the options to a filter config, and check it.
     pub(crate) fn apply(&self, cfg: &mut DenoiseConfig) -> Result<()> {
-        if let Some(r) = self.loop_mode {
-            cfg.loop_refresh = Some(r);
+        tetrad_experiments::simulate::LoopKeys {
+            loop_refresh: self.loop_mode,
+            loop_sigma_refresh: self.loop_sigma_refresh,
+            loop_rotate: self.loop_rotate,
+            temporal: self.temporal,
+            temporal_positions: self.temporal_positions,
         }
-        if let Some(s) = self.loop_sigma_refresh {
-            cfg.loop_sigma_refresh = Some(s);
-        }
-        if self.loop_rotate {
-            cfg.loop_rotate = true;
-        }
-        if let Some(l) = self.temporal {
-            cfg.temporal = Some(l);
-        }
-        if let Some(p) = self.temporal_positions {
-            cfg.temporal_positions = Some(p);
-        }
-        cfg.validate().context("loop-mode options")?;
-        Ok(())
+        .apply(cfg)
     }
 }
 

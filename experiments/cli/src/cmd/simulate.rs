@@ -3,13 +3,14 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use tetrad_denoise::{BasisSpec, DenoiseConfig, EstimatorKind};
-use tetrad_experiments::loop_run::{RunFile, load_config};
 use tetrad_experiments::npy::write_bytes_atomic;
+use tetrad_experiments::simulate::{
+    FilterOptions, LoopKeys, ProcessorChoice, SimulateSpec, result_json,
+};
 use tetrad_io::write_f32_atomic;
-use tetrad_sim::{RunOptions, ScaoConfig};
+use tetrad_sim::RunOptions;
 
-use super::common::{parse_normalisation, pool, run_loop_with};
+use super::common::{pool, run_loop_with};
 
 /// Options of `tetrad simulate`.
 #[derive(clap::Args, Clone, Debug)]
@@ -123,138 +124,73 @@ pub struct Args {
     out: PathBuf,
 }
 
-/// What must be trained before the run.
-enum Training {
-    None,
-    Omgi,
-    Fit(tetrad_experiments::predictive::PredictiveKind),
+impl Args {
+    /// The run's options for the library ([`SimulateSpec`]); the overrides file's text is read
+    /// by the caller.
+    fn spec(&self, overrides: Option<String>) -> SimulateSpec {
+        let lo = &self.loop_opts;
+        SimulateSpec {
+            preset: self.preset.clone(),
+            overrides: overrides.map(|text| {
+                let name = self
+                    .config
+                    .as_ref()
+                    .map(|p| format!("config {}", p.display()))
+                    .unwrap_or_else(|| format!("preset {}", self.preset));
+                (name, text)
+            }),
+            mag: self.mag,
+            freq: self.freq,
+            ron: self.ron,
+            modes: self.modes,
+            modulation: self.modulation,
+            r0: self.r0,
+            iterations: self.iterations,
+            discard: self.discard,
+            seed: self.seed,
+            // set by `processor` once the loop config is read (the CLI's order of errors)
+            processor: ProcessorChoice::Noisy,
+            filter: FilterOptions {
+                filter_config: self.filter_config.clone(),
+                alpha: self.alpha,
+                loop_keys: LoopKeys {
+                    loop_refresh: lo.loop_mode,
+                    loop_sigma_refresh: lo.loop_sigma_refresh,
+                    loop_rotate: lo.loop_rotate,
+                    temporal: lo.temporal,
+                    temporal_positions: lo.temporal_positions,
+                },
+                pupils: self.pupils.clone(),
+                basis: self.basis.clone(),
+                noise: self.noise.clone(),
+                estimator: self.estimator.clone(),
+                sigma: self.sigma,
+                pilot: self.pilot.clone(),
+                alpha_scheme: self.alpha_scheme.clone(),
+            },
+            controller: self.controller.clone(),
+            normalisation: self.normalisation.clone(),
+            measurement: self.measurement.clone(),
+            tuned: self.tuned.clone(),
+        }
+    }
+
+    /// `--denoise`.
+    fn processor(&self) -> Result<ProcessorChoice> {
+        Ok(match self.denoise.as_str() {
+            "none" => ProcessorChoice::Noisy,
+            "paper" => ProcessorChoice::Paper,
+            other => bail!("--denoise: unknown processor '{other}' (none, paper)"),
+        })
+    }
 }
 
-/// The frame processor, controller, normalisation and tuned profile of `simulate`; returns the
-/// denoiser config (None: noisy) and what must be trained first.
-fn loop_setup(a: &Args, cfg: &mut ScaoConfig) -> Result<(Option<DenoiseConfig>, Training)> {
-    use tetrad_experiments::control::{
-        ControllerChoice, TunedFile, apply_profile, loop_filter, parse_alpha_scheme,
-        parse_controller,
-    };
-    let filter_keys = [
-        ("--alpha", a.alpha.is_some()),
-        ("--loop-mode/--loop-rotate/--temporal", a.loop_opts.any()),
-        ("--pupils", a.pupils.is_some()),
-        ("--basis", a.basis.is_some()),
-        ("--noise", a.noise.is_some()),
-        ("--estimator", a.estimator.is_some()),
-        ("--sigma", a.sigma.is_some()),
-        ("--pilot", a.pilot.is_some()),
-        ("--alpha-scheme", a.alpha_scheme.is_some()),
-        ("--filter-config", a.filter_config.is_some()),
-    ];
-    let mut denoise = match a.denoise.as_str() {
-        "none" => {
-            if let Some((k, _)) = filter_keys.iter().find(|(_, set)| *set) {
-                bail!("{k} sets the denoiser: use it with --denoise paper");
-            }
-            None
-        }
-        "paper" => {
-            let (mut d, own_detector) = match &a.filter_config {
-                Some(p) => {
-                    let text = std::fs::read_to_string(p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    let d = DenoiseConfig::from_toml_str(&text)
-                        .with_context(|| format!("filter config {}", p.display()))?;
-                    let has = toml::from_str::<toml::Table>(&text)
-                        .map(|t| t.contains_key("detector"))
-                        .unwrap_or(false);
-                    (d, has)
-                }
-                None => (DenoiseConfig::default(), false),
-            };
-            if !own_detector {
-                d = loop_filter(cfg, d);
-            }
-            if let Some(x) = a.alpha {
-                d.alpha = x;
-            }
-            a.loop_opts.apply(&mut d)?;
-            if let Some(p) = &a.pupils {
-                d.pupils = p.parse().map_err(|e| anyhow::anyhow!("--pupils: {e}"))?;
-            }
-            if let Some(b) = &a.basis {
-                d.basis = b.parse::<BasisSpec>()?;
-            }
-            if let Some(n) = &a.noise {
-                d.noise = n.parse().map_err(|e| anyhow::anyhow!("--noise: {e}"))?;
-            }
-            if let Some(e) = &a.estimator {
-                d.estimator = e
-                    .parse::<EstimatorKind>()
-                    .map_err(|e| anyhow::anyhow!("--estimator: {e}"))?;
-            }
-            if let Some(x) = a.sigma {
-                d.sigma = Some(x);
-            }
-            if let Some(p) = &a.pilot {
-                d.pilot = match p.as_str() {
-                    "smooth" => tetrad_denoise::PilotKind::Smooth,
-                    "previous" => tetrad_denoise::PilotKind::Previous,
-                    "mean" => tetrad_denoise::PilotKind::Mean,
-                    other => bail!("--pilot: unknown pilot '{other}' (smooth, previous, mean)"),
-                };
-            }
-            if let Some(x) = &a.alpha_scheme {
-                d.alpha_scheme = parse_alpha_scheme(x)?;
-            }
-            d.validate()?;
-            Some(d)
-        }
-        other => bail!("--denoise: unknown processor '{other}' (none, paper)"),
-    };
-    if let Some(path) = &a.tuned {
-        let tuned = TunedFile::load(path)?;
-        let p = tuned
-            .profile(denoise.is_some(), cfg.run.magnitude)
-            .with_context(|| format!("tuned file {}: no profile for this side", path.display()))?;
-        eprintln!(
-            "tuned profile of magnitude {} ({} modes, {:?} normalisation{})",
-            p.magnitude,
-            p.modes,
-            p.normalisation,
-            p.alpha.map(|x| format!(", α {x}")).unwrap_or_default()
-        );
-        apply_profile(cfg, denoise.as_mut(), p);
+/// The command-line option of a [`FilterOptions`] field.
+fn option_name(field: &str) -> String {
+    match field {
+        "loop_keys" => "--loop-mode/--loop-rotate/--temporal".into(),
+        f => format!("--{}", f.replace('_', "-")),
     }
-    if let Some(m) = &a.measurement {
-        cfg.control.measurement = match m.as_str() {
-            "slopes" => tetrad_sim::Measurement::Slopes,
-            "pixel-wls" => tetrad_sim::Measurement::PixelWls,
-            other => bail!("--measurement: unknown measurement '{other}' (slopes, pixel-wls)"),
-        };
-    }
-    if let Some(n) = &a.normalisation {
-        cfg.control.normalisation = parse_normalisation(n)?;
-    }
-    let mut training = Training::None;
-    if let Some(c) = &a.controller {
-        match parse_controller(c)? {
-            ControllerChoice::Config(cc) => {
-                if let Some(n) = tetrad_experiments::predictive::controller_modes(&cc) {
-                    let modes = cfg.control.modes.unwrap_or_else(|| {
-                        tetrad_sim::paper_modes(cfg.run.magnitude, cfg.telescope.frequency)
-                    });
-                    if n != modes {
-                        bail!(
-                            "--controller {c}: the controller has {n} modes but the loop controls {modes} modes (set --modes {n} or use the --tuned profile it was made for)"
-                        );
-                    }
-                }
-                cfg.control.controller = cc;
-            }
-            ControllerChoice::Omgi => training = Training::Omgi,
-            ControllerChoice::Fit(k) => training = Training::Fit(k),
-        }
-    }
-    Ok((denoise, training))
 }
 
 /// `tetrad simulate`: writes the result file (JSON) and prints a summary on stderr.
@@ -264,72 +200,20 @@ pub fn run(a: &Args) -> Result<()> {
         tetrad_io::Format::require(p)?;
     }
     let overrides = super::common::read_overrides(a.config.as_deref())?;
-    let mut cfg = load_config(&a.preset, overrides.as_deref()).with_context(|| {
-        a.config
-            .as_ref()
-            .map(|p| format!("config {}", p.display()))
-            .unwrap_or_else(|| format!("preset {}", a.preset))
-    })?;
-    if let Some(m) = a.mag {
-        cfg.run.magnitude = m;
-    }
-    if let Some(f) = a.freq {
-        if f.is_nan() || f <= 0.0 {
-            bail!("--freq must be > 0");
-        }
-        cfg.telescope.frequency = f;
-    }
-    if let Some(r) = a.ron {
-        cfg.detector.ron = r;
-    }
-    if a.modes.is_some() {
-        cfg.control.modes = a.modes;
-    }
-    if let Some(m) = a.modulation {
-        cfg.pyramid.modulation = m;
-    }
-    if let Some(r0) = a.r0 {
-        cfg.atmosphere.r0 = r0;
-    }
-    if let Some(n) = a.iterations {
-        cfg.run.iterations = n;
-    }
-    if let Some(d) = a.discard {
-        cfg.run.discard = d;
-    }
-    if let Some(s) = a.seed {
-        cfg.run.atmosphere_seed = s;
-        cfg.run.noise_seed = s + 1;
-    }
-    if cfg.run.discard >= cfg.run.iterations {
-        bail!(
-            "--discard ({}) must be smaller than --iterations ({})",
-            cfg.run.discard,
-            cfg.run.iterations
-        );
-    }
-    let (denoise, training) = loop_setup(a, &mut cfg)?;
+    let mut spec = a.spec(overrides);
+    let mut cfg = spec.loop_config()?;
+    spec.processor = a.processor()?;
+    let (denoise, training) =
+        spec.setup(&mut cfg, &option_name, &mut |n: String| eprintln!("{n}"))?;
     let pool = pool(a.threads)?;
-    match training {
-        Training::None => {}
-        Training::Omgi => {
-            let gains = pool
-                .install(|| tetrad_experiments::control::omgi_gains(&cfg, denoise.as_ref()))
-                .context("--controller omgi: training run on seed 1000")?;
-            cfg.control.controller = tetrad_sim::ControllerConfig::Gains { gains };
-        }
-        Training::Fit(kind) => {
-            eprintln!(
-                "fitting {} on the training seed 1000 (two runs)",
-                kind.name()
-            );
-            cfg.control.controller = pool
-                .install(|| {
-                    tetrad_experiments::predictive::fit_for_loop(&cfg, denoise.as_ref(), kind)
-                })
-                .with_context(|| format!("--controller {}: training", kind.name()))?;
-        }
-    }
+    pool.install(|| {
+        tetrad_experiments::simulate::train(
+            &mut cfg,
+            denoise.as_ref(),
+            &training,
+            &mut |n: String| eprintln!("{n}"),
+        )
+    })?;
     if let Some(path) = &a.save_controller {
         let text = tetrad_experiments::predictive::controller_toml(&cfg.control.controller)?;
         write_bytes_atomic(path, text.as_bytes())
@@ -361,12 +245,7 @@ pub fn run(a: &Args) -> Result<()> {
         let steps = c.len() / (*n).max(1);
         write_f32_atomic(path, &[steps as u64, *n as u64], c.iter().copied())?;
     }
-    let file = RunFile::new(&r, cal, &cfg, denoise.as_ref());
-    let mut doc = serde_json::to_value(&file)?;
-    if let Some(p) = psf_peak {
-        doc["sr_long_exposure_k_peak"] = serde_json::json!(p);
-    }
-    let doc = tetrad_experiments::provenance::stamp(doc);
+    let doc = result_json(&r, cal, &cfg, denoise.as_ref(), psf_peak)?;
     write_bytes_atomic(&a.out, serde_json::to_string_pretty(&doc)?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(step) = r.diverged_step {
