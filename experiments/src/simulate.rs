@@ -343,7 +343,8 @@ impl SimulateSpec {
     /// run, set in `cfg`; returns the denoiser config (None: no denoiser) and what must be
     /// trained first. `note` is told what a user should see (the tuned profile chosen).
     /// Filter options without the denoiser are an error naming the first one
-    /// ([`FILTER_OPTIONS`]), phrased by the caller's `option_name`.
+    /// ([`FILTER_OPTIONS`]) as the caller's `option_name` spells it (`"processor=paper"`:
+    /// how the caller chooses the denoiser).
     pub fn setup(
         &self,
         cfg: &mut ScaoConfig,
@@ -357,7 +358,10 @@ impl SimulateSpec {
                     if self.processor == ProcessorChoice::Custom {
                         bail!("{k} sets the denoiser: not with a processor of your own");
                     }
-                    bail!("{k} sets the denoiser: use it with --denoise paper");
+                    bail!(
+                        "{k} sets the denoiser: use it with {}",
+                        option_name("processor=paper")
+                    );
                 }
                 None
             }

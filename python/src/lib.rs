@@ -33,6 +33,7 @@ use tetrad_denoise::{BasisSpec, DenoiseConfig, DenoiseError, Denoiser, PilotKind
 use tetrad_experiments::reference::{FrameSet, ModalProjector, ModalTally};
 
 mod loop_denoiser;
+mod simulate;
 
 // ---------------------------------------------------------------------------------------------
 // allocations
@@ -1007,6 +1008,7 @@ fn _tetrad(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDenoiser>()?;
     m.add_class::<loop_denoiser::PyLoopDenoiser>()?;
     m.add_function(wrap_pyfunction!(_rust_allocations, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::simulate, m)?)?;
     m.add_class::<PySlopeGeometry>()?;
     m.add_function(wrap_pyfunction!(modal_scores, m)?)?;
     m.add_function(wrap_pyfunction!(score_frames, m)?)?;

@@ -30,6 +30,9 @@ Inside a closed loop, one frame per call (the fast loop mode)::
 * ``score_frames(denoiser, noisy_frames, noiseless_slopes, noiseless_valid_flux, geometry,
   interaction_matrix, n_modes, alphas=None)``
 * ``train_pca(frames, path=None, block=8, components=12, ...)``
+* ``simulate(preset="vlt-paper", config=None, *, processor="noisy", progress=None, psf=False,
+  kl_coefficients=False, telemetry=False, threads=None, **options)``: the bundled SCAO loop
+  (``tetrad simulate``), with ``processor`` "noisy", "paper" or a callable frame -> frame
 
 Errors are ``ValueError`` (bad values, shapes, pixels), ``TypeError`` (non-numeric arrays) and
 ``OSError`` (files), with the messages the ``tetrad`` command line prints. The GIL is released
@@ -45,6 +48,7 @@ from ._tetrad import (  # noqa: F401
     __version__,
     modal_scores,
     score_frames,
+    simulate,
     train_pca,
 )
 
@@ -54,6 +58,7 @@ __all__ = [
     "SlopeGeometry",
     "modal_scores",
     "score_frames",
+    "simulate",
     "train_pca",
     "config_dict",
     "__version__",

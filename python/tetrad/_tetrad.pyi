@@ -1,7 +1,7 @@
 """Type stubs of the compiled module tetrad._tetrad (re-exported by the package tetrad)."""
 
 from os import PathLike
-from typing import Any, Literal, Sequence, overload
+from typing import Any, Callable, Literal, Sequence, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -207,3 +207,63 @@ def train_pca(
 ) -> bytes | None:
     """Train a PCA tile basis on noiseless frames [N, H, W] (as `tetrad train-pca
     --frames-from`); writes the .npz to ``path`` (atomically) or returns its bytes."""
+
+def simulate(
+    preset: str = "vlt-paper",
+    config: str | PathLike[str] | None = None,
+    *,
+    processor: Literal["noisy", "none", "paper"] | Callable[[F32], ArrayLike] | None = None,
+    progress: Callable[[int, int], object] | None = None,
+    psf: bool = False,
+    kl_coefficients: bool = False,
+    telemetry: bool = False,
+    threads: int | None = None,
+    mag: float | None = None,
+    freq: float | None = None,
+    ron: float | None = None,
+    modes: int | None = None,
+    modulation: float | None = None,
+    r0: float | None = None,
+    iterations: int | None = None,
+    discard: int | None = None,
+    seed: int | None = None,
+    alpha: float | None = None,
+    loop_refresh: int | None = None,
+    loop_sigma_refresh: int | None = None,
+    loop_rotate: bool = False,
+    temporal: int | None = None,
+    temporal_positions: int | None = None,
+    pupils: str | None = None,
+    basis: str | None = None,
+    noise: str | None = None,
+    estimator: str | None = None,
+    sigma: float | None = None,
+    pilot: str | None = None,
+    alpha_scheme: str | None = None,
+    filter_config: str | PathLike[str] | None = None,
+    controller: str | None = None,
+    normalisation: str | None = None,
+    measurement: str | None = None,
+    tuned: str | PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """The bundled SCAO closed loop, as ``tetrad simulate`` (the same result, bit for bit).
+
+    ``preset`` and ``config`` (a TOML file — a path, or a str ending in ``.toml`` — or TOML
+    text: any subset of the preset's keys), then the options of ``tetrad simulate`` as keyword
+    arguments (``mag``, ``iterations``, ``seed``, ..., ``controller``, ``tuned``; the filter
+    options ``alpha``, the loop keys, ``basis``, ``noise``, ... with ``processor="paper"``).
+    ``processor``: "noisy" (default), "paper" (the denoiser, per frame or its loop mode with a
+    loop key), or a callable ``processor(frame) -> frame`` (float32 [H, W] in e-, a fresh copy
+    each step; any real array of that shape back) run in the loop in place of ours.
+    ``progress(step, iterations)`` is called after each step. ``psf``, ``kl_coefficients``,
+    ``telemetry``: also record the long-exposure K-band PSF (float64 [side, side]), the
+    residual's coefficients on every mode (float32 [steps, modes]) and the modal telemetry
+    (dict of float64 [steps, n_modes]: pol, residual, measurement).
+
+    Returns the result JSON of ``tetrad simulate --out`` as a dict, with
+    ``residual_rms_nm_per_step`` as a float64 array, the recordings asked for and ``notes``
+    (what the CLI prints: the tuned profile chosen, ...). The GIL is released while the loop
+    runs (a Python processor or progress callback takes it for its call). An exception raised
+    by either (or a KeyboardInterrupt, checked every step) stops the loop at the next frame and
+    is raised as it was.
+    """

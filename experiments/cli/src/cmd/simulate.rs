@@ -189,6 +189,7 @@ impl Args {
 fn option_name(field: &str) -> String {
     match field {
         "loop_keys" => "--loop-mode/--loop-rotate/--temporal".into(),
+        "processor=paper" => "--denoise paper".into(),
         f => format!("--{}", f.replace('_', "-")),
     }
 }
