@@ -187,3 +187,12 @@ def test_errors_raise(tmp_path):
 
     with pytest.raises(KeyboardInterrupt, match="stop"):
         tetrad.simulate(**short, progress=stop)
+
+
+def test_the_loop_object_as_processor_is_the_loop_mode(tmp_path):
+    doc = run_cli(tmp_path, *SHORT_CLI, "--denoise", "paper", *FAST_CLI)
+    lm = tetrad.LoopDenoiser(**FAST)
+    r = tetrad.simulate(**SHORT, processor=lm.denoise)
+    assert lm.frames == 60 and r["processor"] == "python:LoopDenoiser.denoise"
+    assert comparable(r, processor=False) | {"denoise": None} == \
+        comparable(doc, processor=False) | {"denoise": None}
