@@ -469,3 +469,67 @@ pub fn result_json(
     }
     Ok(crate::provenance::stamp(doc))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn filter_options_without_the_denoiser_are_refused_by_the_callers_name() {
+        let spec = SimulateSpec {
+            filter: FilterOptions {
+                basis: Some("haar".into()),
+                loop_keys: LoopKeys {
+                    temporal: Some(3),
+                    ..LoopKeys::default()
+                },
+                ..FilterOptions::default()
+            },
+            ..SimulateSpec::default()
+        };
+        assert_eq!(spec.filter.given(), ["loop_keys", "basis"]);
+        let mut cfg = spec.loop_config().unwrap();
+        let name = |f: &str| format!("<{f}>");
+        let e = spec.setup(&mut cfg, &name, &mut |_| {}).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "<loop_keys> sets the denoiser: use it with <processor=paper>"
+        );
+        let custom = SimulateSpec {
+            processor: ProcessorChoice::Custom,
+            ..spec.clone()
+        };
+        let e = custom.setup(&mut cfg, &name, &mut |_| {}).unwrap_err();
+        assert!(
+            e.to_string().contains("not with a processor of your own"),
+            "{e}"
+        );
+        let paper = SimulateSpec {
+            processor: ProcessorChoice::Paper,
+            ..spec
+        };
+        let (d, t) = paper.setup(&mut cfg, &name, &mut |_| {}).unwrap();
+        let d = d.unwrap();
+        assert_eq!(
+            (d.temporal, d.basis.to_string().as_str()),
+            (Some(3), "haar")
+        );
+        assert_eq!(t, Training::None);
+    }
+
+    #[test]
+    fn loop_keys_are_checked() {
+        let mut d = DenoiseConfig::default();
+        let keys = LoopKeys {
+            loop_refresh: Some(0),
+            ..LoopKeys::default()
+        };
+        assert!(keys.any());
+        let e = keys.apply(&mut d).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("config key 'loop_refresh'"),
+            "{e:#}"
+        );
+        assert!(!LoopKeys::default().any());
+    }
+}
