@@ -433,8 +433,9 @@ fn experiment_compare_bases_on_a_tiny_grid() {
         "--out",
         s(&out),
     ]);
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_value(json(&out.join("compare-bases.json"))).unwrap();
+    let doc = json(&out.join("compare-bases.json"));
+    assert!(doc["tetrad"]["commit"].is_string());
+    let rows: Vec<serde_json::Value> = serde_json::from_value(doc["rows"].clone()).unwrap();
     let bases = [
         "bior1.5",
         "bior4.4",
