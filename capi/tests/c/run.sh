@@ -11,7 +11,14 @@
 #      C API's outputs on shipped frames (default config on 1, 2 and pool threads, α 2.5, the
 #      map, gat and fit noise models, estimators, bases, the loop mode with and without the
 #      fast options, tetrad_reset, the strided and double variants) against
-#      capi/tests/c/golden.txt, recorded at commit a5ed3f8 (before the refactor).
+#      capi/tests/c/golden.txt, recorded at commit a5ed3f8 (before the refactor),
+#   6. compiles the example program of README.md, examples/c/app.c, with the README's two
+#      commands (static and shared library; `target/release` becomes "$target/release" and the
+#      program goes to the work folder) and runs both on the shipped frames: the 20 OOPAO
+#      frames of data/oopao-vlt/sample_mag14_noisy.npy bit for bit the Rust library's output
+#      (capi/examples/expected.rs), and with examples/filters/loop-fast.toml the shipped loop
+#      stack bit for bit `tetrad denoise --config` (when target/release/tetrad is built, as by
+#      CI's `cargo test --release --workspace`; SKIPPED otherwise).
 # Exits non-zero on any failure. Options by environment: CC (default cc, else gcc),
 # TETRAD_C_FRAMES (frames to check, default 5), CARGO_TARGET_DIR.
 set -euo pipefail
@@ -54,3 +61,57 @@ done
 "$work/golden" "$input" data/loop-vlt/frames_mag15_loop200.npy capi/tests/c/golden.txt \
     > "$work/golden.out"
 tail -n 1 "$work/golden.out"
+
+# 6. examples/c/app.c, compiled as capi/README.md says
+mapfile -t app_cmds < <(grep -E '^cc .*examples/c/app\.c' capi/README.md | sed -e 's/[[:space:]]*#.*$//')
+if [ "${#app_cmds[@]}" -ne 2 ]; then
+    echo "capi/tests/c/run.sh: expected 2 commands compiling examples/c/app.c in capi/README.md, found ${#app_cmds[@]}" >&2
+    exit 1
+fi
+sample="data/oopao-vlt/sample_mag14_noisy.npy"
+cargo run --release -q -p tetrad-capi --example expected -- \
+    "$sample" 20 "$work/app_expected.npy" "$work/app_sigmas.npy" > /dev/null
+loop_stack="data/loop-vlt/frames_mag15_loop200.npy"
+if [ -x "$target/release/tetrad" ]; then
+    "$target/release/tetrad" denoise "$loop_stack" "$work/app_loop_cli.npy" \
+        --config examples/filters/loop-fast.toml 2> /dev/null
+else
+    echo "SKIPPED: examples/c/app.c against tetrad denoise (no $target/release/tetrad)"
+fi
+loop_bytes=$((200 * 48 * 48 * 4))
+i=0
+for cmd in "${app_cmds[@]}"; do
+    i=$((i + 1))
+    cmd="$(printf '%s' "$cmd" | sed -e 's#"$PWD/target/release"#@T@#g' -e 's#target/release#@T@#g' \
+        -e "s#@T@#$target/release#g" -e "s#^cc #$cc #" -e "s#-o app\$#-o $work/app$i#")"
+    eval "$cmd"
+    line="$("$work/app$i" "$sample" "$work/app$i.npy")"
+    echo "examples/c/app.c ($i): $line"
+    case "$line" in
+        "20 frames of 48x48 denoised"*) ;;
+        *) echo "examples/c/app.c ($i): unexpected output" >&2; exit 1 ;;
+    esac
+    if ! cmp -s "$work/app$i.npy" "$work/app_expected.npy"; then
+        echo "examples/c/app.c ($i): $sample not the Rust library's output bit for bit" >&2
+        exit 1
+    fi
+    if [ -f "$work/app_loop_cli.npy" ]; then
+        "$work/app$i" "$loop_stack" "$work/app_loop$i.npy" examples/filters/loop-fast.toml > /dev/null
+        if ! cmp -s <(tail -c "$loop_bytes" "$work/app_loop$i.npy") \
+            <(tail -c "$loop_bytes" "$work/app_loop_cli.npy"); then
+            echo "examples/c/app.c ($i): the loop stack is not tetrad denoise --config's output bit for bit" >&2
+            exit 1
+        fi
+        echo "examples/c/app.c ($i): $loop_stack with examples/filters/loop-fast.toml = tetrad denoise --config, bit for bit"
+    fi
+    # bad usage and a missing input are exit statuses 2 and 1
+    set +e
+    "$work/app$i" > /dev/null 2>&1; usage=$?
+    "$work/app$i" "$work/missing.npy" "$work/x.npy" > /dev/null 2>&1; missing=$?
+    set -e
+    if [ "$usage" -ne 2 ] || [ "$missing" -ne 1 ] || [ -e "$work/x.npy" ]; then
+        echo "examples/c/app.c ($i): exit statuses $usage (usage), $missing (missing input)" >&2
+        exit 1
+    fi
+done
+echo "examples/c/app.c: built with both README commands, bit for bit"
