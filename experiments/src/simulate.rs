@@ -320,6 +320,11 @@ impl SimulateSpec {
             cfg.atmosphere.r0 = r0;
         }
         if let Some(n) = self.iterations {
+            // a run shorter than the configured discard, with no discard given, keeps the
+            // configured share of discarded steps (vlt-paper: 200 of 1200, a sixth)
+            if self.discard.is_none() && cfg.run.discard >= n && cfg.run.iterations > 0 {
+                cfg.run.discard = n * cfg.run.discard / cfg.run.iterations;
+            }
             cfg.run.iterations = n;
         }
         if let Some(d) = self.discard {
@@ -371,7 +376,12 @@ impl SimulateSpec {
             if self.processor == ProcessorChoice::Custom {
                 bail!("a tuned profile sets the denoiser's side: not with a processor of your own");
             }
-            let tuned = TunedFile::load(path)?;
+            // a relative path that is not here is the repository's (sim/presets/… from any folder)
+            let tuned = if path.exists() || path.is_absolute() {
+                TunedFile::load(path)?
+            } else {
+                TunedFile::load(&crate::loop_run::repo_root().join(path))?
+            };
             let p = tuned
                 .profile(denoise.is_some(), cfg.run.magnitude)
                 .with_context(|| {

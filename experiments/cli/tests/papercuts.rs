@@ -233,3 +233,68 @@ fn a_filter_key_in_a_loop_config_points_at_the_filter_config() {
         "{err}"
     );
 }
+
+/// Before: `simulate --iterations 100` failed on the preset's discard of 200 ("--discard (200)
+/// must be smaller than --iterations (100)"). Now a shorter run keeps the preset's share of
+/// discarded steps (200 of 1200) and says so; an explicit --discard is still checked.
+#[test]
+fn a_short_simulate_scales_the_discard() {
+    let dir = tempfile::tempdir().unwrap();
+    let res = dir.path().join("r.json");
+    let out = common::run_ok(&[
+        "simulate",
+        "--modes",
+        "10",
+        "--iterations",
+        "60",
+        "--out",
+        s(&res),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("the first 10 left out"), "{err}");
+    let doc = json(&res);
+    assert_eq!(
+        doc["config"]["run"]["discard"], 10,
+        "{}",
+        doc["config"]["run"]
+    );
+    assert_eq!(
+        doc["residual_rms_nm_per_step"].as_array().unwrap().len(),
+        60
+    );
+    let err = fails(&[
+        "simulate",
+        "--iterations",
+        "60",
+        "--discard",
+        "60",
+        "--out",
+        s(&res),
+    ]);
+    assert!(err.contains("--discard (60) must be smaller"), "{err}");
+}
+
+/// Before: `--tuned sim/presets/vlt-paper-tuned.toml` worked only from the repository root.
+#[test]
+fn the_shipped_tuned_file_is_found_from_any_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = tetrad()
+        .current_dir(dir.path())
+        .args([
+            "simulate",
+            "--mag",
+            "16",
+            "--iterations",
+            "30",
+            "--tuned",
+            "sim/presets/vlt-paper-tuned.toml",
+            "--out",
+            "r.json",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("tuned profile of magnitude 16"), "{err}");
+    assert_eq!(json(&dir.path().join("r.json"))["modes"], 20);
+}

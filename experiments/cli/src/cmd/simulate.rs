@@ -203,6 +203,12 @@ pub fn run(a: &Args) -> Result<()> {
     let overrides = super::common::read_overrides(a.config.as_deref())?;
     let mut spec = a.spec(overrides);
     let mut cfg = spec.loop_config()?;
+    if a.iterations.is_some() && a.discard.is_none() {
+        eprintln!(
+            "{} steps, the first {} left out of the statistics (--discard to change)",
+            cfg.run.iterations, cfg.run.discard
+        );
+    }
     spec.processor = a.processor()?;
     let (denoise, training) =
         spec.setup(&mut cfg, &option_name, &mut |n: String| eprintln!("{n}"))?;
