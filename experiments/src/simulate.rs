@@ -245,7 +245,8 @@ pub struct SimulateSpec {
     pub processor: ProcessorChoice,
     /// The denoiser's options.
     pub filter: FilterOptions,
-    /// Controller (integrator, gains:FILE, omgi, close[:FILE], polc, kalman, predictor[-N], …).
+    /// Controller (`integrator`, `gains:FILE`, `omgi`, `close[:FILE]`, `polc`, `kalman`,
+    /// `predictor[-N]`, …).
     pub controller: Option<String>,
     /// Slope normalisation: frame, mean, calibrated.
     pub normalisation: Option<String>,
@@ -448,6 +449,17 @@ pub fn train(
         Training::Omgi => {
             let gains = crate::control::omgi_gains(cfg, denoise)
                 .context("--controller omgi: training run on seed 1000")?;
+            // a mode whose measured sensitivity came out ≤ 0, or whose noise dominated, gets
+            // gain 0: the loop leaves it open (a short training run does this to low-order
+            // modes, silently until now)
+            let open = gains.iter().filter(|&&g| g < 1e-6).count();
+            if open > 0 {
+                note(format!(
+                    "warning: OMGI left {open} of {} modes at gain 0 (in its {}-step training run their sensitivity was ≤ 0 or their noise dominated), so the loop does not correct them; a short training run does this: train longer (--iterations ≥ 1000)",
+                    gains.len(),
+                    cfg.run.iterations
+                ));
+            }
             cfg.control.controller = tetrad_sim::ControllerConfig::Gains { gains };
         }
         Training::Fit(kind) => {

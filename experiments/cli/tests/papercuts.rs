@@ -298,3 +298,32 @@ fn the_shipped_tuned_file_is_found_from_any_folder() {
     assert!(err.contains("tuned profile of magnitude 16"), "{err}");
     assert_eq!(json(&dir.path().join("r.json"))["modes"], 20);
 }
+
+/// Before: OMGI trained on a short run (it trains on the loop's own --iterations) left
+/// low-order modes at gain 0, open, without a word (mag 12, 30 modes, 150 steps: SR 0.03
+/// against the integrator's 0.57). Now it warns.
+#[test]
+fn omgi_on_a_short_training_run_warns_about_open_modes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = common::run_ok(&[
+        "simulate",
+        "--mag",
+        "12",
+        "--modes",
+        "30",
+        "--iterations",
+        "150",
+        "--controller",
+        "omgi",
+        "--out",
+        s(&dir.path().join("r.json")),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("warning: OMGI left"), "{err}");
+    let gains = common::nums(&json(&dir.path().join("r.json"))["final_gains"]);
+    let open = gains.iter().filter(|&&g| g < 1e-6).count();
+    assert!(
+        open > 0 && err.contains(&format!("left {open} of 30 modes")),
+        "{err}"
+    );
+}

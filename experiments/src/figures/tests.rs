@@ -211,31 +211,16 @@ fn grids_fit_the_time_budget() {
     );
 }
 
-/// Every figure experiment end to end on the smallest real loops that still make a report: the
-/// quick grid cut to its faintest magnitude and the first and last value of every other axis,
-/// one seed, 20 steps; the sweep, the merge and the report, each report with its sections. Runs in
-/// CI (the longer variant below is `--ignored`).
-#[test]
-fn smallest_real_sweeps_make_every_report() {
+/// Sweep, merge and report every figure experiment on real loops, on the quick grid cut by
+/// `cut` (which edits the grid), into a temporary folder `name`; checks that each report is
+/// written with its sections (a failure panics, naming the experiment).
+fn sweep_every_experiment(name: &str, cut: impl Fn(&mut Grid)) {
     use crate::sweep::{SweepOptions, merge, run_sweep};
-    let (_keep, root) = super::common::testing::out_dir("smallest");
+    let (_keep, root) = super::common::testing::out_dir(name);
     let runs = root.join("runs");
     for e in EXPERIMENTS {
         let mut g = Grid::from_toml_str(e.grid, e.name, "quick").unwrap();
-        g.set
-            .insert("run.iterations".into(), toml::Value::Integer(20));
-        g.set.insert("run.discard".into(), toml::Value::Integer(5));
-        g.seeds.truncate(1);
-        for a in g.axes.iter_mut() {
-            let n = a.values.len();
-            a.values = if a.key == "run.magnitude" {
-                // one magnitude: the faintest, where every processor differs
-                vec![a.values[n - 1].clone()]
-            } else {
-                vec![a.values[0].clone(), a.values[n - 1].clone()]
-            };
-            a.values.dedup();
-        }
+        cut(&mut g);
         let out = root.join(e.name);
         let opts = SweepOptions {
             out: out.clone(),
@@ -273,7 +258,40 @@ fn smallest_real_sweeps_make_every_report() {
         );
         assert!(md.contains("## Agreement with the paper"), "{}", e.name);
         assert!(md.contains('|'), "{}: no table", e.name);
+        for l in md.lines().filter(|l| l.contains("not drawn")) {
+            eprintln!("  {l}");
+        }
     }
+}
+
+/// `steps` steps, a quarter of them discarded.
+fn steps(g: &mut Grid, steps: i64) {
+    g.set
+        .insert("run.iterations".into(), toml::Value::Integer(steps));
+    g.set
+        .insert("run.discard".into(), toml::Value::Integer(steps / 4));
+}
+
+/// Every figure experiment end to end on the smallest real loops that still make a report: the
+/// quick grid cut to its faintest magnitude and the first and last value of every other axis,
+/// one seed, 20 steps; the sweep, the merge and the report, each report with its sections. Runs
+/// in CI (the longer variant below is `--ignored`).
+#[test]
+fn smallest_real_sweeps_make_every_report() {
+    sweep_every_experiment("smallest", |g| {
+        steps(g, 20);
+        g.seeds.truncate(1);
+        for a in g.axes.iter_mut() {
+            let n = a.values.len();
+            a.values = if a.key == "run.magnitude" {
+                // one magnitude: the faintest, where every processor differs
+                vec![a.values[n - 1].clone()]
+            } else {
+                vec![a.values[0].clone(), a.values[n - 1].clone()]
+            };
+            a.values.dedup();
+        }
+    });
 }
 
 /// Every experiment end to end on real (tiny) loops: a cut-down quick grid (two values per
@@ -282,49 +300,12 @@ fn smallest_real_sweeps_make_every_report() {
 #[test]
 #[ignore]
 fn tiny_real_sweeps_end_to_end() {
-    use crate::sweep::{SweepOptions, merge, run_sweep};
-    let (_keep, root) = super::common::testing::out_dir("real");
-    let runs = root.join("runs");
-    for e in EXPERIMENTS {
-        let mut g = Grid::from_toml_str(e.grid, e.name, "quick").unwrap();
-        g.set
-            .insert("run.iterations".into(), toml::Value::Integer(40));
-        g.set.insert("run.discard".into(), toml::Value::Integer(10));
+    sweep_every_experiment("real", |g| {
+        steps(g, 40);
         for a in g.axes.iter_mut().filter(|a| a.key != "denoise.alpha") {
             let n = a.values.len();
             a.values = vec![a.values[0].clone(), a.values[n - 1].clone()];
             a.values.dedup();
         }
-        let out = root.join(e.name);
-        let opts = SweepOptions {
-            out: out.clone(),
-            runs: Some(runs.clone()),
-            jobs: 2,
-            inner_threads: 1,
-            shard: None,
-        };
-        let t0 = std::time::Instant::now();
-        let s = run_sweep(&g, &opts, &|_, _| {}, &|_, _| {}).unwrap();
-        assert_eq!(s.failed, 0, "{}", e.name);
-        let m = merge(&out, Some(&runs)).unwrap();
-        assert!(m.missing.is_empty() && m.failed.is_empty(), "{}", e.name);
-        let md = (e.report)(&super::ReportInput {
-            merged: &m,
-            out: &out,
-            runs: &runs,
-            scale: "quick",
-            measured: &crate::measure::for_experiment(e.name, &g).unwrap(),
-        })
-        .unwrap();
-        println!(
-            "{}: {} runs in {:.0} s",
-            e.name,
-            s.ran,
-            t0.elapsed().as_secs_f64()
-        );
-        assert!(md.contains("## Agreement with the paper"));
-        for l in md.lines().filter(|l| l.contains("not drawn")) {
-            println!("  {l}");
-        }
-    }
+    });
 }
