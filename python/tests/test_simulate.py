@@ -165,8 +165,10 @@ def test_errors_raise(tmp_path):
         tetrad.simulate(alhpa=2.0)
     with pytest.raises(ValueError, match="unknown preset 'vlt'"):
         tetrad.simulate("vlt")
-    with pytest.raises(ValueError, match=r"--discard \(200\) must be smaller"):
-        tetrad.simulate(iterations=100)
+    # a short run without a discard keeps the preset's share (200 of 1200); an explicit one is
+    # checked
+    with pytest.raises(ValueError, match=r"--discard \(60\) must be smaller"):
+        tetrad.simulate(iterations=60, discard=60)
     with pytest.raises(ValueError, match="config key 'noise'"):
         tetrad.simulate(processor="paper", noise="map", temporal=7, iterations=30, discard=5)
     with pytest.raises(FileNotFoundError, match="missing.toml"):
