@@ -85,7 +85,8 @@ pub fn run(args: &Args) -> Result<()> {
     let (mut noisy_pts, mut den_pts) = (Vec::new(), Vec::new());
     let (mut tn_pts, mut td_pts) = (Vec::new(), Vec::new());
     let mut rows = Vec::new();
-    let mut tuned_used = false;
+    // magnitudes with and without a tuned profile in reach (for the note under the table)
+    let (mut tuned_used, mut tuned_missing) = (false, false);
     for &m in mags {
         let mut cfg = base.clone();
         cfg.run.magnitude = m;
@@ -124,6 +125,7 @@ pub fn run(args: &Args) -> Result<()> {
             None => None,
         };
         tuned_used |= tn.is_some() || td.is_some();
+        tuned_missing |= tn.is_none() || td.is_none();
         let sr = |r: &Option<(f64, tetrad_sim::RunResult)>| {
             r.as_ref().map(|(_, r)| r.sr_marechal_2200nm)
         };
@@ -182,11 +184,7 @@ pub fn run(args: &Args) -> Result<()> {
         eprintln!(
             "no tuned profile within {TUNED_REACH} mag of these magnitudes: the tuned columns are empty"
         );
-    } else if mags.iter().any(|&m| {
-        tuned
-            .profile(false, m)
-            .is_none_or(|p| (p.magnitude - m).abs() > TUNED_REACH)
-    }) {
+    } else if tuned_missing {
         eprintln!(
             "–: no tuned profile within {TUNED_REACH} mag (the shipped profiles cover 14–17)"
         );
