@@ -496,18 +496,21 @@ impl Denoiser {
         }
         let alpha = self.frame_alpha(frame)?;
         let series = SeriesFrame::per_frame();
-        let (sigma, _) = self.denoise_into_with(frame, alpha, series, scratch, out)?;
+        let (sigma, _) =
+            self.denoise_into_with(frame, alpha, series, Parallelism::Calling, scratch, out)?;
         Ok(sigma)
     }
 
     /// [`Denoiser::denoise_into`] for the `global` and `gat` models, no bad pixels, the frame
-    /// pupils (checked by the caller), as `series` asks, on the calling thread with the buffers
-    /// of `scratch`. Returns σ̂ and the path taken.
+    /// pupils (checked by the caller), as `series` asks, on the calling thread or the current
+    /// rayon pool (`parallelism`, the same bits) with the buffers of `scratch`. Returns σ̂ and
+    /// the path taken.
     fn denoise_into_with(
         &self,
         frame: ArrayView2<'_, f32>,
         alpha: f64,
         series: SeriesFrame<'_>,
+        parallelism: Parallelism,
         scratch: &mut Scratch,
         mut out: ArrayViewMut2<'_, f32>,
     ) -> Result<(f32, Ran), DenoiseError> {
@@ -526,7 +529,7 @@ impl Denoiser {
             translations,
             matches,
             temporal,
-            parallelism: Parallelism::Calling,
+            parallelism,
         };
         if let Some(gat) = &self.gat {
             // as `denoise_at_alphas`: the stabilised frame at σ = 1, then the exact inverse

@@ -376,3 +376,37 @@ fn temporal_and_loop_keys_are_checked() {
             .is_none()
     );
 }
+
+#[test]
+fn frames_of_240_pixels_give_the_same_bits_at_one_two_and_four_threads() {
+    // an ELT-size frame (240², where aggregation runs in bands of rows on the pool): the
+    // per-frame filter and the loop mode on the pool (`set_parallel`) against one thread and
+    // against the loop mode on the calling thread
+    let frames: Vec<Array2<f32>> = (0..4u64)
+        .map(|t| pupil_frame(240, 240, 20.0, 0.05 * t as f64, 900 + t))
+        .collect();
+    let toml = "loop_rotate = true\nloop_refresh = 2\nloop_sigma_refresh = 3\n";
+    let run = |threads: usize, parallel: bool| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let den = denoiser("");
+            let per_frame = bits(&den.denoise(frames[0].view()).unwrap().frame);
+            let mut lm = looped(toml);
+            lm.set_parallel(parallel);
+            assert_eq!(lm.parallel(), parallel);
+            let series: Vec<u32> = frames
+                .iter()
+                .flat_map(|f| bits(&lm.denoise(f.view()).unwrap().frame))
+                .collect();
+            (per_frame, series)
+        })
+    };
+    let one = run(1, false);
+    assert!(one.0.iter().any(|&b| f32::from_bits(b) > 1.0));
+    for threads in [1, 2, 4] {
+        assert_eq!(run(threads, true), one, "{threads} threads");
+    }
+}

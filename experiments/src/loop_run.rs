@@ -391,6 +391,15 @@ impl FilterTimer {
         })
     }
 
+    /// Run the loop mode on the timer's pool ([`tetrad_denoise::LoopDenoiser::set_parallel`];
+    /// the per-frame filter always does): a no-op for the per-frame filter.
+    pub fn with_loop_parallel(mut self, parallel: bool) -> Self {
+        if let TimedFilter::Series(lm) = &mut self.filter {
+            lm.set_parallel(parallel);
+        }
+        self
+    }
+
     /// One pass over `frames` (a new series), its times kept when `record`.
     pub fn pass(&mut self, frames: &ndarray::Array3<f32>, record: bool) -> anyhow::Result<()> {
         use ndarray::Axis;
@@ -433,14 +442,16 @@ impl FilterTimer {
 }
 
 /// The times (ms per frame) of `repeats` passes of the filter of `cfg` over `frames` in order,
-/// after a warm-up pass, in a pool of `threads` threads ([`FilterTimer`]).
+/// after a warm-up pass, in a pool of `threads` threads ([`FilterTimer`]); the loop mode on
+/// that pool when `loop_parallel`, else on the calling thread.
 pub fn time_filter(
     cfg: &DenoiseConfig,
     frames: &ndarray::Array3<f32>,
     threads: usize,
+    loop_parallel: bool,
     repeats: usize,
 ) -> anyhow::Result<Vec<f64>> {
-    let mut t = FilterTimer::new(cfg, threads)?;
+    let mut t = FilterTimer::new(cfg, threads)?.with_loop_parallel(loop_parallel);
     t.pass(frames, false)?;
     for _ in 0..repeats {
         t.pass(frames, true)?;

@@ -8,6 +8,8 @@
 //!   [`error`]: [`SimError`];
 //! - [`optics`]: telescope and photometry, atmosphere, the modulated pyramid WFS, the DM and its
 //!   KL modes;
+//! - [`frames`]: pyramid frames of the paper's system scaled to any detector size (timing a
+//!   processor at ELT scale);
 //! - [`detector`]: photon and read noise, EMCCD gain and excess noise, dark, background, hot and
 //!   dead pixels, ADC (all but photon and read noise off by default);
 //! - [`calibration`]: modal basis, valid pixels and reference slopes, interaction matrix,
@@ -45,6 +47,7 @@ pub mod config;
 pub mod control;
 pub mod detector;
 pub mod error;
+pub mod frames;
 pub mod linalg;
 pub mod optics;
 pub mod presets;

@@ -68,11 +68,10 @@ pub(crate) fn aggregate_fixed<const N: usize, const K: usize>(
     m: &Matches,
     wts: &AggWeights<'_>,
     bufs: &mut AggBuffers,
+    parallel: bool,
 ) {
     let Filtered { est, spun, clip } = *f;
-    let AggBuffers { tiles, acc } = bufs;
-    // (`tv3d` zeroes the 2K values it uses)
-    acc.resize(2 * K, 0.0);
+    let tiles = &mut bufs.tiles;
     let fill = |py: usize, px: usize, group: &mut [[f32; K]]| {
         for a in 0..N {
             let y = py + a;
@@ -125,10 +124,12 @@ pub(crate) fn aggregate_fixed<const N: usize, const K: usize>(
         m,
         wts,
         fill,
-        |group| tv3d(group, N, K, acc),
+        // (`tv3d` zeroes the 2K values it uses)
+        |group, acc| tv3d(group, N, K, acc),
         // [a][b][z] → [z][a][b], so each block row is contiguous
         transpose_runs::<K>,
         tiles,
+        parallel,
     )
 }
 
@@ -148,22 +149,36 @@ pub(crate) struct TileBuffers {
     group: Vec<f32>,
     gt: Vec<f32>,
     ww: Vec<f32>,
+    /// The TV accumulators (2K values).
+    tv_acc: Vec<f32>,
+    /// Parallel aggregation: every group in block order with its weights, and per tile row the
+    /// group and TV scratch of one group.
+    all_gt: Vec<f32>,
+    all_ww: Vec<f32>,
+    row_scratch: Vec<f32>,
 }
 
 /// The tile loop of the fixed-size aggregations: for every reference tile (top-left `py, px`)
-/// `fill` writes its group (`[a][b]`, runs of `K`), `tv` gives the group's total variation and
-/// `order` puts it in block order (`[z][a][b]`); the group is then weighted by
-/// `window / (TV + ε)` and added in at its matched positions. The images and scratch are
-/// `bufs` (the images zeroed first; the scratch is overwritten for every group).
+/// `fill` writes its group (`[a][b]`, runs of `K`), `tv` gives the group's total variation (with
+/// a scratch of 2K values) and `order` puts it in block order (`[z][a][b]`); the group is then
+/// weighted by `window / (TV + ε)` and added in at its matched positions. The images and scratch
+/// are `bufs` (the images zeroed first; the scratch is overwritten for every group).
+///
+/// `parallel` (on the current rayon pool): the groups are filtered and weighted in parallel over
+/// tile rows, then added in by bands of image rows in parallel, each band taking from every
+/// group, in group order, the block rows that fall in it. Every pixel receives the same terms
+/// in the same order as on one thread: the same bits at any thread count.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn aggregate_tiles<const N: usize, const K: usize>(
     (h, w): (usize, usize),
     m: &Matches,
     &AggWeights { window, eps }: &AggWeights<'_>,
-    mut fill: impl FnMut(usize, usize, &mut [[f32; K]]),
-    mut tv: impl FnMut(&[f32]) -> f32,
-    mut order: impl FnMut(&[[f32; K]], &mut [f32]),
+    fill: impl Fn(usize, usize, &mut [[f32; K]]) + Sync,
+    tv: impl Fn(&[f32], &mut [f32]) -> f32 + Sync,
+    order: impl Fn(&[[f32; K]], &mut [f32]) + Sync,
     bufs: &mut TileBuffers,
+    parallel: bool,
 ) {
     let TileBuffers {
         num,
@@ -171,19 +186,75 @@ fn aggregate_tiles<const N: usize, const K: usize>(
         group,
         gt,
         ww,
+        tv_acc,
+        all_gt,
+        all_ww,
+        row_scratch,
     } = bufs;
     num.clear();
     num.resize(h * w, 0.0);
     wgt.clear();
     wgt.resize(h * w, 0.0);
     let (ty, tx) = m.tiles;
-    group.resize(N * N * K, 0.0);
+    let (gsz, wsz) = (N * N * K, N * N);
+    if parallel {
+        use rayon::prelude::*;
+        all_gt.resize(ty * tx * gsz, 0.0);
+        all_ww.resize(ty * tx * wsz, 0.0);
+        row_scratch.resize(ty * (gsz + 2 * K), 0.0);
+        all_gt
+            .par_chunks_mut(tx * gsz)
+            .zip(all_ww.par_chunks_mut(tx * wsz))
+            .zip(row_scratch.par_chunks_mut(gsz + 2 * K))
+            .enumerate()
+            .for_each(|(r, ((gts, wws), scratch))| {
+                let (group, acc) = scratch.split_at_mut(gsz);
+                let group: &mut [[f32; K]] = group.as_chunks_mut::<K>().0;
+                for (c, (gt, ww)) in gts
+                    .chunks_exact_mut(gsz)
+                    .zip(wws.chunks_exact_mut(wsz))
+                    .enumerate()
+                {
+                    fill(r * N, c * N, group);
+                    let wt = 1.0 / (tv(group.as_flattened(), acc) + eps);
+                    for (o, &wv) in ww.iter_mut().zip(window) {
+                        *o = wt * wv;
+                    }
+                    order(group, gt);
+                }
+            });
+        // bands of whole rows, one per thread (any split gives the same bits)
+        let bands = rayon::current_num_threads().clamp(1, h);
+        let rows = h.div_ceil(bands);
+        let (all_gt, all_ww) = (&all_gt[..], &all_ww[..]);
+        num.par_chunks_mut(rows * w)
+            .zip(wgt.par_chunks_mut(rows * w))
+            .enumerate()
+            .for_each(|(b, (num, wgt))| {
+                let r0 = b * rows;
+                let band = r0..r0 + num.len() / w;
+                for t in 0..ty * tx {
+                    scatter_group_rows::<N>(
+                        m.group(t),
+                        &all_gt[t * gsz..][..gsz],
+                        &all_ww[t * wsz..][..wsz],
+                        (h, w),
+                        &band,
+                        num,
+                        wgt,
+                    );
+                }
+            });
+        return;
+    }
+    group.resize(gsz, 0.0);
     let group: &mut [[f32; K]] = group.as_chunks_mut::<K>().0;
-    gt.resize(K * N * N, 0.0);
-    ww.resize(N * N, 0.0);
+    gt.resize(gsz, 0.0);
+    ww.resize(wsz, 0.0);
+    tv_acc.resize(2 * K, 0.0);
     for t in 0..ty * tx {
         fill((t / tx) * N, (t % tx) * N, group);
-        let wt = 1.0 / (tv(group.as_flattened()) + eps);
+        let wt = 1.0 / (tv(group.as_flattened(), tv_acc) + eps);
         for (o, &wv) in ww.iter_mut().zip(window) {
             *o = wt * wv;
         }
@@ -192,28 +263,41 @@ fn aggregate_tiles<const N: usize, const K: usize>(
     }
 }
 
-/// Add one filtered group back into the aggregation images: block `z` of `gt` (`[z][a][b]`,
-/// rows contiguous) at its matched position `group[z]`, weighted by `ww` (`[a][b]`), with
-/// periodic wrap; `num += ww·block`, `wgt += ww`.
+/// [`scatter_group`] restricted to the image rows `band` (`num` and `wgt` hold those rows
+/// only): the same terms, in the same order, for each of their pixels. A block of an earlier
+/// frame (row ≥ h, a spatio-temporal group) is side information only: skipped.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn scatter_group<const N: usize>(
+fn scatter_group_rows<const N: usize>(
     group: &[(u32, u32)],
     gt: &[f32],
     ww: &[f32],
     (h, w): (usize, usize),
+    band: &std::ops::Range<usize>,
     num: &mut [f32],
     wgt: &mut [f32],
 ) {
     for (z, &(my, mx)) in group.iter().enumerate() {
         let (my, mx) = (my as usize, mx as usize);
         if my >= h {
-            // a block of an earlier frame (a spatio-temporal group): side information only
             continue;
         }
         let contiguous = mx + N <= w;
-        for a in 0..N {
-            let row = wrap_once(my + a, h) * w;
+        // the block's rows my + a (a < h − my) and my + a − h (the wrapped ones), each run
+        // cut to the band: a range of `a` each (a pixel takes one row of a block, so the runs'
+        // order does not matter)
+        let d = h - my;
+        let direct = N.min(d);
+        // direct rows my + a in the band: band.start − my ≤ a < band.end − my
+        let lo = band.start.saturating_sub(my);
+        let hi = direct.min(band.end.saturating_sub(my));
+        // wrapped rows a − d in the band: band.start + d ≤ a < band.end + d
+        let wlo = direct.max(band.start + d);
+        let whi = N.min(band.end + d);
+        for a in (lo..hi.max(lo)).chain(wlo..whi.max(wlo)) {
+            let y = wrap_once(my + a, h);
+            debug_assert!(band.contains(&y));
+            let row = (y - band.start) * w;
             let win: &[f32; N] = ww[a * N..][..N].try_into().expect("N values");
             let blk: &[f32; N] = gt[(z * N + a) * N..][..N].try_into().expect("N values");
             if contiguous {
@@ -236,6 +320,21 @@ fn scatter_group<const N: usize>(
     }
 }
 
+/// Add one filtered group back into the aggregation images: block `z` of `gt` (`[z][a][b]`,
+/// rows contiguous) at its matched position `group[z]`, weighted by `ww` (`[a][b]`), with
+/// periodic wrap; `num += ww·block`, `wgt += ww`.
+#[inline(always)]
+fn scatter_group<const N: usize>(
+    group: &[(u32, u32)],
+    gt: &[f32],
+    ww: &[f32],
+    (h, w): (usize, usize),
+    num: &mut [f32],
+    wgt: &mut [f32],
+) {
+    scatter_group_rows::<N>(group, gt, ww, (h, w), &(0..h), num, wgt)
+}
+
 /// [`aggregate_fixed`] for 8×8 blocks and 16 per group, on volumes whose depth runs still have
 /// the Haar step of [`VolumeTransform::leading_depth_haar`] (as
 /// `inverse_before_depth_haar_unchecked` leaves them): each run is synthesised here, with the
@@ -252,6 +351,7 @@ pub(crate) fn aggregate_8x16_haar(
     m: &Matches,
     wts: &AggWeights<'_>,
     bufs: &mut TileBuffers,
+    parallel: bool,
 ) {
     let Filtered { est, spun, clip } = *f;
     const N: usize = 8;
@@ -334,9 +434,10 @@ pub(crate) fn aggregate_8x16_haar(
         m,
         wts,
         fill,
-        |group| tv3d_split(group, N),
+        |group, _| tv3d_split(group, N),
         order,
         bufs,
+        parallel,
     )
 }
 
@@ -451,6 +552,7 @@ pub(crate) fn aggregate_generic(
                 group,
                 gt,
                 ww,
+                ..
             },
         acc,
     } = bufs;
@@ -582,36 +684,39 @@ mod tests {
 
     fn fixed(f: &Filtered<'_>, grid: Grid, m: &Matches, wts: &AggWeights<'_>) -> NumWgt {
         let mut b = AggBuffers::default();
-        aggregate_fixed::<8, 16>(f, (grid.h, grid.w), m, wts, &mut b);
+        aggregate_fixed::<8, 16>(f, (grid.h, grid.w), m, wts, &mut b, false);
         (b.tiles.num, b.tiles.wgt)
     }
 
     fn haar(f: &Filtered<'_>, grid: Grid, m: &Matches, wts: &AggWeights<'_>) -> NumWgt {
         let mut b = TileBuffers::default();
-        aggregate_8x16_haar(f, (grid.h, grid.w), m, wts, &mut b);
+        aggregate_8x16_haar(f, (grid.h, grid.w), m, wts, &mut b, false);
         (b.num, b.wgt)
     }
 
     type NumWgt = (Vec<f32>, Vec<f32>);
+
+    /// Matches of every tile of `grid`, match `i` (tile-major) at `at(i)`.
+    fn matches(Grid { h, w, n, k }: Grid, at: impl Fn(usize) -> (u32, u32)) -> Matches {
+        Matches {
+            k,
+            tiles: (h / n, w / n),
+            positions: (0..(h / n) * (w / n) * k).map(at).collect(),
+        }
+    }
+
+    /// A volume of `grid`'s shape, value `i` = `f(i)`.
+    fn volume(Grid { h, w, k, .. }: Grid, f: impl Fn(usize) -> f32) -> Vec<f32> {
+        (0..h * w * k).map(f).collect()
+    }
 
     #[test]
     fn fixed_size_aggregation_equals_the_generic_one() {
         // blocks wrapping at the bottom and right edges, negative values (clip), both spins
         let (h, w, n, k) = (16, 24, 8, 16);
         let grid = Grid { h, w, n, k };
-        let positions = (0..(h / n) * (w / n) * k)
-            .map(|i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32))
-            .collect();
-        let m = Matches {
-            k,
-            tiles: (h / n, w / n),
-            positions,
-        };
-        let vol = |seed: usize| -> Vec<f32> {
-            (0..h * w * k)
-                .map(|i| ((i * 7 + seed) % 29) as f32 * 0.37 - 2.0)
-                .collect()
-        };
+        let m = matches(grid, |i| (((i * 5) % h) as u32, ((i * 11 + 3) % w) as u32));
+        let vol = |seed: usize| volume(grid, |i| ((i * 7 + seed) % 29) as f32 * 0.37 - 2.0);
         let (est, spun) = (vol(1), vol(5));
         let window: Vec<f32> = (0..n * n).map(|i| 0.2 + (i % 5) as f32 * 0.1).collect();
         let wts = AggWeights {
@@ -679,6 +784,51 @@ mod tests {
                     s.is_some()
                 );
             }
+        }
+    }
+
+    #[test]
+    fn parallel_aggregation_gives_the_bits_of_one_thread_at_any_thread_count() {
+        // blocks wrapping at every edge, a band split that does not fall on tile rows (3 and 5
+        // threads), an earlier-frame block (row ≥ h) that is skipped
+        let (h, w, n, k) = (40, 48, 8, 16);
+        let grid = Grid { h, w, n, k };
+        let m = matches(grid, |i| {
+            if i % 37 == 5 {
+                ((h + 3) as u32, 0)
+            } else {
+                (((i * 13 + 1) % h) as u32, ((i * 7 + 2) % w) as u32)
+            }
+        });
+        let vol = |seed: usize| volume(grid, |i| ((i * 11 + seed) % 31) as f32 * 0.29 - 1.5);
+        let (est, spun) = (vol(2), vol(9));
+        let window: Vec<f32> = (0..n * n).map(|i| 0.3 + (i % 7) as f32 * 0.05).collect();
+        let wts = AggWeights {
+            window: &window,
+            eps: 0.2,
+        };
+        let f = Filtered {
+            est: &est,
+            spun: Some(&spun),
+            clip: true,
+        };
+        let run = |threads: usize, parallel: bool| -> (NumWgt, NumWgt) {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            pool.install(|| {
+                let mut a = AggBuffers::default();
+                aggregate_fixed::<8, 16>(&f, (h, w), &m, &wts, &mut a, parallel);
+                let mut b = TileBuffers::default();
+                aggregate_8x16_haar(&f, (h, w), &m, &wts, &mut b, parallel);
+                ((a.tiles.num, a.tiles.wgt), (b.num, b.wgt))
+            })
+        };
+        let one = run(1, false);
+        assert!(one.0.0.iter().any(|&v| v != 0.0));
+        for threads in [1, 2, 3, 5] {
+            assert_eq!(run(threads, true), one, "{threads} threads");
         }
     }
 }

@@ -38,7 +38,7 @@ use std::collections::VecDeque;
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 
-use super::request::{MatchSource, Temporal, Translations};
+use super::request::{MatchSource, Parallelism, Temporal, Translations};
 use super::scratch::Scratch;
 use super::{Denoised, Denoiser, Ran, SeriesFrame, check_frame};
 use crate::DenoiseError;
@@ -122,6 +122,8 @@ pub struct LoopDenoiser {
     /// The filter path's buffers (nothing in them carries over from one frame to the next).
     scratch: Scratch,
     series: Series,
+    /// Run each frame on the current rayon pool ([`LoopDenoiser::set_parallel`]).
+    parallel: bool,
 }
 
 /// The state of a series of frames.
@@ -206,6 +208,7 @@ impl LoopDenoiser {
                 matched_at: vec![None; n],
                 ..Series::default()
             },
+            parallel: false,
         })
     }
 
@@ -214,6 +217,20 @@ impl LoopDenoiser {
     pub fn from_denoiser(denoiser: Denoiser) -> Result<Self, DenoiseError> {
         let config = denoiser.config().loop_config().unwrap_or_default();
         LoopDenoiser::new(denoiser, config)
+    }
+
+    /// Whether each frame is filtered on the current rayon pool (`true`: its translations, the
+    /// two cycle spins of each and the rows of block matching and of aggregation in parallel,
+    /// for frames of 96² pixels or more) or on the calling thread (`false`, the default: at the
+    /// VLT's 48² a pool's hand-offs cost more than they save). The same bits either way, at
+    /// any thread count.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
+    }
+
+    /// Whether frames run on the rayon pool ([`LoopDenoiser::set_parallel`]).
+    pub fn parallel(&self) -> bool {
+        self.parallel
     }
 
     /// The wrapped denoiser.
@@ -298,9 +315,14 @@ impl LoopDenoiser {
             sigma,
         };
         let scratch = &mut self.scratch;
-        let result = self
-            .denoiser
-            .denoise_into_with(frame, alpha, request, scratch, out);
+        let parallelism = if self.parallel {
+            Parallelism::Pool
+        } else {
+            Parallelism::Calling
+        };
+        let result =
+            self.denoiser
+                .denoise_into_with(frame, alpha, request, parallelism, scratch, out);
         match result {
             Ok((s, Ran::AsAsked)) => {
                 if !reuse {

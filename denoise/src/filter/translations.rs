@@ -488,6 +488,11 @@ impl Denoiser {
             window: &self.window,
             eps: (self.config.tv_epsilon as f32 * inputs.sigma).max(1e-6),
         };
+        // aggregation in bands of rows on the pool, for frames large enough to pay for it (the
+        // same bits either way)
+        let parallel = inputs.parallelism == Parallelism::Pool
+            && h * w >= PARALLEL_AGGREGATION_PIXELS
+            && rayon::current_num_threads() > 1;
         for (ai, bufs) in agg[..inputs.alphas.len()].iter_mut().enumerate() {
             // the un-shifted average of the two spins and the clip are applied per group, as
             // aggregation reads it
@@ -498,9 +503,11 @@ impl Denoiser {
             };
             match tp.path {
                 VolumePath::DepthHaar8x16 => {
-                    aggregate_8x16_haar(&f, (h, w), matches, &wts, &mut bufs.tiles)
+                    aggregate_8x16_haar(&f, (h, w), matches, &wts, &mut bufs.tiles, parallel)
                 }
-                VolumePath::Fixed8x16 => aggregate_fixed::<8, 16>(&f, (h, w), matches, &wts, bufs),
+                VolumePath::Fixed8x16 => {
+                    aggregate_fixed::<8, 16>(&f, (h, w), matches, &wts, bufs, parallel)
+                }
                 VolumePath::Generic => aggregate_generic(&f, grid, matches, index, &wts, bufs),
             }
         }
@@ -617,6 +624,9 @@ impl Denoiser {
         Ok(())
     }
 }
+
+/// The padded frame size (pixels) from which aggregation runs in parallel on the pool.
+const PARALLEL_AGGREGATION_PIXELS: usize = 96 * 96;
 
 /// A numerator or weight image of translation `t` rolled back to padded coordinates
 /// (padded[(y + t)][(x + t)] ← translated [y][x]), into `out`.

@@ -84,7 +84,10 @@ enum ExperimentCommand {
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Time the denoiser per frame.
-    Denoise(cmd::bench::Args),
+    Denoise(Box<cmd::bench::Args>),
+    /// Make pyramid frames of the paper's system scaled to any detector size (noiseless and
+    /// noisy at each magnitude), for timing the denoiser at ELT frame sizes.
+    Frames(cmd::bench::FramesArgs),
 }
 
 /// Runs the command; errors are printed on stderr with their causes, exit status 1.
@@ -138,6 +141,9 @@ fn run() -> Result<()> {
         Command::Bench {
             what: BenchCommand::Denoise(a),
         } => cmd::bench::run(&a),
+        Command::Bench {
+            what: BenchCommand::Frames(a),
+        } => cmd::bench::frames(&a),
         Command::Simulate(a) => cmd::simulate::run(&a),
         Command::Quickstart(a) => cmd::quickstart::run(&a),
         Command::TrainPca(a) => cmd::learned::train_pca(&a),

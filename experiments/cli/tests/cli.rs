@@ -802,3 +802,49 @@ fn tune_checks_its_filter_config_before_running_any_loop() {
     std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\n").unwrap();
     tune_fails(&["--filter-config", b], &["loop mode", "'noise'"]);
 }
+
+#[test]
+fn bench_frames_writes_scaled_frames_that_bench_denoise_times_in_parallel_loop_mode() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("frames96");
+    let r = tetrad()
+        .args(["bench", "frames", "--size", "96", "--frames", "3"])
+        .args(["--magnitude", "15", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    assert_eq!(v["subapertures"], 40);
+    assert_eq!(v["diameter_m"], 16.0);
+    for name in ["noiseless.npy", "noisy_mag15.npy"] {
+        let f = tetrad_io::read_frames(&out.join(name)).unwrap();
+        assert_eq!(f.data.dim(), (3, 96, 96), "{name}");
+    }
+    let noisy = out.join("noisy_mag15.npy");
+    let r = tetrad()
+        .args(["bench", "denoise", "--input", noisy.to_str().unwrap()])
+        .args(["--repeats", "1", "--threads", "2", "--loop-mode", "2"])
+        .arg("--loop-parallel")
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    assert_eq!(v["loop_parallel"], true);
+    assert_eq!(v["threads"], 2);
+    assert_eq!(v["frame_shape"], serde_json::json!([96, 96]));
+    // bad sizes and a parallel loop without the loop mode are refused, naming the cause
+    let r = tetrad()
+        .args(["bench", "frames", "--size", "50", "--out"])
+        .arg(dir.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("multiple of 12"));
+    assert!(!dir.path().join("bad").exists());
+    let r = tetrad()
+        .args(["bench", "denoise", "--repeats", "1", "--loop-parallel"])
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--loop-mode"));
+}

@@ -21,10 +21,14 @@ pub struct Args {
     #[arg(long, default_value_t = 10)]
     repeats: usize,
     /// Time the loop mode instead (any loop option): the frames as a time series, in order,
-    /// on the calling thread (the loop mode uses one thread whatever --threads says). Each
-    /// pass starts a new series.
+    /// on the calling thread (unless --loop-parallel). Each pass starts a new series.
     #[command(flatten)]
     loop_opts: LoopOpts,
+    /// Loop mode: each frame on the --threads pool (translations, cycle spins, rows of
+    /// matching and aggregation in parallel; the same bits as one thread). Pays from about
+    /// 96² pixels; at 48² the calling thread is faster.
+    #[arg(long)]
+    loop_parallel: bool,
     #[command(flatten)]
     opts: FilterOpts,
 }
@@ -54,8 +58,11 @@ pub fn run(args: &Args) -> Result<()> {
     if repeats == 0 {
         bail!("--repeats must be ≥ 1");
     }
+    if args.loop_parallel && cfg.loop_config().is_none() {
+        bail!("--loop-parallel times the loop mode: give --loop-mode R (or another loop option)");
+    }
     if cfg.loop_config().is_some() {
-        return bench_loop_mode(&path, &frames.data, cfg, repeats, &pool);
+        return bench_loop_mode(&path, &frames.data, cfg, repeats, &pool, args.loop_parallel);
     }
     // a per-mode scheme is timed as the loop calls it: all its distinct α at once
     let per_scheme = denoiser.alpha_scheme().mode_alphas().is_some();
@@ -117,11 +124,12 @@ fn bench_loop_mode(
     cfg: tetrad_denoise::DenoiseConfig,
     repeats: usize,
     pool: &rayon::ThreadPool,
+    parallel: bool,
 ) -> Result<()> {
     let lc = cfg.loop_config().unwrap_or_default();
     let (n, h, w) = data.dim();
-    let times =
-        tetrad_experiments::loop_run::time_filter(&cfg, data, pool.current_num_threads(), repeats)?;
+    let threads = pool.current_num_threads();
+    let times = tetrad_experiments::loop_run::time_filter(&cfg, data, threads, parallel, repeats)?;
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     let report = serde_json::json!({
@@ -135,13 +143,79 @@ fn bench_loop_mode(
         "rotate": lc.rotate,
         "temporal": lc.temporal,
         "temporal_positions": lc.temporal_positions,
-        "threads": 1,
-        "threads_requested": pool.current_num_threads(),
+        "threads": if parallel { threads } else { 1 },
+        "threads_requested": threads,
+        "loop_parallel": parallel,
         "median_ms_per_frame": percentile(&sorted, 0.5),
         "p90_ms_per_frame": percentile(&sorted, 0.9),
         "min_ms_per_frame": sorted.first(),
-        "includes": "LoopDenoiser::denoise_into over the frames in order (on the calling thread: the loop mode uses one thread whatever --threads says): block matches reused while younger than `refresh` frames, sigma re-estimated every `sigma_refresh` frames, the rest of the filter on every frame (one translation per frame with `rotate`)",
+        "includes": "LoopDenoiser::denoise_into over the frames in order (on the calling thread, or with loop_parallel on the pool of --threads): block matches reused while younger than `refresh` frames, sigma re-estimated every `sigma_refresh` frames, the rest of the filter on every frame (one translation per frame with `rotate`)",
         "config": cfg,
+    });
+    let report = tetrad_experiments::provenance::stamp(report);
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+/// Options of `tetrad bench frames`.
+#[derive(clap::Args)]
+pub struct FramesArgs {
+    /// Detector side in pixels (a multiple of 12: 48 is the paper's VLT system, 240 a 40 m
+    /// telescope of 100 subapertures).
+    #[arg(long, default_value_t = 240)]
+    size: usize,
+    /// Frames (consecutive, 1 kHz).
+    #[arg(long, default_value_t = 20)]
+    frames: usize,
+    /// A magnitude of the noisy frames (repeat for several; default 14 and 16).
+    #[arg(long = "magnitude")]
+    magnitudes: Vec<f64>,
+    /// Seed of the atmosphere (the noise uses seed + 1).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Folder for `noiseless.npy` and `noisy_magM.npy` (f32, `[frames, size, size]`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `tetrad bench frames`: writes the frames and prints what they are as JSON.
+pub fn frames(args: &FramesArgs) -> Result<()> {
+    if args.frames == 0 {
+        bail!("--frames must be ≥ 1");
+    }
+    let mags = if args.magnitudes.is_empty() {
+        vec![14.0, 16.0]
+    } else {
+        args.magnitudes.clone()
+    };
+    let t0 = Instant::now();
+    let set = tetrad_sim::frames::scaled_frames(args.size, args.frames, &mags, args.seed)?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", args.out.display()))?;
+    let d = set.size;
+    let to_array = |frames: &[Vec<f64>]| {
+        ndarray::Array3::from_shape_fn((frames.len(), d, d), |(f, r, c)| {
+            frames[f][r * d + c] as f32
+        })
+    };
+    let mut files = vec![args.out.join("noiseless.npy")];
+    tetrad_io::write_frames_atomic(&files[0], &to_array(&set.noiseless), false)?;
+    for (mag, frames) in &set.noisy {
+        let path = args.out.join(format!("noisy_mag{mag}.npy"));
+        tetrad_io::write_frames_atomic(&path, &to_array(frames), false)?;
+        files.push(path);
+    }
+    let report = serde_json::json!({
+        "benchmark": "frames",
+        "size": d,
+        "frames": args.frames,
+        "diameter_m": set.diameter,
+        "subapertures": set.subapertures,
+        "magnitudes": mags,
+        "noiseless_photons_magnitude": mags[0],
+        "fitting_error_rms_nm": set.opd_rms_nm,
+        "files": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "seconds": t0.elapsed().as_secs_f64(),
     });
     let report = tetrad_experiments::provenance::stamp(report);
     println!("{}", serde_json::to_string_pretty(&report)?);
