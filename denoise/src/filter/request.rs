@@ -93,7 +93,9 @@ pub(crate) enum Parallelism {
     /// On the calling thread, in order (translations, cycle spins, tile rows of matching).
     Calling,
     /// On the current rayon pool: translations, cycle spins and the tile rows of block matching
-    /// in parallel. The same bits as [`Parallelism::Calling`].
+    /// in parallel, and on frames of 96² pixels or more the groups of aggregation (by tile
+    /// rows) and their adding-in (by bands of image rows). The same bits as
+    /// [`Parallelism::Calling`] at any thread count.
     Pool,
 }
 
