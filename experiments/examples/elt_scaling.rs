@@ -5,15 +5,15 @@
 //! thread at 1, on the pool with `set_parallel` at 2). The four timers of a size take turns
 //! pass by pass (`ROUNDS` rounds after a warm-up pass), so that a slow spell of the machine
 //! falls on all of them alike; each round's median ms per frame is kept, and the table gives
-//! the median round and the spread of the rounds. Writes `results/elt/scaling.csv`. Run from
-//! the repository root:
+//! the median round and the spread of the rounds. Writes `results/elt/scaling.csv` when run
+//! with the default sizes (with sizes given, it only prints the table). Run from the
+//! repository root:
 //!
 //! ```sh
 //! cargo run --release -p tetrad-experiments --example elt_scaling [SIZES...]
 //! ```
 
 use anyhow::Result;
-use ndarray::Array3;
 use tetrad_denoise::DenoiseConfig;
 use tetrad_experiments::loop_run::{FilterTimer, repo_root};
 
@@ -26,11 +26,13 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 fn main() -> Result<()> {
-    let sizes: Vec<usize> = match std::env::args().skip(1).map(|a| a.parse()).collect() {
-        Ok(v) if !Vec::<usize>::is_empty(&v) => v,
-        Ok(_) => vec![48, 96, 240, 480],
+    let given: Vec<usize> = match std::env::args().skip(1).map(|a| a.parse()).collect() {
+        Ok(v) => v,
         Err(e) => anyhow::bail!("sizes must be whole numbers: {e}"),
     };
+    // the committed table is that of the default sizes only
+    let write = given.is_empty();
+    let sizes = if write { vec![48, 96, 240, 480] } else { given };
     let frame_cfg = DenoiseConfig::default();
     let loop_cfg = DenoiseConfig::from_toml_str(
         "loop_refresh = 6\nloop_sigma_refresh = 20\nloop_rotate = true\n",
@@ -40,10 +42,7 @@ fn main() -> Result<()> {
     );
     for &size in &sizes {
         let set = tetrad_sim::frames::scaled_frames(size, 20, &[14.0], 1)?;
-        let (_, noisy) = &set.noisy[0];
-        let frames = Array3::from_shape_fn((noisy.len(), size, size), |(f, r, c)| {
-            noisy[f][r * size + c] as f32
-        });
+        let frames = set.stack(&set.noisy[0].1);
         let mut timers = [
             ("frame", 1, FilterTimer::new(&frame_cfg, 1)?),
             ("frame", 2, FilterTimer::new(&frame_cfg, 2)?),
@@ -76,10 +75,12 @@ fn main() -> Result<()> {
             csv.push_str(&line);
         }
     }
-    let path = repo_root().join("results/elt/scaling.csv");
-    let tmp = path.with_extension("csv.tmp");
-    std::fs::write(&tmp, &csv)?;
-    std::fs::rename(&tmp, &path)?;
+    if write {
+        let path = repo_root().join("results/elt/scaling.csv");
+        let tmp = path.with_extension("csv.tmp");
+        std::fs::write(&tmp, &csv)?;
+        std::fs::rename(&tmp, &path)?;
+    }
     print!("{csv}");
     Ok(())
 }

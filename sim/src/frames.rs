@@ -49,6 +49,17 @@ pub struct ScaledFrames {
     pub opd_rms_nm: f64,
 }
 
+impl ScaledFrames {
+    /// `frames` (e.g. [`ScaledFrames::noiseless`] or one magnitude's noisy frames) as an f32
+    /// stack `[frames, size, size]`, as the denoiser and the `.npy` writers take them.
+    pub fn stack(&self, frames: &[Vec<f64>]) -> ndarray::Array3<f32> {
+        let d = self.size;
+        ndarray::Array3::from_shape_fn((frames.len(), d, d), |(f, r, c)| {
+            frames[f][r * d + c] as f32
+        })
+    }
+}
+
 /// The `vlt-paper` system scaled to a `size × size` detector (`size` a positive multiple of
 /// 12, so that the pupil has a whole number of pixels and the FFT grid of the pyramid has
 /// the preset's proportions), as a configuration (its atmosphere's screens cover the pupil).

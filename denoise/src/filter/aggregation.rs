@@ -197,6 +197,20 @@ fn aggregate_tiles<const N: usize, const K: usize>(
     wgt.resize(h * w, 0.0);
     let (ty, tx) = m.tiles;
     let (gsz, wsz) = (N * N * K, N * N);
+    // one group: filled, weighted by window / (TV + ε) into `ww`, put in block order in `gt`
+    let weigh = |py: usize,
+                 px: usize,
+                 group: &mut [[f32; K]],
+                 acc: &mut [f32],
+                 gt: &mut [f32],
+                 ww: &mut [f32]| {
+        fill(py, px, group);
+        let wt = 1.0 / (tv(group.as_flattened(), acc) + eps);
+        for (o, &wv) in ww.iter_mut().zip(window) {
+            *o = wt * wv;
+        }
+        order(group, gt);
+    };
     if parallel {
         use rayon::prelude::*;
         all_gt.resize(ty * tx * gsz, 0.0);
@@ -215,12 +229,7 @@ fn aggregate_tiles<const N: usize, const K: usize>(
                     .zip(wws.chunks_exact_mut(wsz))
                     .enumerate()
                 {
-                    fill(r * N, c * N, group);
-                    let wt = 1.0 / (tv(group.as_flattened(), acc) + eps);
-                    for (o, &wv) in ww.iter_mut().zip(window) {
-                        *o = wt * wv;
-                    }
-                    order(group, gt);
+                    weigh(r * N, c * N, group, acc, gt, ww);
                 }
             });
         // bands of whole rows, one per thread (any split gives the same bits)
@@ -253,12 +262,7 @@ fn aggregate_tiles<const N: usize, const K: usize>(
     ww.resize(wsz, 0.0);
     tv_acc.resize(2 * K, 0.0);
     for t in 0..ty * tx {
-        fill((t / tx) * N, (t % tx) * N, group);
-        let wt = 1.0 / (tv(group.as_flattened(), tv_acc) + eps);
-        for (o, &wv) in ww.iter_mut().zip(window) {
-            *o = wt * wv;
-        }
-        order(group, gt);
+        weigh((t / tx) * N, (t % tx) * N, group, tv_acc, gt, ww);
         scatter_group::<N>(m.group(t), gt, ww, (h, w), num, wgt);
     }
 }

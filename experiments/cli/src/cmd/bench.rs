@@ -193,16 +193,11 @@ pub fn frames(args: &FramesArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", args.out.display()))?;
     let d = set.size;
-    let to_array = |frames: &[Vec<f64>]| {
-        ndarray::Array3::from_shape_fn((frames.len(), d, d), |(f, r, c)| {
-            frames[f][r * d + c] as f32
-        })
-    };
     let mut files = vec![args.out.join("noiseless.npy")];
-    tetrad_io::write_frames_atomic(&files[0], &to_array(&set.noiseless), false)?;
+    tetrad_io::write_frames_atomic(&files[0], &set.stack(&set.noiseless), false)?;
     for (mag, frames) in &set.noisy {
         let path = args.out.join(format!("noisy_mag{mag}.npy"));
-        tetrad_io::write_frames_atomic(&path, &to_array(frames), false)?;
+        tetrad_io::write_frames_atomic(&path, &set.stack(frames), false)?;
         files.push(path);
     }
     let report = serde_json::json!({
