@@ -20,9 +20,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use tetrad_denoise::{AlphaSchemeConfig, DenoiseConfig};
 use tetrad_sim::control::{ModalTelemetry, OmgiMode, OmgiParams};
-use tetrad_sim::{
-    ControllerConfig, Normalisation, RunOptions, RunResult, ScaoConfig, System, paper_modes,
-};
+use tetrad_sim::{ControllerConfig, Normalisation, RunOptions, RunResult, ScaoConfig, paper_modes};
 
 use crate::loop_run::filter_detector;
 
@@ -496,7 +494,7 @@ pub fn modes_available(cfg: &ScaoConfig) -> Result<usize> {
     let mut c = cfg.clone();
     c.control.modes = Some(1);
     c.control.controller = ControllerConfig::Integrator;
-    Ok(System::new(c)
+    Ok(crate::run::system(&c)
         .context("building the loop's modal basis")?
         .n_modes_available)
 }

@@ -13,7 +13,7 @@ use ndarray::{Array2, Array3};
 use tetrad_bases::learned::train::extract_tiles;
 use tetrad_bases::learned::{LearnedBasis, TileClasses};
 use tetrad_sim::SlopeGeometry;
-use tetrad_sim::{NoProcessing, RunOptions, ScaoConfig, SimError, System};
+use tetrad_sim::{NoProcessing, RunOptions, ScaoConfig, SimError};
 
 use crate::progress::Progress;
 
@@ -85,7 +85,7 @@ pub fn record_frames_with(
     processor: &mut dyn tetrad_sim::FrameProcessor,
     progress: impl FnMut(usize),
 ) -> Result<LoopFrames, RecordError> {
-    let sys = System::new(cfg.clone())?;
+    let sys = crate::run::system(cfg)?;
     let opts = RunOptions {
         frame_stride: Some(stride.max(1)),
         ..Default::default()

@@ -113,7 +113,7 @@ fn frame_metrics(grid: &crate::sweep::Grid, mags: &[f64]) -> FrameMetrics {
                 let mut c = s.config.clone();
                 c.run.discard = SCORED_FRAMES;
                 c.run.iterations = 2 * SCORED_FRAMES;
-                let sys = tetrad_sim::System::new(c.clone()).ok()?;
+                let sys = crate::run::system(&c).ok()?;
                 let mut proc = crate::run::loop_processor(&sys, s.denoise.as_ref()).ok()?;
                 crate::learned::record_frames_with(&c, 1, proc.as_mut(), |_| {}).ok()
             });

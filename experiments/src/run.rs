@@ -3,13 +3,44 @@
 //! denoiser, per frame or in its loop mode, with the loop's bad pixels as its map) and the
 //! recordings. The CLI's `simulate` and `quickstart`, the sweeps, the tuning and the studies
 //! all run their loops through [`run_loop`].
+//!
+//! **Calibration cache.** Every loop of the process calibrates through [`system`], which uses
+//! the cache set by [`set_calibration_cache`] (none by default; `tetrad sweep` and the figure
+//! experiments set `RUNS/calibration`, the CLI's `--calibration-cache DIR` any folder): the
+//! runs of a sweep that share a calibration key (see [`tetrad_sim::calibration_cache`])
+//! calibrate once, across its shards too, with the same bits as a fresh calibration.
 
 use anyhow::{Context, Result};
 use tetrad_denoise::{DenoiseConfig, Denoiser};
+use tetrad_sim::{CalibrationCache, Observer, SimError, System};
 use tetrad_sim::{FrameProcessor, NoProcessing, Recordings, RunOptions, RunResult, ScaoConfig};
-use tetrad_sim::{Observer, System};
 
 use crate::loop_run::{DenoiseProcessor, LoopModeProcessor};
+
+static CALIBRATION_CACHE: std::sync::RwLock<Option<CalibrationCache>> =
+    std::sync::RwLock::new(None);
+
+/// Use the calibration cache in `dir` (None: none) for every loop this process calibrates from
+/// now on, keyed also by this build's version and commit.
+pub fn set_calibration_cache(dir: Option<&std::path::Path>) {
+    let cache = dir.map(|d| CalibrationCache::new(d, crate::provenance::LONG_VERSION));
+    *CALIBRATION_CACHE
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner) = cache;
+}
+
+/// The calibration cache in use ([`set_calibration_cache`]).
+pub fn calibration_cache() -> Option<CalibrationCache> {
+    CALIBRATION_CACHE
+        .read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .clone()
+}
+
+/// Build and calibrate the system of `config` through the calibration cache in use.
+pub fn system(config: &ScaoConfig) -> Result<System, SimError> {
+    System::new_cached(config.clone(), calibration_cache().as_ref())
+}
 
 /// The frame processor of a loop: the noisy frames (None), or the denoiser with the loop's bad
 /// pixels (hot, dead) as its bad-pixel map — per frame, or its loop mode when the filter
@@ -76,8 +107,8 @@ pub fn run_loop_with_processor<'p>(
     label: &str,
     observers: &mut [&mut dyn Observer],
 ) -> Result<LoopOutput> {
-    let system = System::new(config.clone())
-        .with_context(|| format!("{label}: building and calibrating the loop"))?;
+    let system =
+        system(config).with_context(|| format!("{label}: building and calibrating the loop"))?;
     let mut processor =
         processor(&system).with_context(|| format!("{label}: building the denoiser"))?;
     let mut controller = system

@@ -857,6 +857,10 @@ pub struct Row {
     pub photons: f64,
     /// Modal gain of the loop's measurement (record.telemetry).
     pub modal_gain: Option<f64>,
+    /// Median over the controlled modes of the measurement's modal SNR, γ² Var(e) / Var(m − γ e)
+    /// (record.telemetry; absent in folders merged before it was recorded).
+    #[serde(default)]
+    pub modal_snr: Option<f64>,
     /// Residual variance per mode, m² (record.kl_modes).
     pub kl_variance: Option<Vec<f64>>,
     /// PSF summary (record.psf).
@@ -956,6 +960,7 @@ pub fn merge(dir: &Path, runs: Option<&Path>) -> Result<Merged, SweepError> {
                 .unwrap_or(false),
             photons: f("photons_per_frame_mean")?,
             modal_gain: doc.get("modal_gain").and_then(|v| v.as_f64()),
+            modal_snr: doc.get("modal_snr_median").and_then(|v| v.as_f64()),
             kl_variance: doc
                 .get("kl_variance")
                 .and_then(|v| serde_json::from_value(v.clone()).ok()),
@@ -979,7 +984,7 @@ pub fn merged_csv(m: &Merged) -> String {
         out.push(',');
         out.push_str(&csv_field(a));
     }
-    out.push_str(",sr_marechal_2200nm,sr_long_exposure_k,residual_rms_nm,modes,diverged,modal_gain,photons_per_frame_mean\n");
+    out.push_str(",sr_marechal_2200nm,sr_long_exposure_k,residual_rms_nm,modes,diverged,modal_gain,photons_per_frame_mean,modal_snr_median\n");
     for r in &m.rows {
         let mut f = vec![
             csv_field(&r.name),
@@ -999,6 +1004,7 @@ pub fn merged_csv(m: &Merged) -> String {
             r.diverged.to_string(),
             r.modal_gain.map(|g| g.to_string()).unwrap_or_default(),
             r.photons.to_string(),
+            r.modal_snr.map(|g| g.to_string()).unwrap_or_default(),
         ]);
         out.push_str(&f.join(","));
         out.push('\n');
@@ -1030,19 +1036,22 @@ pub fn summary_md(m: &Merged) -> String {
         }
         s.push('\n');
     }
-    s.push_str("| point | SR (2.2 µm) | SR K (long exp.) | residual (nm) | modes | modal gain |\n|---|---|---|---|---|---|\n");
+    s.push_str("| point | SR (2.2 µm) | SR K (long exp.) | residual (nm) | modes | modal gain | modal SNR |\n|---|---|---|---|---|---|---|\n");
+    let opt = |v: Option<f64>, digits: usize| {
+        v.map(|g| format!("{g:.digits$}"))
+            .unwrap_or_else(|| "–".into())
+    };
     for r in &m.rows {
         s.push_str(&format!(
-            "| {} | {:.4}{} | {:.4} | {:.1} | {} | {} |\n",
+            "| {} | {:.4}{} | {:.4} | {:.1} | {} | {} | {} |\n",
             r.name,
             r.sr,
             if r.diverged { " (diverged)" } else { "" },
             r.sr_k,
             r.residual_nm,
             r.modes,
-            r.modal_gain
-                .map(|g| format!("{g:.3}"))
-                .unwrap_or_else(|| "–".into())
+            opt(r.modal_gain, 3),
+            opt(r.modal_snr, 3)
         ));
     }
     s

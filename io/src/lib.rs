@@ -271,9 +271,30 @@ pub(crate) fn into_2d<E>(
     ndarray::Array2::from_shape_vec((shape[0], shape[1]), v).map_err(|e| bad(e.to_string()))
 }
 
+/// FNV-1a, 64 bit: the hash that names runs (`tetrad_lab`) and calibration keys
+/// (`tetrad_sim::calibration_cache`). Not cryptographic: it tells inputs apart, it does not
+/// defend against crafted ones.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The published FNV-1a 64-bit test vectors (Fowler, Noll, Vo: the reference
+    /// implementation's test suite).
+    #[test]
+    fn fnv1a_matches_the_reference_vectors() {
+        assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a(b"foobar"), 0x8594_4171_f739_67e8);
+    }
 
     /// Atomic writes create files as `std::fs::write` does (the umask applies: no 0600), leave
     /// no temporary file, replace the previous file, and a missing folder is an error naming

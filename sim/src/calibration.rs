@@ -44,12 +44,22 @@ pub fn modal_basis(config: &CheckedConfig, dm: &Dm) -> Result<ModalBasis, SimErr
 }
 
 /// The controlled modes: `control.modes`, or the paper's Table 2 for the magnitude and frame
-/// rate, at most the modes of the basis.
+/// rate scaled by the pupil's area against the paper's 8 m unobstructed one (the same modes
+/// per subaperture: ×1 for `vlt-paper`, ×21.9 for `elt-scao`), at most the modes of the basis.
 pub fn controlled_modes(config: &CheckedConfig, n_available: usize) -> Result<usize, SimError> {
     let n_modes = config
         .control
         .modes
-        .unwrap_or_else(|| paper_modes(config.run.magnitude, config.telescope.frequency))
+        .unwrap_or_else(|| {
+            let table = paper_modes(config.run.magnitude, config.telescope.frequency);
+            let tel = &config.telescope;
+            let area = (tel.diameter / 8.0).powi(2) * (1.0 - tel.obstruction.powi(2));
+            if area == 1.0 {
+                table
+            } else {
+                (table as f64 * area).round() as usize
+            }
+        })
         .min(n_available);
     if n_modes == 0 {
         return Err(SimError::Config {
@@ -131,6 +141,22 @@ pub fn interaction_matrix(
     n_modes: usize,
     push_pull: f64,
 ) -> Result<Vec<f64>, SimError> {
+    let columns = interaction_columns(pyramid, dm, geometry, basis, 0..n_modes, push_pull)?;
+    Ok(row_major(&columns, geometry.reference.len(), n_modes))
+}
+
+/// The columns `modes` of the push-pull interaction matrix (one `Vec` of slopes per mode),
+/// modes in parallel. Each column depends on its mode alone, so the columns of a range are
+/// bit-identical to the same columns of [`interaction_matrix`] (what lets the calibration
+/// cache extend a stored matrix by more modes).
+pub fn interaction_columns(
+    pyramid: &Pyramid,
+    dm: &Dm,
+    geometry: &SlopeGeometry,
+    basis: &ModalBasis,
+    modes: std::ops::Range<usize>,
+    push_pull: f64,
+) -> Result<Vec<Vec<f64>>, SimError> {
     use rayon::prelude::*;
     let (m2c, n_avail) = (&basis.m2c, basis.n_available);
     let d = pyramid.detector_size();
@@ -138,7 +164,7 @@ pub fn interaction_matrix(
     let ns = geometry.reference.len();
     let opd_len = dm.opd_len();
     let amp = push_pull;
-    let columns: Vec<Result<Vec<f64>, SimError>> = (0..n_modes)
+    modes
         .into_par_iter()
         .map(|k| {
             // the pull is the push with the opposite sign: one DM evaluation per mode
@@ -155,14 +181,18 @@ pub fn interaction_matrix(
                 .map(|i| (slopes[0][i] - slopes[1][i]) / (2.0 * amp))
                 .collect())
         })
-        .collect();
-    let mut interaction = vec![0.0; ns * n_modes];
-    for (k, col) in columns.into_iter().enumerate() {
-        for (i, v) in col?.into_iter().enumerate() {
-            interaction[i * n_modes + k] = v;
+        .collect()
+}
+
+/// The row-major `[slopes][modes]` matrix of the first `n_modes` of `columns`.
+pub(crate) fn row_major(columns: &[Vec<f64>], n_slopes: usize, n_modes: usize) -> Vec<f64> {
+    let mut interaction = vec![0.0; n_slopes * n_modes];
+    for (k, col) in columns.iter().take(n_modes).enumerate() {
+        for (i, v) in col.iter().enumerate() {
+            interaction[i * n_modes + k] = *v;
         }
     }
-    Ok(interaction)
+    interaction
 }
 
 /// The least-squares reconstructor of an interaction matrix `[slopes][modes]`.

@@ -240,6 +240,13 @@ impl ScaoConfig {
                 return bad(key, format!("must be finite and > 0, got {v}"));
             }
         }
+        let obstruction = self.telescope.obstruction;
+        if !(obstruction.is_finite() && (0.0..1.0).contains(&obstruction)) {
+            return bad(
+                "telescope.obstruction",
+                format!("must be in [0, 1) (a fraction of the diameter), got {obstruction}"),
+            );
+        }
         if !self.run.magnitude.is_finite() {
             return bad("run.magnitude", "must be finite".into());
         }

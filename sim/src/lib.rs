@@ -14,6 +14,8 @@
 //!   dead pixels, ADC (all but photon and read noise off by default);
 //! - [`calibration`]: modal basis, valid pixels and reference slopes, interaction matrix,
 //!   reconstructor, each a function; [`System`] is a calibrated system;
+//! - [`calibration_cache`]: those calibrations on disk, keyed by what they depend on and read
+//!   back bit for bit ([`System::new_cached`]);
 //! - [`slopes`]: OOPAO's quad-cell slope convention with the zero-flux guard, and the slope
 //!   normalisations;
 //! - [`processor`]: the [`FrameProcessor`] hook (what a denoiser implements);
@@ -42,6 +44,7 @@
 
 pub mod bounds;
 pub mod calibration;
+pub mod calibration_cache;
 pub mod closed_loop;
 pub mod config;
 pub mod control;
@@ -55,6 +58,7 @@ pub mod processor;
 pub mod slopes;
 mod system;
 
+pub use calibration_cache::{CalibrationCache, CalibrationSource};
 pub use closed_loop::{Observer, RecordedFrames, Recordings, RunOptions, RunResult, StepView};
 pub use config::{
     CheckedConfig, ControlConfig, ControllerConfig, Measurement, ModalBasisConfig, Normalisation,

@@ -33,6 +33,21 @@ pub struct LeastSquares {
 impl LeastSquares {
     /// Factor `a` (`rows × cols`, row-major).
     pub fn new(a: &[f64], rows: usize, cols: usize) -> Result<Self, LinalgError> {
+        Self::new_from(a, rows, cols, None)
+    }
+
+    /// [`LeastSquares::new`] with the Cholesky factor of `AᵀA` known for the first columns
+    /// (`known`, of any order: e.g. from a matrix with more or fewer columns whose first
+    /// columns are these): its leading rows are taken and only the rows beyond it computed.
+    /// The factor is row by row (row `i` reads only rows `≤ i` and the Gram entries of
+    /// columns `≤ i`), so the result is bit-identical to [`LeastSquares::new`] — provided
+    /// `known` is the factor of the same first columns, which the caller vouches for.
+    pub fn new_from(
+        a: &[f64],
+        rows: usize,
+        cols: usize,
+        known: Option<&Cholesky>,
+    ) -> Result<Self, LinalgError> {
         if a.len() != rows * cols || cols == 0 {
             return Err(LinalgError::Shape {
                 len: a.len(),
@@ -47,20 +62,29 @@ impl LeastSquares {
             }
         }
         let n = cols;
-        let mut g = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let (ri, rj) = (&at[i * rows..(i + 1) * rows], &at[j * rows..(j + 1) * rows]);
-                g[i * n + j] = ri.iter().zip(rj).map(|(x, y)| x * y).sum();
+        let mut l = vec![0.0; n * n];
+        let from = known.map_or(0, |c| c.n.min(n));
+        if let Some(c) = known {
+            for i in 0..from {
+                l[i * n..i * n + i + 1].copy_from_slice(&c.l[i * c.n..i * c.n + i + 1]);
             }
         }
-        let chol = Cholesky::new(&g, n)?;
+        let gram = |i: usize, j: usize| -> f64 {
+            let (ri, rj) = (&at[i * rows..(i + 1) * rows], &at[j * rows..(j + 1) * rows]);
+            ri.iter().zip(rj).map(|(x, y)| x * y).sum()
+        };
+        factor_rows(&mut l, n, from, gram)?;
         Ok(LeastSquares {
             rows,
             cols,
             at,
-            chol,
+            chol: Cholesky { n, l },
         })
+    }
+
+    /// The Cholesky factor of `AᵀA` (e.g. to keep for [`LeastSquares::new_from`]).
+    pub fn factor(&self) -> &Cholesky {
+        &self.chol
     }
 
     /// Unknowns.
@@ -88,7 +112,7 @@ impl LeastSquares {
 /// The Cholesky factor `L Lᵀ = A` of a symmetric positive-definite `n × n` matrix (only its
 /// lower triangle is read), for solves and the inverse of Fisher informations and normal
 /// equations.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Cholesky {
     n: usize,
     /// Lower factor, row-major.
@@ -106,28 +130,41 @@ impl Cholesky {
             });
         }
         let mut l = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let mut s = a[i * n + j];
-                for k in 0..j {
-                    s -= l[i * n + k] * l[j * n + k];
-                }
-                if i == j {
-                    if s <= 0.0 || !s.is_finite() {
-                        return Err(LinalgError::Singular(i));
-                    }
-                    l[i * n + i] = s.sqrt();
-                } else {
-                    l[i * n + j] = s / l[j * n + j];
-                }
-            }
-        }
+        factor_rows(&mut l, n, 0, |i, j| a[i * n + j])?;
         Ok(Cholesky { n, l })
     }
 
     /// Order of the matrix.
     pub fn n(&self) -> usize {
         self.n
+    }
+
+    /// A factor from its lower triangle, packed row by row (`n (n + 1) / 2` values: row `i`
+    /// holds columns `0..=i`), as [`Cholesky::packed_lower`] gives it; None when the length is
+    /// not that of an order-`n` triangle or a diagonal value is not positive and finite.
+    pub fn from_packed_lower(packed: &[f64], n: usize) -> Option<Self> {
+        if n == 0 || packed.len() != n * (n + 1) / 2 {
+            return None;
+        }
+        let mut l = vec![0.0; n * n];
+        let mut k = 0;
+        for i in 0..n {
+            l[i * n..i * n + i + 1].copy_from_slice(&packed[k..k + i + 1]);
+            k += i + 1;
+            let d = l[i * n + i];
+            if !(d.is_finite() && d > 0.0) {
+                return None;
+            }
+        }
+        Some(Cholesky { n, l })
+    }
+
+    /// The lower triangle packed row by row (see [`Cholesky::from_packed_lower`]).
+    pub fn packed_lower(&self) -> Vec<f64> {
+        let n = self.n;
+        (0..n)
+            .flat_map(|i| self.l[i * n..i * n + i + 1].iter().copied())
+            .collect()
     }
 
     /// Overwrite `b` (`n` values) with `A⁻¹ b`.
@@ -174,9 +211,69 @@ impl Cholesky {
     }
 }
 
+/// Rows `from..n` of the lower Cholesky factor `l` (`n × n`, row-major; rows `< from` already
+/// filled) of the matrix with lower-triangle entries `a(i, j)`, row by row.
+fn factor_rows(
+    l: &mut [f64],
+    n: usize,
+    from: usize,
+    a: impl Fn(usize, usize) -> f64,
+) -> Result<(), LinalgError> {
+    for i in from..n {
+        for j in 0..=i {
+            let mut s = a(i, j);
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if s <= 0.0 || !s.is_finite() {
+                    return Err(LinalgError::Singular(i));
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_known_leading_factor_gives_the_same_bits_as_a_fresh_one() {
+        // 9 × 6, fixed pseudo-random entries
+        let (rows, cols) = (9, 6);
+        let a: Vec<f64> = (0..rows * cols)
+            .map(|k| ((k * 7919 % 101) as f64 - 50.0) / 17.0)
+            .collect();
+        let first = |n: usize| -> Vec<f64> {
+            (0..rows)
+                .flat_map(|i| a[i * cols..i * cols + n].to_vec())
+                .collect()
+        };
+        let bits = |c: &Cholesky| c.l.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let full = LeastSquares::new(&a, rows, cols).unwrap();
+        for known_n in 1..=cols {
+            let known = LeastSquares::new(&first(known_n), rows, known_n).unwrap();
+            let packed = Cholesky::from_packed_lower(&known.factor().packed_lower(), known_n);
+            let known = packed.expect("a factor");
+            for n in 1..=cols {
+                let fresh = LeastSquares::new(&first(n), rows, n).unwrap();
+                let from = LeastSquares::new_from(&first(n), rows, n, Some(&known)).unwrap();
+                assert_eq!(
+                    bits(fresh.factor()),
+                    bits(from.factor()),
+                    "known {known_n}, n {n}"
+                );
+            }
+        }
+        assert_eq!(bits(full.factor()).len(), cols * cols);
+        assert!(Cholesky::from_packed_lower(&[1.0, 2.0], 2).is_none());
+        assert!(Cholesky::from_packed_lower(&[1.0, 2.0, -1.0], 2).is_none());
+    }
 
     #[test]
     fn recovers_an_exact_solution_and_rejects_dependent_columns() {

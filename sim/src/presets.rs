@@ -4,6 +4,7 @@
 pub fn preset(name: &str) -> Option<&'static str> {
     match name {
         "vlt-paper" => Some(include_str!("../presets/vlt-paper.toml")),
+        "elt-scao" => Some(include_str!("../presets/elt-scao.toml")),
         _ => None,
     }
 }

@@ -2,6 +2,7 @@
 //! run needs but the run's own state (see [`crate::closed_loop`]).
 
 use crate::calibration::{self, ModalBasis};
+use crate::calibration_cache::{CalibrationCache, CalibrationSource, Stored};
 use crate::config::ScaoConfig;
 use crate::error::SimError;
 use crate::linalg::LeastSquares;
@@ -40,32 +41,92 @@ pub struct System {
     /// The pixel-domain WLS measurement of `control.measurement = "pixel-wls"` (about the
     /// flat wavefront, at the run's photons per frame); None for the slopes.
     pub pixel_wls: Option<crate::bounds::PixelWls>,
+    /// Where the calibration came from ([`System::new_cached`]).
+    pub calibration_source: CalibrationSource,
 }
 
 impl System {
     /// Validate, build the optics and calibrate ([`crate::calibration`]: modal basis, valid
     /// pixels and reference slopes, interaction matrix, reconstructor).
     pub fn new(config: ScaoConfig) -> Result<Self, SimError> {
+        Self::new_cached(config, None)
+    }
+
+    /// [`System::new`] with a calibration cache: the modal basis, the slope geometry and the
+    /// interaction matrix read from `cache` when it holds them for this configuration's
+    /// calibration key, computed and stored otherwise (bit-identical either way; see
+    /// [`crate::calibration_cache`]). [`System::calibration_source`] says which.
+    pub fn new_cached(
+        config: ScaoConfig,
+        cache: Option<&CalibrationCache>,
+    ) -> Result<Self, SimError> {
         let t0 = std::time::Instant::now();
         let config = config.check()?;
         let tel = &config.telescope;
         let pyramid = Pyramid::new(&config.pyramid, tel, config.photometry.wavelength);
         let dm = Dm::new(&config.dm, tel);
-        let basis = calibration::modal_basis(&config, &dm)?;
-        let n_modes = calibration::controlled_modes(&config, basis.n_available)?;
-        let (geometry, flat_norm_per_photon) = calibration::valid_pixels(&config, &pyramid)?;
+        let key = cache.map(|c| c.key_of(&config)).transpose()?;
+        let stored = cache.zip(key.as_ref()).and_then(|(c, (k, p))| c.load(k, p));
+        let mut source = match (cache, &stored) {
+            (None, _) => CalibrationSource::Fresh,
+            (Some(_), None) => CalibrationSource::Stored,
+            (Some(_), Some(_)) => CalibrationSource::Cached,
+        };
+        let mut cal = match stored {
+            Some(s) => s,
+            None => {
+                let basis = calibration::modal_basis(&config, &dm)?;
+                let (geometry, flat_norm_per_photon) =
+                    calibration::valid_pixels(&config, &pyramid)?;
+                Stored {
+                    basis,
+                    geometry,
+                    flat_norm_per_photon,
+                    columns: Vec::new(),
+                    factor: None,
+                }
+            }
+        };
+        let n_modes = calibration::controlled_modes(&config, cal.basis.n_available)?;
         let t_im = std::time::Instant::now();
-        let interaction = calibration::interaction_matrix(
-            &pyramid,
-            &dm,
-            &geometry,
-            &basis,
-            n_modes,
-            config.control.push_pull,
-        )?;
+        let have = cal.columns.len();
+        if n_modes > have {
+            if source == CalibrationSource::Cached {
+                source = CalibrationSource::Extended { from: have };
+            }
+            let more = calibration::interaction_columns(
+                &pyramid,
+                &dm,
+                &cal.geometry,
+                &cal.basis,
+                have..n_modes,
+                config.control.push_pull,
+            )?;
+            cal.columns.extend(more);
+        }
         let interaction_matrix_s = t_im.elapsed().as_secs_f64();
-        let reconstructor =
-            calibration::reconstructor(&interaction, geometry.reference.len(), n_modes)?;
+        let n_slopes = cal.geometry.reference.len();
+        let interaction = calibration::row_major(&cal.columns, n_slopes, n_modes);
+        let known = cal.factor.take();
+        let reconstructor = LeastSquares::new_from(&interaction, n_slopes, n_modes, known.as_ref())
+            .map_err(|e| SimError::Calibration(e.to_string()))?;
+        let known_n = known.as_ref().map_or(0, |c| c.n());
+        cal.factor = if n_modes > known_n {
+            Some(reconstructor.factor().clone())
+        } else {
+            known
+        };
+        if let (Some(c), Some((k, p))) = (cache, &key)
+            && (n_modes > have || n_modes > known_n)
+        {
+            c.store(k, p, &cal)?;
+        }
+        let Stored {
+            basis,
+            geometry,
+            flat_norm_per_photon,
+            ..
+        } = cal;
         let ModalBasis { m2c, n_available } = basis;
         let mut system = System {
             config: config.into_inner(),
@@ -81,6 +142,7 @@ impl System {
             interaction_matrix_s,
             flat_norm_per_photon,
             pixel_wls: None,
+            calibration_source: source,
         };
         if system.config.control.measurement == crate::config::Measurement::PixelWls {
             let res = system.config.telescope.resolution;

@@ -17,6 +17,12 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Keep the loops' calibrations (modal basis, valid pixels, interaction matrix) in DIR and
+    /// reuse them in every loop with the same calibration key, bit-identical; `off`: calibrate
+    /// every loop. Default: none, except `sweep`, the figure experiments and `experiment
+    /// control`, which use RUNS/calibration.
+    #[arg(long, global = true, value_name = "DIR|off")]
+    calibration_cache: Option<std::path::PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -136,6 +142,7 @@ fn run() -> Result<()> {
         Ok(c) => c,
         Err(e) => e.exit(),
     };
+    cmd::common::choose_calibration_cache(cli.calibration_cache.as_deref());
     match cli.command {
         Command::Denoise(a) => cmd::denoise::run(&a),
         Command::Bench {

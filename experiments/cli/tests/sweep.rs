@@ -1,6 +1,7 @@
 //! The sweep runner end to end through the `tetrad` binary: a sweep killed (SIGKILL) while runs
 //! are writing resumes without redoing a finished run, and its merged results equal those of an
-//! uninterrupted sweep bit for bit; bad grids and options are clear errors.
+//! uninterrupted sweep bit for bit, and those of a sweep that calibrates every loop afresh
+//! (`--calibration-cache off`); bad grids and options are clear errors.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -136,12 +137,52 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
         assert_eq!(after.get(name), Some(t), "{name} was redone");
     }
     assert_eq!(after.len(), 12);
+    // The grid records telemetry, so every row carries the modal SNR (last column, a positive
+    // number) beside the modal gain, and the summary shows it.
+    let csv = std::fs::read_to_string(whole.join("merged.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert!(lines.next().unwrap().ends_with(",modal_snr_median"));
+    for line in lines {
+        let snr: f64 = line.rsplit(',').next().unwrap().parse().unwrap();
+        assert!(snr.is_finite() && snr > 0.0, "{line}");
+    }
+    let md = std::fs::read_to_string(whole.join("summary.md")).unwrap();
+    assert!(md.contains("modal SNR"), "{md}");
     for f in ["merged.csv", "merged.json"] {
         let a = std::fs::read(whole.join(f)).unwrap();
         let b = std::fs::read(cut.join(f)).unwrap();
         assert!(
             a == b,
             "{f} differs between the whole and the resumed sweep"
+        );
+    }
+    // The sweeps kept their calibrations in RUNS/calibration: one file for the grid (the
+    // magnitudes' Table-2 modes share the key). Without the cache (`--calibration-cache off`,
+    // every loop calibrated afresh) the merged results are the same bytes.
+    let bins = |runs: &Path| -> usize {
+        std::fs::read_dir(runs.join("calibration")).map_or(0, |d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().ends_with(".bin"))
+                .count()
+        })
+    };
+    assert_eq!(bins(&whole.join("runs")), 1);
+    assert_eq!(bins(&runs), 1);
+    let fresh = tmp.path().join("fresh");
+    let o = tetrad()
+        .args(["sweep", "run"])
+        .arg(&grid)
+        .arg("--out")
+        .arg(&fresh)
+        .args(["--jobs", "2", "--calibration-cache", "off"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!fresh.join("runs/calibration").exists());
+    for f in ["merged.csv", "merged.json"] {
+        assert!(
+            std::fs::read(whole.join(f)).unwrap() == std::fs::read(fresh.join(f)).unwrap(),
+            "{f} differs between the cached and the fresh calibrations"
         );
     }
     // A third start runs nothing.

@@ -87,15 +87,7 @@ pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> LabError + '_ {
     }
 }
 
-/// FNV-1a, 64 bit.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
+pub use tetrad_io::fnv1a;
 
 /// [`fnv1a`] as 16 hex digits: the name of a run.
 pub fn hex_hash(bytes: &[u8]) -> String {

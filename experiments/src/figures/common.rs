@@ -629,6 +629,7 @@ pub(crate) mod testing {
             diverged: sr == 0.0,
             photons: 353.0,
             modal_gain: Some(if processor == "noisy" { 0.9 } else { 0.5 }),
+            modal_snr: None,
             kl_variance: None,
             psf: None,
         }

@@ -12,7 +12,8 @@ pub struct DmConfig {
     pub actuators: usize,
     /// Mechanical coupling: an influence function's value at one pitch from its actuator.
     pub coupling: f64,
-    /// Actuators within this distance (in pitches) beyond the pupil radius are controlled.
+    /// Actuators within this distance (in pitches) beyond the pupil's outer radius, and inside
+    /// its central obstruction's, are controlled.
     pub valid_margin_pitch: f64,
 }
 
@@ -34,11 +35,14 @@ impl Dm {
         let n = cfg.actuators.max(2);
         let pitch = tel.diameter / (n - 1) as f64;
         let c = (n - 1) as f64 / 2.0;
+        // within the margin of the pupil's annulus: outside the outer edge, and (with a
+        // central obstruction) inside the inner one, an actuator does not reach the light
+        let r_in = tel.obstruction * tel.diameter / 2.0 - cfg.valid_margin_pitch * pitch;
         let valid: Vec<usize> = (0..n * n)
             .filter(|&k| {
                 let (i, j) = ((k / n) as f64 - c, (k % n) as f64 - c);
-                (i * i + j * j).sqrt() * pitch
-                    <= tel.diameter / 2.0 + cfg.valid_margin_pitch * pitch
+                let r = (i * i + j * j).sqrt() * pitch;
+                r <= tel.diameter / 2.0 + cfg.valid_margin_pitch * pitch && r >= r_in
             })
             .collect();
         let res = tel.resolution;

@@ -156,6 +156,31 @@ impl FilterOpts {
     }
 }
 
+/// `--calibration-cache off` was given.
+static CALIBRATION_CACHE_OFF: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+/// Apply `--calibration-cache DIR|off` for the command.
+pub(crate) fn choose_calibration_cache(choice: Option<&Path>) {
+    use std::sync::atomic::Ordering;
+    match choice {
+        Some(p) if p == Path::new("off") => CALIBRATION_CACHE_OFF.store(true, Ordering::Relaxed),
+        Some(dir) => tetrad_experiments::run::set_calibration_cache(Some(dir)),
+        None => {}
+    }
+}
+
+/// The calibration cache of a command with a run folder: `RUNS/calibration`, unless
+/// `--calibration-cache` chose another folder or `off`.
+pub(crate) fn default_calibration_cache(runs: &Path) {
+    use std::sync::atomic::Ordering;
+    if !CALIBRATION_CACHE_OFF.load(Ordering::Relaxed)
+        && tetrad_experiments::run::calibration_cache().is_none()
+    {
+        tetrad_experiments::run::set_calibration_cache(Some(&runs.join("calibration")));
+    }
+}
+
 /// Check every pixel of every frame before any work, so errors name the frame.
 pub(crate) fn check_frames(frames: &Array3<f32>, path: &Path) -> Result<()> {
     for (i, f) in frames.axis_iter(Axis(0)).enumerate() {

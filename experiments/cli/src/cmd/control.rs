@@ -81,6 +81,7 @@ pub fn run(args: &Args) -> Result<()> {
     let n = opts.mags.len() * opts.seeds.len() * per_point
         + opts.seeds.len() * usize::from(opts.mags.contains(&opts.variance_mag));
     let runs = args.runs.clone().unwrap_or_else(|| out.join("runs"));
+    super::common::default_calibration_cache(&runs);
     let pb = progress_bar(n as u64, "control", "loops");
     let md = pool(threads)?.install(|| {
         tetrad_experiments::control_experiment::run_resumable(

@@ -142,6 +142,9 @@ pub fn run_grid(
     shard: Option<(usize, usize)>,
 ) -> Result<SweepSummary> {
     let (jobs, inner_threads) = jobs_and_threads(jobs)?;
+    super::common::default_calibration_cache(
+        &runs.map_or_else(|| out.join("runs"), Path::to_path_buf),
+    );
     let opts = SweepOptions {
         out: out.to_path_buf(),
         runs: runs.map(Path::to_path_buf),
