@@ -80,6 +80,8 @@ pub struct FullOutcome {
     pub outcome: CaseOutcome,
     /// Calibration time (s) and, of it, the interaction matrix (s).
     pub calibration_s: (f64, f64),
+    /// Where the calibration came from (computed, stored in or read from the cache).
+    pub calibration_source: tetrad_sim::CalibrationSource,
     /// The long-exposure science PSF (side, row-major, in units of the diffraction-limited
     /// peak), when asked.
     pub psf: Option<(usize, Vec<f64>)>,
@@ -147,6 +149,7 @@ pub fn run_case_full(case: &LoopCase, psf_padding: Option<usize>) -> Result<Full
             telemetry,
         },
         calibration_s: out.calibration_s,
+        calibration_source: out.system.calibration_source,
         psf: rec.psf,
     })
 }

@@ -21,7 +21,8 @@
 //! **Merge.** [`merge`] gathers the results of every point into rows ([`Merged`]) and
 //! [`write_merged`] writes `merged.csv`, `merged.json`, `summary.md` (deterministic numbers
 //! only, bit-identical for the same grid and seeds however and wherever the runs ran) and
-//! `timings.csv` (ms per step and calibration time, which are not).
+//! `timings.csv` (ms per step, calibration time and where each run's calibration came from —
+//! `fresh`, `stored`, `cached`, `extended from N` —, which are not).
 //!
 //! **Hash stability.** The hash covers every key of the resolved configs, file paths included
 //! (a `pca:` basis or a modal-basis file is hashed by its path), so a new config key or a moved
@@ -646,6 +647,7 @@ pub fn execute(spec: &RunSpec) -> anyhow::Result<(serde_json::Value, Option<PsfI
     let file = RunFile::new(r, full.calibration_s, &spec.config, spec.denoise.as_ref());
     let mut doc = serde_json::to_value(&file)?;
     doc["modal_gain"] = serde_json::json!(full.outcome.modal_gain);
+    doc["calibration"] = serde_json::json!(full.calibration_source.to_string());
     if let Some(snr) = full.outcome.modal_snr_median {
         doc["modal_snr_median"] = serde_json::json!(snr);
     }
@@ -886,6 +888,10 @@ pub struct Timing {
     pub ms_per_step: f64,
     /// Calibration (s).
     pub calibration_s: f64,
+    /// Where the calibration came from: `fresh`, `stored`, `cached`, `extended from N` (empty
+    /// for runs made before it was recorded).
+    #[serde(default)]
+    pub calibration: String,
 }
 
 /// The merged results of a sweep folder.
@@ -972,6 +978,11 @@ pub fn merge(dir: &Path, runs: Option<&Path>) -> Result<Merged, SweepError> {
             name: p.name.clone(),
             ms_per_step: f("ms_per_iteration_median")?,
             calibration_s: f("calibration_s")?,
+            calibration: doc
+                .get("calibration")
+                .and_then(|v| v.as_str())
+                .unwrap_or_default()
+                .to_string(),
         });
     }
     Ok(m)
@@ -1069,13 +1080,14 @@ pub fn write_merged(dir: &Path, m: &Merged) -> Result<(), SweepError> {
         path: dir.join("merged.json"),
         message: e.to_string(),
     })?;
-    let mut timings = String::from("name,ms_per_step,calibration_s\n");
+    let mut timings = String::from("name,ms_per_step,calibration_s,calibration\n");
     for t in &m.timings {
         timings.push_str(&format!(
-            "{},{},{}\n",
+            "{},{},{},{}\n",
             csv_field(&t.name),
             t.ms_per_step,
-            t.calibration_s
+            t.calibration_s,
+            csv_field(&t.calibration)
         ));
     }
     Ok(tetrad_lab::job::write_files(

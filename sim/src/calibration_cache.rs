@@ -71,6 +71,18 @@ pub enum CalibrationSource {
     },
 }
 
+impl std::fmt::Display for CalibrationSource {
+    /// `fresh`, `stored`, `cached` or `extended from N` (the words of a sweep's `timings.csv`).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CalibrationSource::Fresh => f.write_str("fresh"),
+            CalibrationSource::Stored => f.write_str("stored"),
+            CalibrationSource::Cached => f.write_str("cached"),
+            CalibrationSource::Extended { from } => write!(f, "extended from {from}"),
+        }
+    }
+}
+
 /// The calibration that the cache keeps.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Stored {

@@ -179,6 +179,30 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!fresh.join("runs/calibration").exists());
+    // timings.csv says where each run's calibration came from: without the cache every run
+    // calibrated; with it, the first (or the first two, both workers starting at once) stored
+    // the key and the others read it.
+    let sources = |dir: &Path| -> Vec<String> {
+        let t = std::fs::read_to_string(dir.join("timings.csv")).unwrap();
+        let mut lines = t.lines();
+        assert_eq!(
+            lines.next().unwrap(),
+            "name,ms_per_step,calibration_s,calibration"
+        );
+        lines
+            .map(|l| l.rsplit(',').next().unwrap().to_string())
+            .collect()
+    };
+    assert!(sources(&fresh).iter().all(|s| s == "fresh"));
+    let s = sources(&whole);
+    assert_eq!(s.len(), 12);
+    let stored = s.iter().filter(|s| *s == "stored").count();
+    assert!((1..=2).contains(&stored), "{s:?}");
+    assert!(
+        s.iter()
+            .all(|s| s == "stored" || s == "cached" || s.starts_with("extended from ")),
+        "{s:?}"
+    );
     for f in ["merged.csv", "merged.json"] {
         assert!(
             std::fs::read(whole.join(f)).unwrap() == std::fs::read(fresh.join(f)).unwrap(),
