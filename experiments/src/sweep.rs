@@ -34,7 +34,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use tetrad_denoise::DenoiseConfig;
-use tetrad_sim::ScaoConfig;
+use tetrad_sim::{ScaoConfig, System};
 
 use crate::control::{LoopCase, loop_filter, run_case_full};
 use crate::loop_run::{RunFile, load_config};
@@ -767,9 +767,18 @@ pub fn shard_runs(
 /// Run a grid's points (or a shard of them) into the run folder, skipping finished runs.
 /// `tick(point name, ok)` is called after each run (from the worker threads). Runs go to
 /// `jobs` workers, each with its own pool of `inner_threads`; results do not depend on either.
+///
+/// With more than one job and a calibration cache in use ([`crate::run::calibration_cache`]),
+/// the calibrations that the unfinished runs of the shard need and the cache does not hold yet
+/// are made first, one key after the other on the calling thread's pool
+/// (`on_calibrate(name of the point whose configuration calibrates the key)` before each), so
+/// that the workers read them instead of all computing the same key at once — at ELT scale a
+/// key's KL basis takes minutes. The same bits either way; a configuration that fails to
+/// calibrate is left to its run, which records the error.
 pub fn run_sweep(
     grid: &Grid,
     opts: &SweepOptions,
+    on_calibrate: &dyn Fn(&str),
     on_plan: &dyn Fn(usize, usize),
     tick: &(dyn Fn(&str, bool) + Sync),
 ) -> Result<SweepSummary, SweepError> {
@@ -780,6 +789,11 @@ pub fn run_sweep(
     }
     let points = grid.expand()?;
     claim_folder(grid, &points, opts)?;
+    if opts.jobs > 1
+        && let Some(cache) = crate::run::calibration_cache()
+    {
+        calibrate_first(&points, opts, &cache, on_calibrate)?;
+    }
     Ok(tetrad_lab::job::run_jobs(
         &points,
         &opts.runs_dir(),
@@ -791,6 +805,53 @@ pub fn run_sweep(
         on_plan,
         &|p: &Point, ok| tick(&p.name, ok),
     )?)
+}
+
+/// The pre-calibration of [`run_sweep`]: each calibration key of the shard's unfinished runs
+/// that `cache` has no file for, calibrated once (through [`System::new_cached`], which stores
+/// it) with the configuration of the key's run that controls the most modes (the first such
+/// in shard order), so that the others slice its interaction matrix. A key whose file exists
+/// but holds fewer modes than a run needs is extended by that run (seconds per mode).
+fn calibrate_first(
+    points: &[Point],
+    opts: &SweepOptions,
+    cache: &tetrad_sim::CalibrationCache,
+    on_calibrate: &dyn Fn(&str),
+) -> Result<(), SweepError> {
+    let runs = opts.runs_dir();
+    // key → (modes, point, file) of its run with the most modes
+    let mut keys: BTreeMap<String, (usize, &Point, PathBuf)> = BTreeMap::new();
+    for p in shard_runs(points, opts.shard)? {
+        if tetrad_lab::runs::finished(&runs, &p.hash) {
+            continue;
+        }
+        let Some(spec) = &p.spec else { continue };
+        // a configuration that does not check fails in its run, which names it
+        let Ok(checked) = spec.config.clone().check() else {
+            continue;
+        };
+        let (Ok((key, path)), Ok(modes)) = (
+            cache.key_of(&checked),
+            tetrad_sim::calibration::controlled_modes(&checked, usize::MAX),
+        ) else {
+            continue;
+        };
+        let e = keys.entry(key).or_insert((modes, p, path));
+        if modes > e.0 {
+            (e.0, e.1) = (modes, p);
+        }
+    }
+    for (_, p, path) in keys.into_values() {
+        if path.exists() {
+            continue;
+        }
+        on_calibrate(&p.name);
+        if let Some(spec) = &p.spec {
+            // an error here is the run's to record
+            let _ = System::new_cached(spec.config.clone(), Some(cache));
+        }
+    }
+    Ok(())
 }
 
 /// A point is a job of the lab: its run writes the JSON of [`execute`] and, when recorded,

@@ -75,6 +75,12 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
     // Uninterrupted.
     let o = sweep(&grid, &whole);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        e.matches("calibrating once before the runs").count(),
+        1,
+        "{e}"
+    );
     let s = summary(&o.stdout);
     assert_eq!(s["planned"], 12);
     assert_eq!(s["ran"], 12);
@@ -180,8 +186,8 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!fresh.join("runs/calibration").exists());
     // timings.csv says where each run's calibration came from: without the cache every run
-    // calibrated; with it, the first (or the first two, both workers starting at once) stored
-    // the key and the others read it.
+    // calibrated; with it, the sweep calibrated the grid's one key before the runs (with the
+    // configuration of the most modes, mag 12's) and every run read it.
     let sources = |dir: &Path| -> Vec<String> {
         let t = std::fs::read_to_string(dir.join("timings.csv")).unwrap();
         let mut lines = t.lines();
@@ -196,13 +202,7 @@ fn killed_sweep_resumes_bit_for_bit_and_redoes_nothing() {
     assert!(sources(&fresh).iter().all(|s| s == "fresh"));
     let s = sources(&whole);
     assert_eq!(s.len(), 12);
-    let stored = s.iter().filter(|s| *s == "stored").count();
-    assert!((1..=2).contains(&stored), "{s:?}");
-    assert!(
-        s.iter()
-            .all(|s| s == "stored" || s == "cached" || s.starts_with("extended from ")),
-        "{s:?}"
-    );
+    assert!(s.iter().all(|s| s == "cached"), "{s:?}");
     for f in ["merged.csv", "merged.json"] {
         assert!(
             std::fs::read(whole.join(f)).unwrap() == std::fs::read(fresh.join(f)).unwrap(),

@@ -230,7 +230,7 @@ fn sweep_every_experiment(name: &str, cut: impl Fn(&mut Grid)) {
             shard: None,
         };
         let t0 = std::time::Instant::now();
-        let s = run_sweep(&g, &opts, &|_, _| {}, &|_, _| {}).unwrap();
+        let s = run_sweep(&g, &opts, &|_| {}, &|_, _| {}, &|_, _| {}).unwrap();
         assert_eq!(s.failed, 0, "{}", e.name);
         let m = merge(&out, Some(&runs)).unwrap();
         assert!(m.missing.is_empty() && m.failed.is_empty(), "{}", e.name);

@@ -157,6 +157,13 @@ pub fn run_grid(
     let summary = run_sweep(
         grid,
         &opts,
+        &|name| {
+            eprintln!(
+                "sweep {}: calibrating once before the runs, with the configuration of {name} \
+                 (minutes at ELT scale; every run reads it from the cache)",
+                grid.name
+            )
+        },
         &|planned, todo| {
             eprintln!(
                 "sweep {} ({} scale): {planned} runs in this shard, {} finished before, {todo} to run ({jobs} at once)",
