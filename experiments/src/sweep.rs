@@ -922,7 +922,7 @@ pub struct Row {
     pub modal_gain: Option<f64>,
     /// Median over the controlled modes of the measurement's modal SNR, γ² Var(e) / Var(m − γ e)
     /// (record.telemetry; absent in folders merged before it was recorded).
-    #[serde(default)]
+    #[serde(default, rename = "modal_snr_median")]
     pub modal_snr: Option<f64>,
     /// Residual variance per mode, m² (record.kl_modes).
     pub kl_variance: Option<Vec<f64>>,

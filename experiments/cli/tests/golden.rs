@@ -28,10 +28,12 @@ const TIMING_KEYS: &[&str] = &[
     "elapsed_s",
 ];
 
-/// Keys added to JSON outputs after the digests were taken, removed before digesting so that
-/// every key the digests cover still guards its bytes: the modal SNR medians of `evaluate`'s
-/// scores (issue 21; tested in `tetrad_experiments::reference`) and the `tetrad` key (version
-/// and commit) of every result file.
+/// Keys added to JSON outputs (and columns added to CSV outputs) after the digests were taken,
+/// removed before digesting so that every key the digests cover still guards its bytes: the
+/// modal SNR medians of `evaluate`'s scores (issue 21; tested in
+/// `tetrad_experiments::reference`) and of a sweep's rows (`merged.json`, and the last column
+/// of `merged.csv`; asserted in `tests/sweep.rs`), and the `tetrad` key (version and commit)
+/// of every result file.
 const ADDED_KEYS: &[&str] = &[
     "modal_snr_median",
     "modal_snr_median_noisy",
@@ -114,7 +116,10 @@ fn normalised(path: &Path) -> Vec<u8> {
             let text = String::from_utf8(bytes).unwrap();
             let mut lines = text.lines();
             let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-            let keep: Vec<bool> = header.iter().map(|h| !TIMING_KEYS.contains(h)).collect();
+            let keep: Vec<bool> = header
+                .iter()
+                .map(|h| !TIMING_KEYS.contains(h) && !ADDED_KEYS.contains(h))
+                .collect();
             let mut out = String::new();
             for line in std::iter::once(header.join(",").as_str()).chain(lines) {
                 let cells: Vec<&str> = line
