@@ -54,11 +54,8 @@ pub fn controlled_modes(config: &CheckedConfig, n_available: usize) -> Result<us
             let table = paper_modes(config.run.magnitude, config.telescope.frequency);
             let tel = &config.telescope;
             let area = (tel.diameter / 8.0).powi(2) * (1.0 - tel.obstruction.powi(2));
-            if area == 1.0 {
-                table
-            } else {
-                (table as f64 * area).round() as usize
-            }
+            // exact for the 8 m unobstructed pupil (area 1.0)
+            (table as f64 * area).round() as usize
         })
         .min(n_available);
     if n_modes == 0 {
@@ -201,7 +198,18 @@ pub fn reconstructor(
     n_slopes: usize,
     n_modes: usize,
 ) -> Result<LeastSquares, SimError> {
-    LeastSquares::new(interaction, n_slopes, n_modes)
+    reconstructor_from(interaction, n_slopes, n_modes, None)
+}
+
+/// [`reconstructor`] from a known Cholesky factor of the first modes' normal matrix (see
+/// [`LeastSquares::new_from`]): the same bits, only the factor's missing rows computed.
+pub fn reconstructor_from(
+    interaction: &[f64],
+    n_slopes: usize,
+    n_modes: usize,
+    known: Option<&crate::linalg::Cholesky>,
+) -> Result<LeastSquares, SimError> {
+    LeastSquares::new_from(interaction, n_slopes, n_modes, known)
         .map_err(|e| SimError::Calibration(e.to_string()))
 }
 

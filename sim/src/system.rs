@@ -108,8 +108,8 @@ impl System {
         let n_slopes = cal.geometry.reference.len();
         let interaction = calibration::row_major(&cal.columns, n_slopes, n_modes);
         let known = cal.factor.take();
-        let reconstructor = LeastSquares::new_from(&interaction, n_slopes, n_modes, known.as_ref())
-            .map_err(|e| SimError::Calibration(e.to_string()))?;
+        let reconstructor =
+            calibration::reconstructor_from(&interaction, n_slopes, n_modes, known.as_ref())?;
         let known_n = known.as_ref().map_or(0, |c| c.n());
         cal.factor = if n_modes > known_n {
             Some(reconstructor.factor().clone())
