@@ -46,10 +46,23 @@ pub(crate) fn pad_reflect(frame: ArrayView2<'_, f32>, h: usize, w: usize) -> Vec
 pub(crate) fn pad_reflect_into(frame: ArrayView2<'_, f32>, h: usize, w: usize, out: &mut Vec<f32>) {
     let (h0, w0) = frame.dim();
     out.resize(h * w, 0.0);
-    for y in 0..h {
-        let sy = reflect(y, h0);
-        for x in 0..w {
-            out[y * w + x] = frame[[sy, reflect(x, w0)]];
+    // the columns inside the frame are copied as they are (reflect(x) = x there), the rest
+    // reflected; a row of a strided view is read element by element
+    let inside = w.min(w0);
+    for (y, dst) in out.chunks_exact_mut(w).enumerate() {
+        let row = frame.row(reflect(y, h0));
+        match row.as_slice() {
+            Some(src) => {
+                dst[..inside].copy_from_slice(&src[..inside]);
+                for (x, d) in dst.iter_mut().enumerate().skip(inside) {
+                    *d = src[reflect(x, w0)];
+                }
+            }
+            None => {
+                for (x, d) in dst.iter_mut().enumerate() {
+                    *d = row[reflect(x, w0)];
+                }
+            }
         }
     }
 }

@@ -157,6 +157,12 @@ impl Series {
 }
 
 impl LoopDenoiser {
+    /// The frame size (pixels) from which running each frame on the pool
+    /// ([`LoopDenoiser::set_parallel`]) is faster on two cores (96², where aggregation runs in
+    /// bands of rows; at the VLT's 48² the pool's hand-offs cost more than they save). `tetrad
+    /// denoise` uses it to choose.
+    pub const PARALLEL_PIXELS: usize = 96 * 96;
+
     /// A loop-mode denoiser; an error when `refresh` is 0 or the denoiser's config is outside
     /// the loop mode's scope (names the key).
     pub fn new(denoiser: Denoiser, config: LoopConfig) -> Result<Self, DenoiseError> {

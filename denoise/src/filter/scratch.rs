@@ -60,8 +60,6 @@ pub(crate) struct Scratch {
     pub(crate) variance: Vec<f32>,
     /// The norm map's row sums.
     pub(crate) norm_scratch: MatchScratch,
-    /// One translation's numerator or weight image rolled back to padded coordinates.
-    pub(crate) rolled: Vec<f32>,
     /// Per α: numerator and weight summed over translations.
     pub(crate) sums: NumWeights,
     /// On the pool: per filtered translation, its images rolled back, until they are summed.

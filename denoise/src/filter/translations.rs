@@ -164,7 +164,6 @@ impl Denoiser {
             norms,
             variance,
             norm_scratch,
-            rolled,
             sums,
             parts,
             translations,
@@ -220,83 +219,88 @@ impl Denoiser {
             kept.resize_with(count, Default::default);
         }
         let sums = &mut sums[..alphas.len()];
-        match request.parallelism {
-            Parallelism::Calling => {
-                // one set of buffers, the translations one after the other, summed as they end
-                let pool = translations.get_mut().unwrap_or_else(|e| e.into_inner());
-                if pool.is_empty() {
-                    pool.push(TranslationScratch::default());
-                }
-                let slot = &mut pool[0];
-                for ti in selected {
-                    let tp = &plan.translations[ti];
-                    let m = match &mut source {
-                        MatchSource::Fresh => MatchSlot::Fresh,
-                        MatchSource::Keep(kept) => MatchSlot::Keep(&mut kept[ti]),
-                        MatchSource::Reuse(kept) => MatchSlot::Reuse(&kept[ti]),
-                    };
-                    self.translation(&inputs, tp, m, slot)?;
-                    for (bufs, (num, wgt)) in slot.agg.iter().zip(sums.iter_mut()) {
-                        for (img, acc) in [(&bufs.tiles.num, num), (&bufs.tiles.wgt, wgt)] {
-                            roll_back(img, tp.shift, (h, w), rolled);
-                            for (a, v) in acc.iter_mut().zip(rolled.iter()) {
-                                *a += v;
-                            }
-                        }
+        // one translation (the loop mode's rotation) has nothing to run beside it: it runs as
+        // on the calling thread, its own work (spins, aggregation) still on the pool
+        let one_by_one = request.parallelism == Parallelism::Calling || selected.len() == 1;
+        if one_by_one {
+            // one set of buffers, the translations one after the other, summed as they end
+            let pool = translations.get_mut().unwrap_or_else(|e| e.into_inner());
+            if pool.is_empty() {
+                pool.push(TranslationScratch::default());
+            }
+            let slot = &mut pool[0];
+            for ti in selected {
+                let tp = &plan.translations[ti];
+                let m = match &mut source {
+                    MatchSource::Fresh => MatchSlot::Fresh,
+                    MatchSource::Keep(kept) => MatchSlot::Keep(&mut kept[ti]),
+                    MatchSource::Reuse(kept) => MatchSlot::Reuse(&kept[ti]),
+                };
+                self.translation(&inputs, tp, m, slot)?;
+                for (bufs, (num, wgt)) in slot.agg.iter().zip(sums.iter_mut()) {
+                    for (img, acc) in [(&bufs.tiles.num, num), (&bufs.tiles.wgt, wgt)] {
+                        roll_back_add(img, tp.shift, (h, w), acc);
                     }
                 }
             }
-            Parallelism::Pool => {
-                use rayon::prelude::*;
-                let jobs: Vec<(&TranslationPlan, MatchSlot<'_>)> = match &mut source {
-                    MatchSource::Fresh => plan.translations[selected.clone()]
-                        .iter()
-                        .map(|tp| (tp, MatchSlot::Fresh))
-                        .collect(),
-                    MatchSource::Keep(kept) => plan.translations[selected.clone()]
-                        .iter()
-                        .zip(kept[selected.clone()].iter_mut())
-                        .map(|(tp, m)| (tp, MatchSlot::Keep(m)))
-                        .collect(),
-                    MatchSource::Reuse(kept) => plan.translations[selected.clone()]
-                        .iter()
-                        .zip(&kept[selected.clone()])
-                        .map(|(tp, m)| (tp, MatchSlot::Reuse(m)))
-                        .collect(),
-                };
-                let parts = &mut parts[..selected.len()];
-                let pool = &*translations;
-                jobs.into_par_iter()
-                    .zip(parts.par_iter_mut())
-                    .map(|((tp, m), part)| {
-                        // the buffers of a translation that ended (warm), or new ones
-                        let mut slot = take(pool);
-                        let r = self.translation(&inputs, tp, m, &mut slot);
-                        if r.is_ok() {
-                            for (bufs, (num, wgt)) in slot.agg.iter().zip(part.iter_mut()) {
-                                roll_back(&bufs.tiles.num, tp.shift, (h, w), num);
-                                roll_back(&bufs.tiles.wgt, tp.shift, (h, w), wgt);
-                            }
+        } else {
+            use rayon::prelude::*;
+            let jobs: Vec<(&TranslationPlan, MatchSlot<'_>)> = match &mut source {
+                MatchSource::Fresh => plan.translations[selected.clone()]
+                    .iter()
+                    .map(|tp| (tp, MatchSlot::Fresh))
+                    .collect(),
+                MatchSource::Keep(kept) => plan.translations[selected.clone()]
+                    .iter()
+                    .zip(kept[selected.clone()].iter_mut())
+                    .map(|(tp, m)| (tp, MatchSlot::Keep(m)))
+                    .collect(),
+                MatchSource::Reuse(kept) => plan.translations[selected.clone()]
+                    .iter()
+                    .zip(&kept[selected.clone()])
+                    .map(|(tp, m)| (tp, MatchSlot::Reuse(m)))
+                    .collect(),
+            };
+            let parts = &mut parts[..selected.len()];
+            let pool = &*translations;
+            jobs.into_par_iter()
+                .zip(parts.par_iter_mut())
+                .map(|((tp, m), part)| {
+                    // the buffers of a translation that ended (warm), or new ones
+                    let mut slot = take(pool);
+                    let r = self.translation(&inputs, tp, m, &mut slot);
+                    if r.is_ok() {
+                        for (bufs, (num, wgt)) in slot.agg.iter().zip(part.iter_mut()) {
+                            roll_back(&bufs.tiles.num, tp.shift, (h, w), num);
+                            roll_back(&bufs.tiles.wgt, tp.shift, (h, w), wgt);
                         }
-                        give(pool, slot);
-                        r
-                    })
-                    .collect::<Result<Vec<()>, _>>()?;
-                // summed in translation order, as on the calling thread
-                for part in parts.iter() {
-                    for ((num, wgt), (pn, pw)) in sums.iter_mut().zip(part) {
-                        for (acc, img) in [(num, pn), (wgt, pw)] {
-                            for (a, v) in acc.iter_mut().zip(img) {
-                                *a += v;
-                            }
+                    }
+                    give(pool, slot);
+                    r
+                })
+                .collect::<Result<Vec<()>, _>>()?;
+            // summed in translation order, as on the calling thread
+            for part in parts.iter() {
+                for ((num, wgt), (pn, pw)) in sums.iter_mut().zip(part) {
+                    for (acc, img) in [(num, pn), (wgt, pw)] {
+                        for (a, v) in acc.iter_mut().zip(img) {
+                            *a += v;
                         }
                     }
                 }
             }
         }
+        // the frame is the padded frame's top-left corner
         for (out, (num, wgt)) in outs.iter_mut().zip(sums.iter()) {
-            for ((y, x), o) in out.indexed_iter_mut() {
-                *o = num[y * w + x] / wgt[y * w + x];
+            for ((mut row, num), wgt) in out
+                .rows_mut()
+                .into_iter()
+                .zip(num.chunks_exact(w))
+                .zip(wgt.chunks_exact(w))
+            {
+                for ((o, n), d) in row.iter_mut().zip(num).zip(wgt) {
+                    *o = n / d;
+                }
             }
         }
         Ok(())
@@ -632,6 +636,22 @@ const PARALLEL_AGGREGATION_PIXELS: usize = 96 * 96;
 /// (padded[(y + t)][(x + t)] ← translated [y][x]), into `out`.
 fn roll_back(img: &[f32], t: usize, (h, w): (usize, usize), out: &mut Vec<f32>) {
     roll2_into(img, h, w, h - t % h, w - t % w, out);
+}
+
+/// [`roll_back`] added into `acc` (`h × w`) as it is read: `acc += rolled back img`, the same
+/// sums without the rolled copy.
+fn roll_back_add(img: &[f32], t: usize, (h, w): (usize, usize), acc: &mut [f32]) {
+    let (dy, dx) = (h - t % h, (w - t % w) % w);
+    for (y, dst) in acc.chunks_exact_mut(w).enumerate() {
+        let src = &img[((y + dy) % h) * w..][..w];
+        let (head, tail) = dst.split_at_mut(w - dx);
+        for (a, v) in head.iter_mut().zip(&src[dx..]) {
+            *a += v;
+        }
+        for (a, v) in tail.iter_mut().zip(&src[..dx]) {
+            *a += v;
+        }
+    }
 }
 
 /// The spatio-temporal groups of `spatial` (per tile, `k − p·l` matches of the current frame,

@@ -832,6 +832,23 @@ fn bench_frames_writes_scaled_frames_that_bench_denoise_times_in_parallel_loop_m
     assert_eq!(v["loop_parallel"], true);
     assert_eq!(v["threads"], 2);
     assert_eq!(v["frame_shape"], serde_json::json!([96, 96]));
+    // `denoise` runs the loop mode of 96² frames on the pool of --threads: the bits of one
+    // thread (rotation, and all translations)
+    for (name, rotate) in [("rotate", true), ("all", false)] {
+        let bytes = |threads: &str| {
+            let o = dir.path().join(format!("{name}{threads}.npy"));
+            let r = tetrad()
+                .arg("denoise")
+                .args([noisy.to_str().unwrap(), o.to_str().unwrap()])
+                .args(["--loop-mode", "2", "--threads", threads])
+                .args(rotate.then_some("--loop-rotate"))
+                .output()
+                .unwrap();
+            assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+            std::fs::read(o).unwrap()
+        };
+        assert_eq!(bytes("2"), bytes("1"), "{name}");
+    }
     // bad sizes and a parallel loop without the loop mode are refused, naming the cause
     let r = tetrad()
         .args(["bench", "frames", "--size", "50", "--out"])

@@ -55,16 +55,23 @@ pub fn run(args: &Args) -> Result<()> {
     let results: Vec<_> = if loop_mode.is_some() {
         let mut lm = tetrad_denoise::LoopDenoiser::from_denoiser(denoiser)
             .context("the loop mode (--loop-mode, --loop-rotate, --temporal)")?;
-        // on the calling thread (the loop mode uses one thread whatever --threads says)
-        let mut out = Vec::with_capacity(n);
-        for (i, f) in frames.data.axis_iter(Axis(0)).enumerate() {
-            let d = lm
-                .denoise(f)
-                .with_context(|| format!("{}: frame {i}", input.display()))?;
-            out.push(d);
-            pb.inc(1);
-        }
-        out
+        // frames in order; from the size where it pays, each frame on the pool of --threads
+        // (the same bits at any thread count), smaller ones on the calling thread
+        lm.set_parallel(
+            h * w >= tetrad_denoise::LoopDenoiser::PARALLEL_PIXELS
+                && pool.current_num_threads() > 1,
+        );
+        pool.install(|| -> Result<Vec<_>> {
+            let mut out = Vec::with_capacity(n);
+            for (i, f) in frames.data.axis_iter(Axis(0)).enumerate() {
+                let d = lm
+                    .denoise(f)
+                    .with_context(|| format!("{}: frame {i}", input.display()))?;
+                out.push(d);
+                pb.inc(1);
+            }
+            Ok(out)
+        })?
     } else if sequential {
         // the previous / mean pilots follow the stack in order
         let views: Vec<_> = frames.data.axis_iter(Axis(0)).collect();
