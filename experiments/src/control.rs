@@ -254,7 +254,8 @@ pub struct TunedProfile {
     pub alpha_modes: Option<Vec<f64>>,
     /// Per-mode integrator gains (OMGI), one per controlled mode.
     pub gains: Vec<f64>,
-    /// Validation SR (Maréchal 2.2 µm) on the training seed 1010.
+    /// Validation SR (Maréchal 2.2 µm) on the training seed 1010 (predictive profiles tuned
+    /// with several validation seeds: the mean over the seeds 1010, 1020, …).
     pub validation_sr: f64,
     /// Modal gain of the measurement in the last telemetry run.
     #[serde(default)]
@@ -266,11 +267,45 @@ pub struct TunedProfile {
     /// config). Absent: false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub wiener: bool,
+    /// The predictive tuner's candidates (`tetrad tune --predictive-from`): each controller it
+    /// validated, the profile's integrator first, with its validation SR; the winner is among
+    /// them. Empty for the other tuners.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<Candidate>,
     /// A predictive controller that replaces the OMGI integrator (`tetrad tune
     /// --predictive-from`; see [`crate::predictive`]); `gains` stay the profile's OMGI gains.
     /// Absent: the integrator with `gains`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub controller: Option<ControllerConfig>,
+}
+
+/// A controller the predictive tuner validated, and its validation SR.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Candidate {
+    /// `omgi` (the profile's integrator, whatever its tuner called it), `polc`, `kalman` or
+    /// `predictor-N`.
+    pub method: String,
+    /// Its validation SR (the mean over the validation seeds).
+    pub validation_sr: f64,
+    /// Its SR on each validation seed (1010, 1020, …), when there were several.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seed_srs: Vec<f64>,
+}
+
+impl Candidate {
+    /// A candidate of mean validation SR `sr` and SRs `srs` per seed (kept when several).
+    pub fn new(method: &str, sr: f64, srs: &[f64]) -> Self {
+        Candidate {
+            method: method.into(),
+            validation_sr: sr,
+            seed_srs: if srs.len() > 1 {
+                srs.to_vec()
+            } else {
+                Vec::new()
+            },
+        }
+    }
 }
 
 /// A tuned file: profiles for the noisy and the denoised loop, and the α table and per-mode
@@ -562,6 +597,7 @@ fn tune_chain(
             modal_gain: second.modal_gain.unwrap_or(f64::NAN),
             method: "omgi".into(),
             wiener: denoise.is_some_and(|d| d.wiener),
+            candidates: Vec::new(),
             controller: None,
         },
         modes2,
@@ -601,6 +637,7 @@ fn scalar_candidate(
         modal_gain: v.modal_gain.unwrap_or(f64::NAN),
         method: format!("scalar {gain}"),
         wiener: denoise.is_some_and(|d| d.wiener),
+        candidates: Vec::new(),
         controller: None,
     })
 }
@@ -652,6 +689,7 @@ fn hybrid_candidate(
         modal_gain: v.modal_gain.unwrap_or(f64::NAN),
         method: "hybrid".into(),
         wiener: denoise.wiener,
+        candidates: Vec::new(),
         controller: None,
     })
 }
@@ -1140,6 +1178,27 @@ mod tests {
                 .unwrap()
                 .contains("wiener = true")
         );
+    }
+
+    #[test]
+    fn predictive_candidates_are_written_and_read_back_and_absent_when_empty() {
+        let mut file = TunedFile::from_toml_str(
+            include_str!("../../sim/presets/vlt-paper-predictive.toml"),
+            Path::new("vlt-paper-predictive.toml"),
+        )
+        .unwrap();
+        let p = &mut file.noisy[0];
+        assert!(p.candidates.is_empty(), "a file from before the key");
+        assert!(!toml::to_string(p).unwrap().contains("candidates"));
+        p.candidates = vec![
+            Candidate::new("omgi", 0.5, &[0.5]),
+            Candidate::new("kalman", 0.625, &[0.5, 0.75]),
+        ];
+        // beside the profile's controller table
+        assert!(p.controller.is_some());
+        let text = toml::to_string(&file).unwrap();
+        let back: TunedFile = toml::from_str(&text).unwrap();
+        assert_eq!(back, file);
     }
 
     #[test]

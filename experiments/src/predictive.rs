@@ -12,8 +12,11 @@
 //! **Tuning.** For every profile of a tuned file (noisy and denoised sides), the candidates are
 //! the profile's own OMGI integrator and the fitted controllers of
 //! [`PredictiveTuneOptions::kinds`] (POLC, Kalman, linear predictors of given orders); each is
-//! validated on the training seed 1010, and the best validation SR is kept (a predictive
-//! controller only where it beats the integrator).
+//! validated on the training seed 1010 (or the mean SR over the seeds 1010, 1020, … of
+//! [`PredictiveTuneOptions::validation_seeds`]: one seed's SR scatters by several points where
+//! the candidates are close, and picked controllers that lost on the evaluation seeds under
+//! boiling 0.999), and the best validation SR is kept (a predictive controller only where it
+//! beats the integrator, on every validation seed: [`replaces`]).
 
 use std::path::Path;
 
@@ -26,8 +29,8 @@ use tetrad_sim::control::{
 use tetrad_sim::{ControllerConfig, ScaoConfig};
 
 use crate::control::{
-    LoopCase, TUNE_SEED, TunedFile, TunedProfile, VALIDATION_SEED, apply_profile, loop_filter,
-    run_case, with_seed,
+    Candidate, LoopCase, TUNE_SEED, TunedFile, TunedProfile, VALIDATION_SEED, apply_profile,
+    loop_filter, run_case, with_seed,
 };
 
 /// Which predictive controller to fit.
@@ -201,11 +204,22 @@ pub struct PredictiveTuneOptions {
     pub discard: usize,
     /// Candidate controllers.
     pub kinds: Vec<PredictiveKind>,
+    /// Validation seeds (≥ 1): [`validation_seeds`] of this many; each candidate's validation
+    /// SR is their mean (1: the seed 1010 alone, as before the option).
+    pub validation_seeds: usize,
+}
+
+/// The first `n` validation seeds: 1010, 1020, … (training seeds, away from the telemetry's
+/// 1000 and its noise seed 1001).
+pub fn validation_seeds(n: usize) -> Vec<u64> {
+    (0..n as u64).map(|i| VALIDATION_SEED + 10 * i).collect()
 }
 
 /// Tune predictive controllers on top of every profile of `from` (both sides): the candidates
-/// are the profile's OMGI integrator and each fitted kind, validated on the training seed 1010;
-/// the best validation SR wins. The profiles keep their modes, normalisation, α and gains;
+/// are the profile's OMGI integrator and each fitted kind, validated on the training seed 1010
+/// (the mean over [`PredictiveTuneOptions::validation_seeds`] seeds); the best validation SR
+/// wins, a predictive controller only where it beats the integrator on every validation seed
+/// ([`replaces`]). The profiles keep their modes, normalisation, α and gains;
 /// a predictive winner adds its `controller` and names itself in `method`.
 pub fn tune_predictive(
     base: &ScaoConfig,
@@ -258,22 +272,48 @@ fn tune_profile(
     };
     apply_profile(&mut cfg, den.as_mut(), &omgi);
     let side = if denoised { "paper" } else { "noisy" };
-    let validate = |c: &ControllerConfig, label: &str| -> Result<(f64, f64)> {
-        let mut v = with_seed(&cfg, VALIDATION_SEED);
-        v.control.controller = c.clone();
-        let o = run_case(&LoopCase {
-            label: format!("predictive {side} mag {} {label} validation", p.magnitude),
-            config: v,
-            denoise: den.clone(),
-            telemetry: true,
-            kl_modes: None,
-        })?;
+    if opts.validation_seeds == 0 {
+        bail!("validation_seeds must be ≥ 1");
+    }
+    let seeds = validation_seeds(opts.validation_seeds);
+    // the SR and modal gain of a controller: their means over the validation seeds (one seed:
+    // its values as they are), the seeds' loops in parallel
+    let validate = |c: &ControllerConfig, label: &str| -> Result<(f64, f64, Vec<f64>)> {
+        use rayon::prelude::*;
+        let runs = seeds
+            .par_iter()
+            .map(|&seed| {
+                let mut v = with_seed(&cfg, seed);
+                v.control.controller = c.clone();
+                let o = run_case(&LoopCase {
+                    label: format!(
+                        "predictive {side} mag {} {label} validation seed {seed}",
+                        p.magnitude
+                    ),
+                    config: v,
+                    denoise: den.clone(),
+                    telemetry: true,
+                    kl_modes: None,
+                })?;
+                Ok((
+                    o.result.sr_marechal_2200nm,
+                    o.modal_gain.unwrap_or(f64::NAN),
+                ))
+            })
+            .collect::<Result<Vec<(f64, f64)>>>()?;
+        let srs: Vec<f64> = runs.iter().map(|r| r.0).collect();
+        if let [(sr, g)] = runs[..] {
+            return Ok((sr, g, srs));
+        }
+        let n = runs.len() as f64;
         Ok((
-            o.result.sr_marechal_2200nm,
-            o.modal_gain.unwrap_or(f64::NAN),
+            srs.iter().sum::<f64>() / n,
+            runs.iter().map(|r| r.1).sum::<f64>() / n,
+            srs,
         ))
     };
-    let (sr0, g0) = validate(&cfg.control.controller, "omgi")?;
+    let (sr0, g0, srs0) = validate(&cfg.control.controller, "omgi")?;
+    let mut candidates = vec![Candidate::new("omgi", sr0, &srs0)];
     let mut best = TunedProfile {
         validation_sr: sr0,
         modal_gain: g0,
@@ -292,8 +332,9 @@ fn tune_profile(
                 continue;
             }
         };
-        let (sr, g) = validate(&c, &kind.name())?;
-        if sr > best.validation_sr {
+        let (sr, g, srs) = validate(&c, &kind.name())?;
+        candidates.push(Candidate::new(&kind.name(), sr, &srs));
+        if replaces(&srs0, &srs, best.validation_sr) {
             best = TunedProfile {
                 validation_sr: sr,
                 modal_gain: g,
@@ -303,5 +344,55 @@ fn tune_profile(
             };
         }
     }
+    best.candidates = candidates;
     Ok(best)
+}
+
+/// Whether a predictive candidate of validation SRs `srs` (one per validation seed) replaces
+/// the best so far (mean SR `best`): it must beat the integrator's SR `integrator` on every
+/// validation seed (paired), and the best mean so far. With one seed: its SR above the best
+/// so far (which is at least the integrator's).
+pub fn replaces(integrator: &[f64], srs: &[f64], best: f64) -> bool {
+    let mean = srs.iter().sum::<f64>() / srs.len().max(1) as f64;
+    !srs.is_empty()
+        && srs.len() == integrator.len()
+        && srs.iter().zip(integrator).all(|(s, i)| s > i)
+        && mean > best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_candidate_replaces_the_integrator_only_by_winning_on_every_seed() {
+        // one seed: the best SR wins, as before the option
+        assert!(replaces(&[0.5], &[0.51], 0.5));
+        assert!(!replaces(&[0.5], &[0.5], 0.5));
+        assert!(
+            !replaces(&[0.5], &[0.55], 0.56),
+            "below the best candidate so far"
+        );
+        // three seeds: a higher mean that loses on one seed does not
+        let integrator = [0.55, 0.60, 0.57];
+        assert!(!replaces(&integrator, &[0.62, 0.66, 0.56], 0.573));
+        assert!(replaces(&integrator, &[0.56, 0.61, 0.58], 0.573));
+        assert!(
+            !replaces(&integrator, &[0.56, 0.61], 0.573),
+            "a seed missing"
+        );
+    }
+
+    #[test]
+    fn validation_seeds_start_at_the_one_seed_and_stay_training_seeds() {
+        assert_eq!(validation_seeds(1), vec![VALIDATION_SEED]);
+        assert_eq!(validation_seeds(3), vec![1010, 1020, 1030]);
+        // never the telemetry's seeds (atmosphere 1000, noise 1001) nor evaluation ones
+        let s = validation_seeds(50);
+        assert!(
+            s.iter()
+                .all(|&x| x >= 1000 && x != TUNE_SEED && x != TUNE_SEED + 1)
+        );
+        assert!(validation_seeds(0).is_empty());
+    }
 }

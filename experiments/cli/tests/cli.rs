@@ -798,6 +798,18 @@ fn tune_checks_its_filter_config_before_running_any_loop() {
     let b = bad.to_str().unwrap();
     std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\nbogus = 3\n").unwrap();
     tune_fails(&["--filter-config", b], &["bad.toml", "bogus"]);
+    // the validation seeds of the predictive tuner: with --predictive-from, and at least one
+    tune_fails(
+        &["--validation-seeds", "3"],
+        &["--validation-seeds", "--predictive-from"],
+    );
+    let tuned =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../sim/presets/vlt-paper-tuned.toml");
+    let tuned = tuned.to_str().unwrap();
+    tune_fails(
+        &["--predictive-from", tuned, "--validation-seeds", "0"],
+        &["--validation-seeds", "≥ 1"],
+    );
     tune_fails(&["--temporal", "16"], &["'temporal'"]);
     std::fs::write(&bad, "temporal = 1\nnoise = \"map\"\n").unwrap();
     tune_fails(&["--filter-config", b], &["loop mode", "'noise'"]);

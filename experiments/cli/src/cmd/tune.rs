@@ -10,6 +10,18 @@ use tetrad_experiments::npy::write_bytes_atomic;
 
 use super::common::{parse_normalisation, pool, progress_bar, read_overrides, repo_path};
 
+/// The validation seeds as the file's header names them: `1010`, `1010 and 1020`, `1010, …,
+/// 1030`.
+fn seed_list(n: usize) -> String {
+    let seeds = tetrad_experiments::predictive::validation_seeds(n);
+    match seeds[..] {
+        [] => String::new(),
+        [a] => a.to_string(),
+        [a, b] => format!("{a} and {b}"),
+        [a, .., b] => format!("{a}, …, {b}"),
+    }
+}
+
 /// `tetrad tune --predictive-from FILE`.
 fn tune_predictive(
     args: &Args,
@@ -41,10 +53,15 @@ fn tune_predictive(
     }
     let overrides = read_overrides(args.config.as_deref())?;
     let base = load_config(&args.preset, overrides.as_deref())?;
+    let validation_seeds = args.validation_seeds.unwrap_or(1);
+    if validation_seeds == 0 {
+        bail!("--validation-seeds must be ≥ 1 (the seeds 1010, 1020, …)");
+    }
     let opts = PredictiveTuneOptions {
         iterations: args.iterations,
         discard: args.discard,
         kinds,
+        validation_seeds,
     };
     let n = (tuned.noisy.len() + tuned.paper.len()) as u64;
     let pb = progress_bar(n, "tuning predictive", "profiles");
@@ -61,8 +78,9 @@ fn tune_predictive(
     })?;
     pb.finish_and_clear();
     let text = format!(
-        "# Predictive controllers tuned on the profiles of {} (training seeds 1000 and 1010 only), made by:\n#   {}\n# in {:.0} s. Apply with `tetrad simulate --tuned FILE`.\n{}",
+        "# Predictive controllers tuned on the profiles of {} (training seeds 1000 and {} only), made by:\n#   {}\n# in {:.0} s. Apply with `tetrad simulate --tuned FILE`.\n{}",
         from.display(),
+        seed_list(validation_seeds),
         out.command,
         t0.elapsed().as_secs_f64(),
         toml::to_string(&out)?
@@ -71,9 +89,23 @@ fn tune_predictive(
         .with_context(|| format!("writing {}", args.out.display()))?;
     for (side, list) in [("noisy", &out.noisy), ("paper", &out.paper)] {
         for p in list {
+            let tried: Vec<String> = p
+                .candidates
+                .iter()
+                .map(|c| format!("{} {:.3}", c.method, c.validation_sr))
+                .collect();
             eprintln!(
-                "{side} mag {}: {}, {} modes, validation SR {:.3}",
-                p.magnitude, p.method, p.modes, p.validation_sr
+                "{side} mag {}: {}, {} modes, validation SR {:.3}{} (candidates: {})",
+                p.magnitude,
+                p.method,
+                p.modes,
+                p.validation_sr,
+                if validation_seeds > 1 {
+                    format!(", mean of {validation_seeds} seeds")
+                } else {
+                    String::new()
+                },
+                tried.join(", ")
             );
         }
     }
@@ -132,9 +164,9 @@ pub struct Args {
     loop_opts: super::common::LoopOpts,
     /// Tune predictive controllers on top of this tuned file instead (e.g.
     /// sim/presets/vlt-paper-tuned.toml): for every profile, its OMGI integrator against the
-    /// fitted controllers of --predictive, validated on the training seed 1010; --mags (the
-    /// profiles kept), --iterations, --discard, --filter-config and the loop-mode options
-    /// apply, the other options do not.
+    /// fitted controllers of --predictive, validated on the training seed 1010 (or the mean
+    /// over --validation-seeds seeds); --mags (the profiles kept), --iterations, --discard,
+    /// --filter-config and the loop-mode options apply, the other options do not.
     #[arg(long)]
     predictive_from: Option<PathBuf>,
     /// Candidate predictive controllers of --predictive-from: polc, kalman, predictor-N.
@@ -144,6 +176,12 @@ pub struct Args {
         default_value = "polc,kalman,predictor-32"
     )]
     predictive: Vec<String>,
+    /// Validation seeds of --predictive-from (≥ 1; default 1): each candidate's validation SR
+    /// is its mean over the training seeds 1010, 1020, … (one more loop per seed and
+    /// candidate), and a predictive controller replaces the integrator only where it beats it
+    /// on every one of them (the best mean among those).
+    #[arg(long)]
+    validation_seeds: Option<usize>,
     /// Loop configuration overrides (TOML, any subset of the preset's keys), e.g. boiling
     /// turbulence; with --predictive-from.
     #[arg(long)]
@@ -214,6 +252,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     if args.config.is_some() {
         bail!("--config goes with --predictive-from");
+    }
+    if args.validation_seeds.is_some() {
+        bail!("--validation-seeds goes with --predictive-from");
     }
     let chains = opts.mags.len()
         * (opts.normalisations.len()
