@@ -230,6 +230,9 @@ pub fn tune_predictive(
     tick: &(dyn Fn() + Sync),
 ) -> Result<TunedFile> {
     use rayon::prelude::*;
+    if opts.validation_seeds == 0 {
+        bail!("validation_seeds must be ≥ 1");
+    }
     let jobs: Vec<(bool, &TunedProfile)> = from
         .noisy
         .iter()
@@ -272,12 +275,9 @@ fn tune_profile(
     };
     apply_profile(&mut cfg, den.as_mut(), &omgi);
     let side = if denoised { "paper" } else { "noisy" };
-    if opts.validation_seeds == 0 {
-        bail!("validation_seeds must be ≥ 1");
-    }
     let seeds = validation_seeds(opts.validation_seeds);
-    // the SR and modal gain of a controller: their means over the validation seeds (one seed:
-    // its values as they are), the seeds' loops in parallel
+    // the SR and modal gain of a controller: their means over the validation seeds, the seeds'
+    // loops in parallel
     let validate = |c: &ControllerConfig, label: &str| -> Result<(f64, f64, Vec<f64>)> {
         use rayon::prelude::*;
         let runs = seeds
@@ -302,15 +302,8 @@ fn tune_profile(
             })
             .collect::<Result<Vec<(f64, f64)>>>()?;
         let srs: Vec<f64> = runs.iter().map(|r| r.0).collect();
-        if let [(sr, g)] = runs[..] {
-            return Ok((sr, g, srs));
-        }
-        let n = runs.len() as f64;
-        Ok((
-            srs.iter().sum::<f64>() / n,
-            runs.iter().map(|r| r.1).sum::<f64>() / n,
-            srs,
-        ))
+        let gains: Vec<f64> = runs.iter().map(|r| r.1).collect();
+        Ok((mean(&srs), mean(&gains), srs))
     };
     let (sr0, g0, srs0) = validate(&cfg.control.controller, "omgi")?;
     let mut candidates = vec![Candidate::new("omgi", sr0, &srs0)];
@@ -353,11 +346,15 @@ fn tune_profile(
 /// validation seed (paired), and the best mean so far. With one seed: its SR above the best
 /// so far (which is at least the integrator's).
 pub fn replaces(integrator: &[f64], srs: &[f64], best: f64) -> bool {
-    let mean = srs.iter().sum::<f64>() / srs.len().max(1) as f64;
     !srs.is_empty()
         && srs.len() == integrator.len()
         && srs.iter().zip(integrator).all(|(s, i)| s > i)
-        && mean > best
+        && mean(srs) > best
+}
+
+/// The mean of the validation seeds' values (one seed: its value exactly).
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }
 
 #[cfg(test)]
@@ -366,7 +363,10 @@ mod tests {
 
     #[test]
     fn a_candidate_replaces_the_integrator_only_by_winning_on_every_seed() {
-        // one seed: the best SR wins, as before the option
+        // one seed: the best SR wins, as before the option (its mean is its SR, bit for bit)
+        for x in [0.0, 0.1234567, 0.8765432109876543] {
+            assert_eq!(mean(&[x]).to_bits(), x.to_bits());
+        }
         assert!(replaces(&[0.5], &[0.51], 0.5));
         assert!(!replaces(&[0.5], &[0.5], 0.5));
         assert!(
