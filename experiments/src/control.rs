@@ -1028,7 +1028,7 @@ pub enum ControllerChoice {
 }
 
 /// `--controller integrator|gains:FILE|omgi|close[:FILE]|polc[:FILE]|kalman[:FILE]|
-/// predictor[-N][:FILE]` (FILE of `close`: its keys, see [`tetrad_sim::control::CloseConfig`];
+/// predictor[-N][:FILE]|predictor[-N]-online` (FILE of `close`: its keys, see [`tetrad_sim::control::CloseConfig`];
 /// of the predictive controllers: their keys, see [`crate::predictive::load_controller`];
 /// without a FILE they are fitted from training runs). Errors name the file, key and value.
 pub fn parse_controller(spec: &str) -> Result<ControllerChoice> {
@@ -1073,7 +1073,7 @@ pub fn parse_controller(spec: &str) -> Result<ControllerChoice> {
             ControllerChoice::Config(ControllerConfig::Close(c))
         }
         _ => bail!(
-            "--controller: expected integrator, gains:FILE, omgi, close[:FILE], polc[:FILE], kalman[:FILE] or predictor[-N][:FILE], got '{spec}'"
+            "--controller: expected integrator, gains:FILE, omgi, close[:FILE], polc[:FILE], kalman[:FILE], predictor[-N][:FILE] or predictor[-N]-online, got '{spec}'"
         ),
     })
 }
@@ -1188,7 +1188,13 @@ mod tests {
         )
         .unwrap();
         let p = &mut file.noisy[0];
-        assert!(p.candidates.is_empty(), "a file from before the key");
+        // the shipped file lists every candidate with its SR per validation seed (three)
+        assert!(
+            p.candidates.len() >= 2 && p.candidates.iter().all(|c| c.seed_srs.len() == 3),
+            "{:?}",
+            p.candidates
+        );
+        p.candidates.clear();
         assert!(!toml::to_string(p).unwrap().contains("candidates"));
         p.candidates = vec![
             Candidate::new("omgi", 0.5, &[0.5]),

@@ -15,16 +15,19 @@
 //! validated on the training seed 1010 (or the mean SR over the seeds 1010, 1020, … of
 //! [`PredictiveTuneOptions::validation_seeds`]: one seed's SR scatters by several points where
 //! the candidates are close, and picked controllers that lost on the evaluation seeds under
-//! boiling 0.999), and the best validation SR is kept (a predictive controller only where it
-//! beats the integrator, on every validation seed: [`replaces`]).
+//! boiling 0.999), and the best validation SR is kept (on several seeds a predictive
+//! controller only where its mean paired gain over the integrator exceeds the noise of the
+//! seeds' mean: [`replaces`]).
 
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use serde::de::DeserializeOwned;
 use tetrad_denoise::DenoiseConfig;
+use tetrad_sim::control::predictive::DEFAULT_FORGETTING;
 use tetrad_sim::control::{
-    KalmanConfig, ModalTelemetry, PolcConfig, PredictorConfig, fit_kalman, fit_polc, fit_predictor,
+    KalmanConfig, ModalTelemetry, PolcConfig, PredictorConfig, fit_kalman, fit_online_predictor,
+    fit_polc, fit_predictor,
 };
 use tetrad_sim::{ControllerConfig, ScaoConfig};
 
@@ -42,6 +45,11 @@ pub enum PredictiveKind {
     Kalman,
     /// Per-mode linear predictor of this order.
     Predictor(usize),
+    /// The linear predictor of this order with the online RLS update
+    /// ([`tetrad_sim::control::OnlineConfig`]: forgetting
+    /// [`tetrad_sim::control::predictive::DEFAULT_FORGETTING`], the fitted coefficients
+    /// weighing [`TRAINING_STEPS`] samples).
+    OnlinePredictor(usize),
 }
 
 /// Training runs last at least this many steps (2 s at 1 kHz: the screens of the vlt-paper
@@ -55,26 +63,32 @@ pub const DEFAULT_ORDER: usize = 32;
 pub const RIDGE: f64 = 1e-3;
 
 impl PredictiveKind {
-    /// `polc`, `kalman`, `predictor` or `predictor-N` (order N).
+    /// `polc`, `kalman`, `predictor` or `predictor-N` (order N), `predictor-online` or
+    /// `predictor-N-online` (with the online update).
     pub fn parse(s: &str) -> Option<Self> {
+        let order = |n: &str| n.parse().ok().filter(|&n: &usize| n > 0);
         match s {
             "polc" => Some(Self::Polc),
             "kalman" => Some(Self::Kalman),
             "predictor" => Some(Self::Predictor(DEFAULT_ORDER)),
-            _ => s
-                .strip_prefix("predictor-")
-                .and_then(|n| n.parse().ok())
-                .filter(|&n| n > 0)
-                .map(Self::Predictor),
+            "predictor-online" => Some(Self::OnlinePredictor(DEFAULT_ORDER)),
+            _ => {
+                let n = s.strip_prefix("predictor-")?;
+                match n.strip_suffix("-online") {
+                    Some(n) => order(n).map(Self::OnlinePredictor),
+                    None => order(n).map(Self::Predictor),
+                }
+            }
         }
     }
 
-    /// Its name (`predictor-N` with the order).
+    /// Its name (`predictor-N` with the order, `predictor-N-online`).
     pub fn name(&self) -> String {
         match self {
             Self::Polc => "polc".into(),
             Self::Kalman => "kalman".into(),
             Self::Predictor(n) => format!("predictor-{n}"),
+            Self::OnlinePredictor(n) => format!("predictor-{n}-online"),
         }
     }
 
@@ -84,6 +98,14 @@ impl PredictiveKind {
             Self::Polc => ControllerConfig::Polc(fit_polc(t, delay)?),
             Self::Kalman => ControllerConfig::Kalman(fit_kalman(t, delay)?),
             Self::Predictor(n) => ControllerConfig::Predictor(fit_predictor(t, delay, *n, RIDGE)?),
+            Self::OnlinePredictor(n) => ControllerConfig::Predictor(fit_online_predictor(
+                t,
+                delay,
+                *n,
+                RIDGE,
+                DEFAULT_FORGETTING,
+                TRAINING_STEPS as f64,
+            )?),
         })
     }
 }
@@ -218,8 +240,8 @@ pub fn validation_seeds(n: usize) -> Vec<u64> {
 /// Tune predictive controllers on top of every profile of `from` (both sides): the candidates
 /// are the profile's OMGI integrator and each fitted kind, validated on the training seed 1010
 /// (the mean over [`PredictiveTuneOptions::validation_seeds`] seeds); the best validation SR
-/// wins, a predictive controller only where it beats the integrator on every validation seed
-/// ([`replaces`]). The profiles keep their modes, normalisation, α and gains;
+/// wins, a predictive controller only where it beats the integrator by more than the seeds'
+/// noise ([`replaces`]). The profiles keep their modes, normalisation, α and gains;
 /// a predictive winner adds its `controller` and names itself in `method`.
 pub fn tune_predictive(
     base: &ScaoConfig,
@@ -341,15 +363,28 @@ fn tune_profile(
     Ok(best)
 }
 
+/// The SR scatter of one seed between paired loops whose difference cannot matter, at 1000
+/// steps (± 2 points): the noise of one seed's paired SR difference.
+pub const SEED_SCATTER: f64 = 0.02;
+
 /// Whether a predictive candidate of validation SRs `srs` (one per validation seed) replaces
-/// the best so far (mean SR `best`): it must beat the integrator's SR `integrator` on every
-/// validation seed (paired), and the best mean so far. With one seed: its SR above the best
-/// so far (which is at least the integrator's).
+/// the best so far (mean SR `best`, at least the integrator's). With one seed: its SR above
+/// the best so far (the tuner before `--validation-seeds`). With n ≥ 2 seeds: its mean paired
+/// gain over the integrator's SRs `integrator` must reach the noise of an n-seed mean,
+/// [`SEED_SCATTER`]/√n (1.15 points on 3 seeds), and its mean the best so far. (The rule
+/// before it asked for a win on every seed: with ± 2 points per seed it rejects a real gain of
+/// 1.5 points on 3 seeds about half the time, and it kept the integrator in frozen flow at
+/// 15.5 against a Kalman filter +0.7, +4.7 and −0.7 points on the seeds 1010, 1020, 1030.)
 pub fn replaces(integrator: &[f64], srs: &[f64], best: f64) -> bool {
-    !srs.is_empty()
-        && srs.len() == integrator.len()
-        && srs.iter().zip(integrator).all(|(s, i)| s > i)
-        && mean(srs) > best
+    let n = srs.len();
+    if n == 0 || n != integrator.len() {
+        return false;
+    }
+    if n == 1 {
+        return srs[0] > best;
+    }
+    let gain = srs.iter().zip(integrator).map(|(s, i)| s - i).sum::<f64>() / n as f64;
+    gain >= SEED_SCATTER / (n as f64).sqrt() && mean(srs) > best
 }
 
 /// The mean of the validation seeds' values (one seed: its value exactly).
@@ -362,7 +397,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_candidate_replaces_the_integrator_only_by_winning_on_every_seed() {
+    fn a_candidate_replaces_the_integrator_only_by_more_than_the_seed_noise() {
         // one seed: the best SR wins, as before the option (its mean is its SR, bit for bit)
         for x in [0.0, 0.1234567, 0.8765432109876543] {
             assert_eq!(mean(&[x]).to_bits(), x.to_bits());
@@ -373,14 +408,56 @@ mod tests {
             !replaces(&[0.5], &[0.55], 0.56),
             "below the best candidate so far"
         );
-        // three seeds: a higher mean that loses on one seed does not
+        // three seeds: the mean paired gain must reach 2/√3 = 1.155 points
         let integrator = [0.55, 0.60, 0.57];
-        assert!(!replaces(&integrator, &[0.62, 0.66, 0.56], 0.573));
-        assert!(replaces(&integrator, &[0.56, 0.61, 0.58], 0.573));
         assert!(
-            !replaces(&integrator, &[0.56, 0.61], 0.573),
+            replaces(&integrator, &[0.62, 0.66, 0.56], 0.573),
+            "+4.0 points on the mean, one seed lost"
+        );
+        assert!(
+            !replaces(&integrator, &[0.56, 0.61, 0.58], 0.573),
+            "+1.0 point on every seed: within the noise"
+        );
+        assert!(replaces(&integrator, &[0.563, 0.613, 0.583], 0.573));
+        assert!(
+            !replaces(&integrator, &[0.62, 0.66, 0.56], 0.62),
+            "below the best candidate so far"
+        );
+        assert!(
+            !replaces(&integrator, &[0.66, 0.71], 0.573),
             "a seed missing"
         );
+        // four seeds: 1 point
+        assert!(replaces(&[0.5; 4], &[0.511, 0.509, 0.49, 0.53], 0.5));
+        assert!(!replaces(&[0.5; 4], &[0.509, 0.509, 0.49, 0.53], 0.5));
+    }
+
+    #[test]
+    fn kinds_parse_and_name_round_trip() {
+        for (text, kind) in [
+            ("polc", PredictiveKind::Polc),
+            ("kalman", PredictiveKind::Kalman),
+            ("predictor", PredictiveKind::Predictor(DEFAULT_ORDER)),
+            ("predictor-8", PredictiveKind::Predictor(8)),
+            (
+                "predictor-online",
+                PredictiveKind::OnlinePredictor(DEFAULT_ORDER),
+            ),
+            ("predictor-16-online", PredictiveKind::OnlinePredictor(16)),
+        ] {
+            assert_eq!(PredictiveKind::parse(text), Some(kind), "{text}");
+            assert_eq!(PredictiveKind::parse(&kind.name()), Some(kind));
+        }
+        for bad in [
+            "predictor-0",
+            "predictor-x",
+            "predictor-0-online",
+            "predictor--online",
+            "kalman-online",
+            "",
+        ] {
+            assert_eq!(PredictiveKind::parse(bad), None, "{bad}");
+        }
     }
 
     #[test]

@@ -1,12 +1,14 @@
 //! Controller cost per loop step at one thread: the integrator, per-mode gains, POLC, the
-//! per-mode Kalman filter and the linear predictor (orders 8 and 32), for 78 and 250 modes.
+//! per-mode Kalman filter and the linear predictor (orders 8 and 32, and 32 with the online
+//! RLS update), for 78 and 250 modes.
 //! `cargo run --release -p tetrad-sim --example bench_controllers` prints µs per step (median of
 //! 31 batches of 2000 updates).
 
 use std::time::Instant;
 
 use tetrad_sim::control::{
-    Controller, Integrator, KalmanConfig, ModalGains, PolcConfig, Predictive, PredictorConfig,
+    Controller, Integrator, KalmanConfig, ModalGains, OnlineConfig, PolcConfig, Predictive,
+    PredictorConfig,
 };
 
 fn time(c: &mut dyn Controller, n: usize) -> f64 {
@@ -25,6 +27,21 @@ fn time(c: &mut dyn Controller, n: usize) -> f64 {
     }
     batches.sort_by(f64::total_cmp);
     batches[15]
+}
+
+/// The linear predictor of `order` on `n` modes, with the online update or not.
+fn predictor(n: usize, order: usize, online: bool) -> Box<dyn Controller> {
+    let c = PredictorConfig {
+        delay: 2,
+        gamma: vec![0.5; n],
+        coefficients: vec![vec![1.0 / order as f64; order]; n],
+        integral: 0.02,
+        online: online.then(|| OnlineConfig {
+            forgetting: 0.9995,
+            prior_var: vec![1e15; n],
+        }),
+    };
+    Box::new(Predictive::predictor(&c).unwrap())
 }
 
 /// A controller factory for a mode count.
@@ -65,29 +82,11 @@ fn main() {
                 Box::new(Predictive::kalman(&c).unwrap())
             }),
         ),
+        ("predictor, order 8", Box::new(|n| predictor(n, 8, false))),
+        ("predictor, order 32", Box::new(|n| predictor(n, 32, false))),
         (
-            "predictor, order 8",
-            Box::new(|n| {
-                let c = PredictorConfig {
-                    delay: 2,
-                    gamma: vec![0.5; n],
-                    coefficients: vec![vec![0.1; 8]; n],
-                    integral: 0.02,
-                };
-                Box::new(Predictive::predictor(&c).unwrap())
-            }),
-        ),
-        (
-            "predictor, order 32",
-            Box::new(|n| {
-                let c = PredictorConfig {
-                    delay: 2,
-                    gamma: vec![0.5; n],
-                    coefficients: vec![vec![0.03; 32]; n],
-                    integral: 0.02,
-                };
-                Box::new(Predictive::predictor(&c).unwrap())
-            }),
+            "predictor, order 32, online (RLS)",
+            Box::new(|n| predictor(n, 32, true)),
         ),
     ];
     for (name, make) in &rows {

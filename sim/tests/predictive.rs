@@ -8,8 +8,8 @@ use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64Mcg;
 use tetrad_sim::control::predictive::{KalmanMode, fit_fir};
 use tetrad_sim::control::{
-    Ar2, Controller, Integrator, KalmanConfig, ModalTelemetry, PolcConfig, Predictive,
-    PredictorConfig, fit_kalman, fit_polc, fit_predictor,
+    Ar2, Controller, Integrator, KalmanConfig, ModalTelemetry, OnlineConfig, PolcConfig,
+    Predictive, PredictorConfig, fit_kalman, fit_online_predictor, fit_polc, fit_predictor,
 };
 use tetrad_sim::optics::atmosphere::{Atmosphere, AtmosphereConfig, Layer};
 use tetrad_sim::{ControllerConfig, NoProcessing, ScaoConfig, System, preset};
@@ -254,6 +254,7 @@ fn the_linear_predictor_recovers_frozen_flow() {
             gamma: vec![1.0],
             coefficients: vec![c],
             integral: 0.0,
+            online: None,
         };
         let zeros = vec![0.0; test];
         let (e, _) = simulate(phi, &zeros, 1.0, &mut Predictive::predictor(&cfg).unwrap());
@@ -391,10 +392,41 @@ fn bad_models_are_errors_naming_the_key_and_value() {
         gamma: vec![1.0, 1.0],
         coefficients: vec![vec![0.5, 0.5], vec![0.5]],
         integral: 0.0,
+        online: None,
     };
     let e = Predictive::predictor(&p).unwrap_err().to_string();
     assert!(
         e.contains("'coefficients[1]'") && e.contains("expected length 2, got 1"),
+        "{e}"
+    );
+    // the online update: forgetting in (0, 1], one finite prior ≥ 0 per mode
+    let online = |forgetting: f64, prior_var: Vec<f64>| PredictorConfig {
+        coefficients: vec![vec![0.5, 0.5]; 2],
+        online: Some(OnlineConfig {
+            forgetting,
+            prior_var,
+        }),
+        ..p.clone()
+    };
+    Predictive::predictor(&online(1.0, vec![1.0, 0.0])).unwrap();
+    for (cfg, key, value) in [
+        (online(0.0, vec![1.0, 1.0]), "'online.forgetting'", "0"),
+        (online(1.5, vec![1.0, 1.0]), "'online.forgetting'", "1.5"),
+        (online(0.99, vec![1.0, -2.0]), "'online.prior_var[1]'", "-2"),
+        (
+            online(0.99, vec![f64::NAN, 1.0]),
+            "'online.prior_var[0]'",
+            "NaN",
+        ),
+    ] {
+        let e = Predictive::predictor(&cfg).unwrap_err().to_string();
+        assert!(e.contains(key) && e.contains(value), "{e}");
+    }
+    let e = Predictive::predictor(&online(0.99, vec![1.0]))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("'online.prior_var'") && e.contains("expected length 2, got 1"),
         "{e}"
     );
     let p = PolcConfig {
@@ -412,6 +444,172 @@ fn bad_models_are_errors_naming_the_key_and_value() {
     let ok = t.replace("\nextra = 1", "");
     let c: ControllerConfig = toml::from_str(&ok).unwrap();
     assert!(matches!(c, ControllerConfig::Kalman(_)));
+}
+
+/// Drive a one-mode predictor in a noiseless loop with γ = 1 (its pseudo-open-loop series is
+/// then `phi`, up to rounding).
+fn drive_open(ctrl: &mut Predictive, phi: &[f64]) {
+    ctrl.reset(1).unwrap();
+    let (mut u_hist, mut u) = (vec![0.0; DELAY], 0.0);
+    for (t, &p) in phi.iter().enumerate() {
+        // m = φ − u(t − d): y = m + u(t − d) = φ exactly
+        let m = p - u_hist[t % DELAY];
+        let mut inc = [0.0];
+        u += ctrl.update(&[m], &mut inc) * inc[0];
+        u_hist[t % DELAY] = u;
+    }
+}
+
+/// Recursive least squares against the batch normal equations: with λ = 1, P₀ = p·I and
+/// c₀ = 0, the coefficients after T samples are the ridge least squares of those samples with
+/// the penalty ‖c‖²/p, which [`fit_fir`] computes by Cholesky (its ridge is relative to the
+/// normal matrix's mean diagonal: converted here).
+#[test]
+fn online_predictor_with_no_forgetting_is_the_batch_ridge_fit() {
+    let model = Ar2 {
+        a1: 1.6,
+        a2: -0.7,
+        drive_var: 1.0,
+    };
+    let (order, prior) = (6, 0.05);
+    let phi: Vec<f64> = ar2_series(model, 31, 3000)
+        .iter()
+        .zip(normals(32, 3000, 0.5))
+        .map(|(a, b)| a + b)
+        .collect();
+    let cfg = PredictorConfig {
+        delay: DELAY,
+        gamma: vec![1.0],
+        coefficients: vec![vec![0.0; order]],
+        integral: 0.0,
+        online: Some(OnlineConfig {
+            forgetting: 1.0,
+            prior_var: vec![prior],
+        }),
+    };
+    let mut ctrl = Predictive::predictor(&cfg).unwrap();
+    for len in [40, 500, 3000] {
+        drive_open(&mut ctrl, &phi[..len]);
+        let got = ctrl.coefficients()[0].to_vec();
+        // batch: samples t = n − 1 …, target y(t + d); mean diagonal of the normal matrix
+        let y = &phi[..len];
+        let diag: f64 = (0..order)
+            .map(|i| {
+                ((order - 1)..(len - DELAY))
+                    .map(|t| y[t - i] * y[t - i])
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / order as f64;
+        let batch = fit_fir(y, order, DELAY, 1.0 / (prior * diag)).unwrap();
+        let scale = batch.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+        for (g, b) in got.iter().zip(&batch) {
+            assert!(
+                (g - b).abs() < 1e-8 * scale,
+                "after {len} samples: RLS {got:?} vs batch {batch:?}"
+            );
+        }
+    }
+    // a reset starts again from the configured coefficients
+    ctrl.reset(1).unwrap();
+    assert_eq!(ctrl.coefficients(), vec![&[0.0; 6][..]]);
+}
+
+/// A mode whose dynamics change half way: the batch predictor fitted on the first half keeps
+/// predicting the old process; the online one (λ = 0.995) re-learns and its error on the last
+/// quarter approaches that of a predictor fitted on the new process; a prior of 0 keeps the
+/// coefficients fixed (the batch predictor's commands, bit for bit).
+#[test]
+fn online_predictor_tracks_a_change_of_dynamics() {
+    let (n, order) = (20_000, 8);
+    let before = Ar2 {
+        a1: 1.9,
+        a2: -0.95,
+        drive_var: 1e-2,
+    };
+    let after = Ar2 {
+        a1: 0.5,
+        a2: 0.3,
+        drive_var: 1.0,
+    };
+    let mut phi = ar2_series(before, 41, n / 2);
+    phi.extend(ar2_series(after, 42, n / 2));
+    let old = fit_fir(&phi[..n / 2], order, DELAY, 1e-6).unwrap();
+    let new = fit_fir(&phi[n / 2..], order, DELAY, 1e-6).unwrap();
+    let config = |c: &[f64], online: Option<OnlineConfig>| PredictorConfig {
+        delay: DELAY,
+        gamma: vec![1.0],
+        coefficients: vec![c.to_vec()],
+        integral: 0.0,
+        online,
+    };
+    let zeros = vec![0.0; n];
+    let tail = |ctrl: &mut Predictive| {
+        let (e, _) = simulate(&phi, &zeros, 1.0, ctrl);
+        let e = &e[3 * n / 4..];
+        e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64
+    };
+    let batch = tail(&mut Predictive::predictor(&config(&old, None)).unwrap());
+    let oracle = tail(&mut Predictive::predictor(&config(&new, None)).unwrap());
+    let online = Some(OnlineConfig {
+        forgetting: 0.995,
+        prior_var: vec![1.0],
+    });
+    let rls = tail(&mut Predictive::predictor(&config(&old, online)).unwrap());
+    eprintln!("last quarter: batch (old fit) {batch:.4}, online {rls:.4}, new fit {oracle:.4}");
+    assert!(rls < 0.5 * batch, "online {rls} vs batch {batch}");
+    assert!(rls < 1.15 * oracle, "online {rls} vs the new fit {oracle}");
+    let frozen = Some(OnlineConfig {
+        forgetting: 0.995,
+        prior_var: vec![0.0],
+    });
+    let mut a = Predictive::predictor(&config(&old, None)).unwrap();
+    let mut b = Predictive::predictor(&config(&old, frozen)).unwrap();
+    let (ea, _) = simulate(&phi, &zeros, 1.0, &mut a);
+    let (eb, _) = simulate(&phi, &zeros, 1.0, &mut b);
+    assert_eq!(ea, eb);
+}
+
+/// The fit from telemetry: the batch coefficients, the forgetting, and a prior that weighs
+/// them as `prior_steps` samples of the series.
+#[test]
+fn online_predictor_fit_from_telemetry() {
+    let n = 20_000;
+    let model = Ar2 {
+        a1: 1.94,
+        a2: -0.9434,
+        drive_var: 1e-4,
+    };
+    let phi = ar2_series(model, 51, n);
+    let noise = normals(52, n, 0.3);
+    let tel = telemetry_of(&phi, &noise, 0.6, 0.3);
+    let batch = fit_predictor(&tel, DELAY, 10, 1e-3).unwrap();
+    let on = fit_online_predictor(&tel, DELAY, 10, 1e-3, 0.999, 2000.0).unwrap();
+    assert_eq!(on.coefficients, batch.coefficients);
+    let o = on.online.as_ref().unwrap();
+    assert_eq!(o.forgetting, 0.999);
+    // y = m/γ + (φ − e): its mean square from the same telemetry
+    let y: Vec<f64> = (0..n)
+        .map(|t| tel.measurement[t] / on.gamma[0] + tel.pol[t] - tel.residual[t])
+        .collect();
+    let ms = y.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    assert!((o.prior_var[0] * 2000.0 * ms - 1.0).abs() < 1e-9, "{o:?}");
+    for (f, w, key) in [(0.0, 2000.0, "'forgetting'"), (0.99, 0.0, "'prior_steps'")] {
+        let e = fit_online_predictor(&tel, DELAY, 10, 1e-3, f, w)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(key), "{e}");
+    }
+    // the online controller in closed loop on other draws stays close to the batch one
+    let phi2 = ar2_series(model, 61, n);
+    let noise2 = normals(62, n, 0.3);
+    let run = |c: &PredictorConfig| {
+        let (e, _) = simulate(&phi2, &noise2, 0.6, &mut Predictive::predictor(c).unwrap());
+        mean_square(&e)
+    };
+    let (vb, vo) = (run(&batch), run(&on));
+    eprintln!("stationary AR(2): batch {vb:.4e}, online {vo:.4e}");
+    assert!(vo < 1.1 * vb, "online {vo} vs batch {vb}");
 }
 
 fn small_loop(mag: f64) -> ScaoConfig {

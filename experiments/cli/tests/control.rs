@@ -368,6 +368,26 @@ fn bad_control_files_are_errors_naming_file_key_and_value() {
         &["--controller", &format!("predictor:{nan_fir}")],
         &[&nan_fir, "coefficients[0][1]", "NaN"],
     );
+    let online = put(
+        "online.toml",
+        "delay = 2\ngamma = [1.0]\ncoefficients = [[0.5, 0.5]]\n[online]\nforgetting = 1.2\nprior_var = [1.0]\n",
+    );
+    check(
+        &["--controller", &format!("predictor:{online}")],
+        &[&online, "online.forgetting", "1.2"],
+    );
+    let online_shape = put(
+        "online-shape.toml",
+        "delay = 2\ngamma = [1.0]\ncoefficients = [[0.5, 0.5]]\nonline = { forgetting = 0.999, prior_var = [1.0, 2.0] }\n",
+    );
+    check(
+        &["--controller", &format!("predictor:{online_shape}")],
+        &[
+            &online_shape,
+            "online.prior_var",
+            "expected length 1, got 2",
+        ],
+    );
     let wrong_kind = put(
         "kind.toml",
         "kind = \"polc\"\ndelay = 2\ngamma = [1.0]\nweights = [1.0]\ngains = [0.5]\n",

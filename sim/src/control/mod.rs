@@ -52,7 +52,8 @@ pub use omgi::{
     mode_quality, modelled_residual, omgi_from_telemetry, omgi_gain, periodogram,
 };
 pub use predictive::{
-    Ar2, KalmanConfig, PolcConfig, Predictive, PredictorConfig, fit_kalman, fit_polc, fit_predictor,
+    Ar2, KalmanConfig, OnlineConfig, PolcConfig, Predictive, PredictorConfig, fit_kalman,
+    fit_online_predictor, fit_polc, fit_predictor,
 };
 
 /// Errors of the controllers and the gain optimisation.

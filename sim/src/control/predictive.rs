@@ -32,7 +32,10 @@
 //! - **Linear predictor** ([`PredictorConfig`]): u(t) = Σ_{i<n} c_i·y(t − i), the coefficients
 //!   fitted by ridge-regularised least squares of y(t + d) on the last n values of y in
 //!   training telemetry (the EOF form of Guyon & Males 2017, one mode at a time; the neighbours'
-//!   histories are not used).
+//!   histories are not used). Optionally ([`OnlineConfig`], [`fit_online_predictor`]) the
+//!   coefficients go on learning in the loop: recursive least squares of y(t) on
+//!   y(t − d), …, y(t − d − n + 1) with a forgetting factor, from the fitted coefficients
+//!   (O(n²) per mode and step).
 //!
 //! **Integral action.** A stationary model of a slow mode (or POLC's weight w < 1) predicts a
 //! fraction of the disturbance's mean over a run: a bias the integrator's integral action
@@ -322,6 +325,28 @@ pub struct PredictorConfig {
     /// Gain of the integral action on the closed-loop measurement ([`Predictive`]); 0: none.
     #[serde(default)]
     pub integral: f64,
+    /// The online update of the coefficients (recursive least squares from the loop's own
+    /// pseudo-open-loop series); absent: the coefficients stay as given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub online: Option<OnlineConfig>,
+}
+
+/// The online recursive-least-squares (RLS) update of a linear predictor
+/// ([`PredictorConfig::online`]): at every step the regression of y(t) on
+/// [y(t − d), …, y(t − d − n + 1)] takes one more sample, the coefficients start from the
+/// configured ones and the samples weigh λ^age. With λ = 1 and P₀ = p·I the coefficients after
+/// T samples are exactly the ridge least squares of those samples with the penalty ‖c − c₀‖²/p
+/// (tested against [`fit_fir`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineConfig {
+    /// Forgetting factor λ ∈ (0, 1]: the fit's memory is about 1/(1 − λ) steps (1: every
+    /// sample kept).
+    pub forgetting: f64,
+    /// Per mode, the initial covariance p_k of the coefficients (P₀ = p_k·I; finite, ≥ 0):
+    /// the configured coefficients weigh about 1/(p_k·E(y²)) samples; 0 keeps the mode's
+    /// coefficients fixed.
+    pub prior_var: Vec<f64>,
 }
 
 fn check_len(key: &str, got: usize, expected: usize) -> Result<(), ControlError> {
@@ -463,7 +488,94 @@ impl PredictorConfig {
                 "must be finite",
             )?;
         }
+        if let Some(o) = &self.online {
+            if !(o.forgetting > 0.0 && o.forgetting <= 1.0) {
+                return Err(invalid(
+                    "online.forgetting",
+                    o.forgetting,
+                    "must be in (0, 1]",
+                ));
+            }
+            check_len("online.prior_var", o.prior_var.len(), self.gamma.len())?;
+            check_values(
+                "online.prior_var",
+                &o.prior_var,
+                |x| x.is_finite() && x >= 0.0,
+                "must be finite and >= 0",
+            )?;
+        }
         Ok(())
+    }
+}
+
+/// One mode's recursive-least-squares state ([`OnlineConfig`]).
+#[derive(Clone, Debug)]
+struct Rls {
+    /// λ.
+    forgetting: f64,
+    /// P₀ = prior·I.
+    prior: f64,
+    /// The configured coefficients (the start of every run).
+    initial: Vec<f64>,
+    /// The coefficients' covariance P (n × n, row-major, kept exactly symmetric).
+    p: Vec<f64>,
+    /// Scratch: P·x.
+    px: Vec<f64>,
+}
+
+impl Rls {
+    fn new(forgetting: f64, prior: f64, initial: Vec<f64>) -> Self {
+        let n = initial.len();
+        let mut r = Rls {
+            forgetting,
+            prior,
+            initial,
+            p: vec![0.0; n * n],
+            px: vec![0.0; n],
+        };
+        r.clear();
+        r
+    }
+
+    fn clear(&mut self) {
+        let n = self.initial.len();
+        self.p.fill(0.0);
+        for i in 0..n {
+            self.p[i * n + i] = self.prior;
+        }
+    }
+
+    /// One sample: the regressor `x` (len n), the target `y`; updates `c` in place. A sample
+    /// whose update is not finite is skipped.
+    fn update(&mut self, c: &mut [f64], x: &[f64], y: f64) {
+        let n = c.len();
+        for (i, pxi) in self.px.iter_mut().enumerate() {
+            *pxi = self.p[i * n..(i + 1) * n]
+                .iter()
+                .zip(x)
+                .map(|(a, b)| a * b)
+                .sum();
+        }
+        let denom = self.forgetting + x.iter().zip(&self.px).map(|(a, b)| a * b).sum::<f64>();
+        let err = y - c.iter().zip(x).map(|(a, b)| a * b).sum::<f64>();
+        if !(denom.is_finite() && denom > 0.0 && err.is_finite()) {
+            return;
+        }
+        let scale = err / denom;
+        if self.px.iter().any(|v| !(v * scale).is_finite()) {
+            return;
+        }
+        for (ci, pxi) in c.iter_mut().zip(&self.px) {
+            *ci += pxi * scale;
+        }
+        let inv = 1.0 / self.forgetting;
+        for i in 0..n {
+            for j in 0..=i {
+                let v = (self.p[i * n + j] - self.px[i] * self.px[j] / denom) * inv;
+                self.p[i * n + j] = v;
+                self.p[j * n + i] = v;
+            }
+        }
     }
 }
 
@@ -472,7 +584,7 @@ impl PredictorConfig {
 enum Law {
     Polc { w: f64, g: f64 },
     Kalman(Box<KalmanMode>),
-    Fir(Vec<f64>),
+    Fir(Vec<f64>, Option<Box<Rls>>),
 }
 
 /// A pseudo-open-loop predictive controller (POLC, Kalman or linear predictor), built from
@@ -495,6 +607,8 @@ pub struct Predictive {
     bias: Vec<f64>,
     /// Per mode, the predictor's own command (without the integral action).
     law_u: Vec<f64>,
+    /// Steps since the last reset.
+    steps: usize,
 }
 
 impl Predictive {
@@ -542,9 +656,25 @@ impl Predictive {
     /// The linear predictor.
     pub fn predictor(c: &PredictorConfig) -> Result<Self, ControlError> {
         c.validate()?;
-        let laws = c.coefficients.iter().map(|v| Law::Fir(v.clone())).collect();
+        let laws = c
+            .coefficients
+            .iter()
+            .enumerate()
+            .map(|(k, v)| {
+                let rls = c
+                    .online
+                    .as_ref()
+                    .filter(|o| o.prior_var[k] > 0.0)
+                    .map(|o| Box::new(Rls::new(o.forgetting, o.prior_var[k], v.clone())));
+                Law::Fir(v.clone(), rls)
+            })
+            .collect();
         Ok(Self::with(
-            "predictor",
+            if c.online.is_some() {
+                "predictor-online"
+            } else {
+                "predictor"
+            },
             c.delay,
             c.gamma.clone(),
             laws,
@@ -570,6 +700,7 @@ impl Predictive {
             integral,
             bias: Vec::new(),
             law_u: Vec::new(),
+            steps: 0,
         };
         p.clear();
         p
@@ -581,14 +712,36 @@ impl Predictive {
         self.bias = vec![0.0; n];
         self.law_u = vec![0.0; n];
         self.past = (0..self.delay).map(|_| vec![0.0; n]).collect();
+        self.steps = 0;
+        let delay = self.delay;
+        for l in &mut self.laws {
+            if let Law::Fir(c, Some(rls)) = l {
+                c.copy_from_slice(&rls.initial);
+                rls.clear();
+            }
+        }
         self.state = self
             .laws
             .iter()
             .map(|l| match l {
-                Law::Fir(c) => vec![0.0; c.len()],
+                // an online predictor keeps d more values: the regressor of y(t) is y(t − d), …
+                Law::Fir(c, Some(_)) => vec![0.0; c.len() + delay],
+                Law::Fir(c, None) => vec![0.0; c.len()],
                 _ => vec![0.0; 2],
             })
             .collect();
+    }
+
+    /// The linear predictor's current coefficients per mode (those of the last step with the
+    /// online update; empty for the other laws).
+    pub fn coefficients(&self) -> Vec<&[f64]> {
+        self.laws
+            .iter()
+            .filter_map(|l| match l {
+                Law::Fir(c, _) => Some(c.as_slice()),
+                _ => None,
+            })
+            .collect()
     }
 
     /// The Kalman modes (empty for the other laws).
@@ -635,8 +788,8 @@ impl Controller for Predictive {
         for k in 0..n {
             let y = m[k] / self.gamma[k] + applied[k];
             let s = &mut self.state[k];
-            let u = match &self.laws[k] {
-                Law::Polc { w, g } => (1.0 - g) * self.law_u[k] + g * w * y,
+            let u = match &mut self.laws[k] {
+                Law::Polc { w, g } => (1.0 - *g) * self.law_u[k] + *g * *w * y,
                 Law::Kalman(km) => {
                     let mut x = [s[0], s[1]];
                     let u = km.step(&mut x, y);
@@ -644,10 +797,17 @@ impl Controller for Predictive {
                     s[1] = x[1];
                     u
                 }
-                Law::Fir(c) => {
+                Law::Fir(c, rls) => {
                     s.rotate_right(1);
                     s[0] = y;
-                    c.iter().zip(s.iter()).map(|(a, b)| a * b).sum()
+                    let order = c.len();
+                    if let Some(r) = rls {
+                        // the regressor y(t − d), …, y(t − d − n + 1) once it is all measured
+                        if self.steps + 1 >= order + self.delay {
+                            r.update(c, &s[self.delay..self.delay + order], y);
+                        }
+                    }
+                    c.iter().zip(&s[..order]).map(|(a, b)| a * b).sum()
                 }
             };
             self.law_u[k] = u;
@@ -659,6 +819,7 @@ impl Controller for Predictive {
         let mut row = applied;
         row.copy_from_slice(&self.u);
         self.past.push_back(row);
+        self.steps += 1;
         1.0
     }
 
@@ -668,7 +829,7 @@ impl Controller for Predictive {
             .map(|l| match l {
                 Law::Polc { w, g } => w * g,
                 Law::Kalman(k) => k.gain()[0],
-                Law::Fir(c) => c.iter().sum(),
+                Law::Fir(c, _) => c.iter().sum(),
             })
             .collect()
     }
@@ -1004,5 +1165,55 @@ pub fn fit_predictor(
         gamma: pol.gamma,
         coefficients,
         integral: DEFAULT_INTEGRAL,
+        online: None,
     })
+}
+
+/// Forgetting factor of the fitted online predictors: a memory of about 2000 steps, the
+/// training record's length.
+pub const DEFAULT_FORGETTING: f64 = 0.9995;
+
+/// The linear predictor of [`fit_predictor`] with the online update ([`OnlineConfig`]):
+/// forgetting λ = `forgetting`, and per mode the prior P₀ = I/(prior_steps·E(y²)) that gives the fitted
+/// coefficients the weight of `prior_steps` samples (E(y²) the training series' mean square;
+/// the batch fit's normal matrix has the diagonal T·E(y²) after T samples). Modes with no
+/// usable sensitivity keep their (zero) coefficients.
+pub fn fit_online_predictor(
+    t: &ModalTelemetry,
+    delay: usize,
+    order: usize,
+    ridge: f64,
+    forgetting: f64,
+    prior_steps: f64,
+) -> Result<PredictorConfig, ControlError> {
+    if !(forgetting > 0.0 && forgetting <= 1.0) {
+        return Err(invalid("forgetting", forgetting, "must be in (0, 1]"));
+    }
+    if !(prior_steps.is_finite() && prior_steps > 0.0) {
+        return Err(invalid(
+            "prior_steps",
+            prior_steps,
+            "must be finite and > 0",
+        ));
+    }
+    let mut cfg = fit_predictor(t, delay, order, ridge)?;
+    let pol = PolSeries::from_telemetry(t)?;
+    let prior_var = pol
+        .series
+        .iter()
+        .zip(&pol.noise_var)
+        .map(|(y, r)| {
+            let ms = y.iter().map(|v| v * v).sum::<f64>() / y.len().max(1) as f64;
+            if r.is_finite() && ms > 0.0 && ms.is_finite() {
+                1.0 / (prior_steps * ms)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    cfg.online = Some(OnlineConfig {
+        forgetting,
+        prior_var,
+    });
+    Ok(cfg)
 }

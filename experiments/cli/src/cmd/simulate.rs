@@ -84,9 +84,10 @@ pub struct Args {
     filter_config: Option<PathBuf>,
     /// Controller: integrator (control.gain), gains:FILE (gains = [...] per mode), omgi
     /// (per-mode gains from a training run on seed 1000), `close[:FILE]` (CLOSE online gains),
-    /// and the pseudo-open-loop predictive controllers `polc`, `kalman`, `predictor[-N]`
-    /// (fitted from two training runs on seed 1000 under the loop's own controller: use them
-    /// with --tuned) or `polc:FILE`, `kalman:FILE`, `predictor:FILE` (a saved fit).
+    /// and the pseudo-open-loop predictive controllers `polc`, `kalman`, `predictor[-N]` and
+    /// `predictor[-N]-online` (its coefficients updated online by recursive least squares),
+    /// fitted from two training runs on seed 1000 under the loop's own controller (use them
+    /// with --tuned), or `polc:FILE`, `kalman:FILE`, `predictor:FILE` (a saved fit).
     #[arg(long)]
     controller: Option<String>,
     /// Save the controller the run used (TOML; e.g. a fitted predictive controller, for

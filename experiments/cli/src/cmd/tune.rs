@@ -35,7 +35,7 @@ fn tune_predictive(
         .iter()
         .map(|k| {
             PredictiveKind::parse(k).with_context(|| {
-                format!("--predictive: unknown controller '{k}' (polc, kalman, predictor-N)")
+                format!("--predictive: unknown controller '{k}' (polc, kalman, predictor-N, predictor-N-online)")
             })
         })
         .collect::<Result<Vec<_>>>()?;
@@ -169,7 +169,8 @@ pub struct Args {
     /// --filter-config and the loop-mode options apply, the other options do not.
     #[arg(long)]
     predictive_from: Option<PathBuf>,
-    /// Candidate predictive controllers of --predictive-from: polc, kalman, predictor-N.
+    /// Candidate predictive controllers of --predictive-from: polc, kalman, predictor-N,
+    /// predictor-N-online (the order-N predictor with the online RLS update).
     #[arg(
         long,
         value_delimiter = ',',
@@ -178,8 +179,9 @@ pub struct Args {
     predictive: Vec<String>,
     /// Validation seeds of --predictive-from (≥ 1; default 1): each candidate's validation SR
     /// is its mean over the training seeds 1010, 1020, … (one more loop per seed and
-    /// candidate), and a predictive controller replaces the integrator only where it beats it
-    /// on every one of them (the best mean among those).
+    /// candidate), and a predictive controller replaces the integrator only where its mean
+    /// paired gain over it reaches 2/√n SR points (the noise of an n-seed mean; the best mean
+    /// among those).
     #[arg(long)]
     validation_seeds: Option<usize>,
     /// Loop configuration overrides (TOML, any subset of the preset's keys), e.g. boiling
