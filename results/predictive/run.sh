@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces results/predictive: the predictive profiles (frozen flow: the shipped
 # sim/presets/vlt-paper-predictive.toml; boiling 0.99 and 0.999 per ms: this folder's files),
-# all from the training seeds 1000 and 1010, and the control experiment with K and L at each
+# all from the training seeds 1000 and 1010-1030, and the control experiment with K and L at each
 # level on the evaluation seeds 1, 11, 21. From the repository root, after
 # `cargo build --release`: bash results/predictive/run.sh   (about 110 min on 2 cores)
 # SKIP_TUNE=1 reuses the committed profiles.
@@ -11,10 +11,9 @@ OUT=${OUT:-results/predictive}
 FROZEN_MAGS=14,15,15.5,16,16.5,17
 # the magnitudes around each level's SR-30 % point (boiling 0.99 crosses it near 15)
 boil_mags() { if [ "$1" = 0.99 ]; then echo 14,15,15.5,16,16.5; else echo 15,15.5,16; fi; }
-# frozen flow and boiling 0.999 are validated on 3 seeds (1010, 1020, 1030): on one, the
-# candidates' SRs were closer than the seed's scatter, and chosen controllers lost on the
-# evaluation seeds; boiling 0.99 keeps the one-seed profiles (not re-tuned yet)
-validation_seeds() { if [ "$1" = 0.999 ]; then echo 3; else echo 1; fi; }
+# every level is validated on 3 seeds (1010, 1020, 1030): on one, the candidates' SRs were
+# closer than the seed's scatter, and chosen controllers lost on the evaluation seeds
+validation_seeds() { echo 3; }
 tune_mags() { if [ "$1" = 0.99 ]; then echo 14,15,15.5,16,16.5; else echo 15,15.5,16,16.5; fi; }
 if [ "${SKIP_TUNE:-0}" != 1 ]; then
   "$T" tune --predictive-from sim/presets/vlt-paper-tuned.toml --validation-seeds 3 \
