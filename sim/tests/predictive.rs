@@ -446,20 +446,6 @@ fn bad_models_are_errors_naming_the_key_and_value() {
     assert!(matches!(c, ControllerConfig::Kalman(_)));
 }
 
-/// Drive a one-mode predictor in a noiseless loop with γ = 1 (its pseudo-open-loop series is
-/// then `phi`, up to rounding).
-fn drive_open(ctrl: &mut Predictive, phi: &[f64]) {
-    ctrl.reset(1).unwrap();
-    let (mut u_hist, mut u) = (vec![0.0; DELAY], 0.0);
-    for (t, &p) in phi.iter().enumerate() {
-        // m = φ − u(t − d): y = m + u(t − d) = φ exactly
-        let m = p - u_hist[t % DELAY];
-        let mut inc = [0.0];
-        u += ctrl.update(&[m], &mut inc) * inc[0];
-        u_hist[t % DELAY] = u;
-    }
-}
-
 /// Recursive least squares against the batch normal equations: with λ = 1, P₀ = p·I and
 /// c₀ = 0, the coefficients after T samples are the ridge least squares of those samples with
 /// the penalty ‖c‖²/p, which [`fit_fir`] computes by Cholesky (its ridge is relative to the
@@ -489,7 +475,9 @@ fn online_predictor_with_no_forgetting_is_the_batch_ridge_fit() {
     };
     let mut ctrl = Predictive::predictor(&cfg).unwrap();
     for len in [40, 500, 3000] {
-        drive_open(&mut ctrl, &phi[..len]);
+        // a noiseless loop with γ = 1: the controller's pseudo-open-loop series is phi (up to
+        // rounding)
+        simulate(&phi[..len], &vec![0.0; len], 1.0, &mut ctrl);
         let got = ctrl.coefficients()[0].to_vec();
         // batch: samples t = n − 1 …, target y(t + d); mean diagonal of the normal matrix
         let y = &phi[..len];

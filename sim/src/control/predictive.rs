@@ -1119,6 +1119,16 @@ pub fn fit_predictor(
     order: usize,
     ridge: f64,
 ) -> Result<PredictorConfig, ControlError> {
+    fit_predictor_on(&PolSeries::from_telemetry(t)?, delay, order, ridge)
+}
+
+/// [`fit_predictor`] on the telemetry's pseudo-open-loop series.
+fn fit_predictor_on(
+    pol: &PolSeries,
+    delay: usize,
+    order: usize,
+    ridge: f64,
+) -> Result<PredictorConfig, ControlError> {
     check_delay(delay)?;
     if order == 0 {
         return Err(invalid("order", 0.0, "must be >= 1"));
@@ -1126,7 +1136,6 @@ pub fn fit_predictor(
     if !(ridge.is_finite() && ridge > 0.0) {
         return Err(invalid("ridge", ridge, "must be finite and > 0"));
     }
-    let pol = PolSeries::from_telemetry(t)?;
     let coefficients = pol
         .series
         .iter()
@@ -1162,7 +1171,7 @@ pub fn fit_predictor(
         .collect::<Result<Vec<_>, _>>()?;
     Ok(PredictorConfig {
         delay,
-        gamma: pol.gamma,
+        gamma: pol.gamma.clone(),
         coefficients,
         integral: DEFAULT_INTEGRAL,
         online: None,
@@ -1196,8 +1205,8 @@ pub fn fit_online_predictor(
             "must be finite and > 0",
         ));
     }
-    let mut cfg = fit_predictor(t, delay, order, ridge)?;
     let pol = PolSeries::from_telemetry(t)?;
+    let mut cfg = fit_predictor_on(&pol, delay, order, ridge)?;
     let prior_var = pol
         .series
         .iter()
